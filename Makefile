@@ -1,0 +1,62 @@
+# HOI Animator. Quick start: `make demo`, then `make test`.
+SHELL := /bin/bash
+PYTHON ?= python3.11
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.setup-stamp
+# Debian packages: libusb for open3d's library, assimp-utils to check FBX files in tests
+APT_PACKAGES := libusb-1.0-0 assimp-utils
+
+.PHONY: setup test test-core test-blender test-extension demo bench extension lock clean
+
+setup: $(STAMP)
+
+$(STAMP): requirements.lock Makefile
+	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "setup: installing Debian packages:$$missing"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; \
+	  else \
+	    echo "setup: please install the Debian packages:$$missing"; \
+	    echo "       sudo apt-get install$$missing"; exit 1; \
+	  fi; \
+	fi
+	@command -v $(PYTHON) >/dev/null || { echo "setup: $(PYTHON) is needed (bpy 5.0 is built for Python 3.11)"; exit 1; }
+	@[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
+	@$(PY) -m pip install -q --upgrade pip >/dev/null
+	@echo "setup: installing Python packages into $(VENV) (pinned in requirements.lock)"
+	@$(PY) -m pip install -q -r requirements.lock
+	@printf '#!/bin/sh\n# The hoi command line of HOI Animator (written by make setup).\nPYTHONPATH="%s$${PYTHONPATH:+:$$PYTHONPATH}" exec "%s" -m core.cli "$$@"\n' \
+	  "$(CURDIR)" "$(CURDIR)/$(PY)" > $(VENV)/bin/hoi && chmod +x $(VENV)/bin/hoi
+	@touch $(STAMP)
+	@echo "setup: done ($(VENV), $(VENV)/bin/hoi)"
+
+test: setup
+	$(PY) -m pytest tests
+
+test-core: setup
+	$(PY) -m pytest tests/core
+
+test-blender: setup
+	$(PY) -m pytest tests/blender
+
+test-extension: setup
+	$(PY) -m pytest tests/extension
+
+demo: setup
+	$(PY) sample_scenes/demo.py --out out/demo
+
+bench: setup
+	$(PY) benchmarks/run_all.py
+
+extension: setup
+	$(PY) .ci/build_extension.py --out dist
+
+lock:
+	rm -rf /tmp/hoi-lock-venv && $(PYTHON) -m venv /tmp/hoi-lock-venv
+	/tmp/hoi-lock-venv/bin/pip install -q -r requirements.in
+	{ head -2 requirements.lock; /tmp/hoi-lock-venv/bin/pip freeze; } > requirements.lock.new && mv requirements.lock.new requirements.lock
+
+clean:
+	rm -rf out dist build .pytest_cache

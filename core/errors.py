@@ -1,0 +1,31 @@
+"""The project's one exception tree.
+
+Every error a user can cause derives from :class:`HoiError`; its message names
+what is concerned (file, topic, frame, object, parameter) and what to do.
+Callers at the edges (the ``hoi`` command line, Blender operators) catch
+``HoiError`` and show its message without a traceback.
+"""
+
+
+class HoiError(Exception):
+    """Base of every error raised on purpose by HOI Animator."""
+
+
+class InvalidInputError(HoiError, ValueError):
+    """A value, array or file content the user gave is not acceptable."""
+
+
+class AnatomyError(InvalidInputError):
+    """A hand anatomy (rest keypoints, thickness) is malformed or degenerate."""
+
+
+class FileFormatError(HoiError):
+    """A file cannot be read: wrong format, wrong version, corrupt content."""
+
+
+class SceneError(HoiError):
+    """The Blender scene does not hold what an operation needs (no hand, ...)."""
+
+
+class ExportError(HoiError):
+    """Writing an output file failed (path not writable, exporter error)."""
