@@ -83,11 +83,11 @@ def check_keypoints(keypoints, source: str = "keypoints") -> np.ndarray:
     lengths = np.linalg.norm(kp[SEGMENT_KEYPOINTS[:, 1]] - kp[SEGMENT_KEYPOINTS[:, 0]], axis=1)
     if np.any(lengths < 1e-3):
         raise InvalidInputError(f"{source}: some consecutive keypoints coincide (a segment shorter than 1 mm)")
-    span = np.linalg.norm(kp[12] - kp[0])
+    span = lengths[0] + lengths[7:10].sum()  # wrist to middle fingertip along the bones
     if not 0.05 < span < 0.5:
         raise InvalidInputError(
-            f"{source}: wrist to middle fingertip is {span:.3f}; keypoints must be in metres "
-            "(a hand is 0.1-0.25 m long)")
+            f"{source}: the hand measures {span:.3f} from wrist to middle fingertip; keypoints "
+            "must be in metres (a hand is 0.1-0.25 m long)")
     return kp
 
 
