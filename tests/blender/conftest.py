@@ -5,28 +5,10 @@ an extension, minus the ``bl_ext.<repo>.`` prefix) and registered once per
 session; every test starts from a fresh empty file.
 """
 
-import importlib.util
-import sys
-from pathlib import Path
-
+import bpy  # the bpy module is part of the environment: a missing one must fail, not skip
 import pytest
 
-bpy = pytest.importorskip("bpy")
-
-ROOT = Path(__file__).resolve().parents[2]
-PACKAGE = "hoi_animator"
-
-
-def load_addon():
-    """Import the repository as the package ``hoi_animator`` and return it."""
-    if PACKAGE in sys.modules:
-        return sys.modules[PACKAGE]
-    spec = importlib.util.spec_from_file_location(
-        PACKAGE, ROOT / "__init__.py", submodule_search_locations=[str(ROOT)])
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[PACKAGE] = module
-    spec.loader.exec_module(module)
-    return module
+from sample_scenes._bootstrap import ROOT, load_addon  # noqa: F401
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,144 @@
+"""`make demo`: the product's main job on bundled data, end to end.
+
+For now (issue #2): build the default right hand, animate a fist closing and
+opening, export the animation to FBX for game engines, save the .blend and
+render one picture of the posed hand with Cycles on the CPU. Later issues grow
+this into capture -> tracking -> training -> synthesis.
+
+Run with the bpy module: ``.venv/bin/python sample_scenes/demo.py --out out/demo``.
+"""
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from sample_scenes._bootstrap import load_addon  # noqa: E402
+
+
+def fist_animation(frames: int):
+    """Joint angles (frames, 15, 3) of a fist closing and opening (a cosine ease)."""
+    from hoi_animator.core.handmodel import JOINT_NAMES
+
+    fist = np.zeros((15, 3))
+    for j, name in enumerate(JOINT_NAMES):
+        finger, joint = name.split("_")
+        if finger == "thumb":
+            fist[j] = {"tm": (25, -10, 0), "mcp": (45, 0, 0), "ip": (55, 0, 0)}[joint]
+        else:
+            # the little finger closes a little further at the MCP, as real fists do
+            mcp = 85 + 3 * ("index", "middle", "ring", "little").index(finger)
+            fist[j] = {"mcp": (mcp, 0, 0), "pip": (100, 0, 0), "dip": (65, 0, 0)}[joint]
+    phase = 0.5 - 0.5 * np.cos(np.linspace(0.0, 2.0 * np.pi, frames))  # 0 -> 1 -> 0
+    return np.radians(fist)[None] * phase[:, None, None]
+
+
+def setup_render(scene, rig, mesh, size=(640, 480), samples=24):
+    """Camera framing the hand, a key and a fill light, Cycles on the CPU."""
+    import bpy
+    from mathutils import Vector
+
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    evaluated = mesh.evaluated_get(depsgraph)
+    corners = [evaluated.matrix_world @ Vector(c) for c in evaluated.bound_box]
+    centre = sum(corners, Vector()) / 8.0
+    radius = max((c - centre).length for c in corners)
+
+    camera = bpy.data.objects.new("Demo Camera", bpy.data.cameras.new("Demo Camera"))
+    scene.collection.objects.link(camera)
+    camera.data.lens = 50.0
+    direction = Vector((0.35, -1.0, 0.45)).normalized()
+    camera.location = centre + direction * radius * 4.2
+    camera.rotation_euler = (centre - camera.location).to_track_quat("-Z", "Y").to_euler()
+    scene.camera = camera
+
+    for name, energy, offset in (("Key", 4.0, (1.0, -1.0, 1.5)), ("Fill", 1.2, (-1.5, -0.5, 0.5))):
+        light = bpy.data.objects.new(f"Demo {name}", bpy.data.lights.new(f"Demo {name}", "SUN"))
+        light.data.energy = energy
+        scene.collection.objects.link(light)
+        light.rotation_euler = (-Vector(offset)).to_track_quat("-Z", "Y").to_euler()
+
+    world = bpy.data.worlds.new("Demo World")
+    world.use_nodes = True
+    world.node_tree.nodes["Background"].inputs[0].default_value = (0.18, 0.2, 0.23, 1.0)
+    scene.world = world
+
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = samples
+    scene.render.resolution_x, scene.render.resolution_y = size
+    scene.render.resolution_percentage = 100
+    scene.render.image_settings.file_format = "PNG"
+    try:
+        scene.cycles.use_denoising = True
+        scene.cycles.denoiser = "OPENIMAGEDENOISE"
+    except (AttributeError, TypeError):
+        scene.cycles.use_denoising = False
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
+    parser.add_argument("--frames", type=int, default=48, help="length of the fist animation (24 fps)")
+    parser.add_argument("--no-render", action="store_true", help="skip the Cycles picture")
+    args = parser.parse_args(argv)
+    started = time.perf_counter()
+
+    import bpy
+
+    addon = load_addon()
+    addon.register()
+    from hoi_animator.core.anatomy import default_anatomy
+    from hoi_animator.core.kinematics import HandPose
+    from hoi_animator.hoi_addon.actions import write_pose_action
+    from hoi_animator.hoi_addon.fbx_export import export_hand_fbx
+    from hoi_animator.hoi_addon.rig import build_hand
+
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.fps = 24
+
+    anatomy = default_anatomy("right")
+    rig, mesh = build_hand(bpy.context, anatomy, name="HOI Hand")
+    # stand the hand up, palm toward the viewer (the rig's +Z is palmar, +Y the fingers)
+    rig.rotation_euler = (np.radians(90.0), 0.0, 0.0)
+    angles = fist_animation(args.frames)
+    pose = HandPose(np.broadcast_to(np.eye(4), (args.frames, 4, 4)).copy(), angles)
+    action = write_pose_action(rig, pose, frame_start=1, name="HOI_fist")
+    scene.frame_start, scene.frame_end = 1, args.frames
+    print(f"demo: built a {anatomy.side} hand ({len(mesh.data.vertices)} vertices) "
+          f"and keyed {args.frames} frames into the action {action.name!r}")
+
+    fbx_path = out / "hand.fbx"
+    export_hand_fbx(bpy.context, str(fbx_path), rig=rig, preset="RIGIFY")
+    print(f"demo: exported {fbx_path}")
+
+    png_path = out / "hand.png"
+    if not args.no_render:
+        scene.frame_set(args.frames * 3 // 8)  # the fist half closed
+        setup_render(scene, rig, mesh)
+        scene.render.filepath = str(png_path)
+        bpy.ops.render.render(write_still=True)
+        print(f"demo: rendered {png_path}")
+
+    blend_path = out / "hand.blend"
+    scene.frame_set(1)
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend_path))
+    print(f"demo: saved {blend_path}")
+
+    print(f"\nHOI Animator demo finished in {time.perf_counter() - started:.1f} s. Outputs:")
+    print(f"  FBX (rigged hand, fist animation, Rigify bone names): {fbx_path}")
+    print(f"  Blender scene:                                       {blend_path}")
+    if not args.no_render:
+        print(f"  Picture (Cycles, CPU):                               {png_path}")
+    addon.unregister()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
