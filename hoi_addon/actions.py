@@ -132,8 +132,10 @@ def _fcurves_of(rig, action) -> dict:
         if anim is not None and anim.action == action and anim.action_slot is not None:
             slot = anim.action_slot
         if slot is None:
-            slot = next((s for s in action.slots if s.id_type == 'OBJECT' and s.name_display == rig.name),
-                        None) or next((s for s in action.slots if s.id_type == 'OBJECT'), None)
+            candidates = [s for s in action.slots
+                          if getattr(s, "target_id_type", 'OBJECT') in {'OBJECT', 'UNSPECIFIED'}]
+            slot = next((s for s in candidates if s.name_display == rig.name),
+                        candidates[0] if candidates else None)
         if slot is None:
             return curves
         for layer in action.layers:

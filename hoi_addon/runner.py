@@ -1,0 +1,258 @@
+"""Run a core job with progress: console lines in the background, a modal operator in the UI.
+
+A core job is a generator that yields ``(step, total, label)`` while it works
+and returns its result (``return result`` inside the generator; the value of
+its StopIteration). ``step`` counts from 0 or 1 up to ``total``; ``total``
+may be 0 or None when unknown; ``label`` says what is being done
+("tracking frame 12"). Cancelling a job closes the generator, so its
+``finally`` blocks run.
+
+* :func:`run_job` steps a job to the end synchronously (``blender
+  --background``, scripts, the ``execute`` of an operator) and prints progress
+  lines.
+* :class:`ModalJobMixin` turns a job into a modal operator: the job is
+  stepped on a window-manager timer for a short time budget per tick, the
+  progress bar (``window_manager.progress_begin/update/end``) and the status
+  bar text follow it, Esc cancels, and ``cleanup`` runs however it ends.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from ..core.errors import HoiError
+
+_SENTINEL = object()
+
+
+def _fraction(step, total) -> float | None:
+    try:
+        if total and total > 0:
+            return min(max(float(step) / float(total), 0.0), 1.0)
+    except (TypeError, ValueError):
+        pass
+    return None
+
+
+def format_progress(name: str, step, total, label) -> str:
+    """One progress line: ``"<name>: [ 3/10]  30% <label>"`` (no fraction when total is unknown)."""
+    fraction = _fraction(step, total)
+    text = f" {label}" if label else ""
+    if fraction is None:
+        return f"{name}: [{step}]{text}"
+    width = len(str(total))
+    return f"{name}: [{step:>{width}}/{total}] {fraction * 100:3.0f}%{text}"
+
+
+def _unpack(item):
+    """A job's yielded item -> (step, total, label); tolerates shorter tuples and bare labels."""
+    if isinstance(item, tuple):
+        step = item[0] if len(item) > 0 else 0
+        total = item[1] if len(item) > 1 else None
+        label = item[2] if len(item) > 2 else ""
+        return step, total, label
+    return 0, None, "" if item is None else str(item)
+
+
+def run_job(job, name: str = "HOI", out=None, min_interval: float = 0.5):
+    """Step ``job`` to its end and return its result, printing progress lines.
+
+    job : a generator yielding ``(step, total, label)`` and returning the result
+    name : prefix of every line
+    out : a callable taking one line (default: print to stdout, flushed)
+    min_interval : seconds between printed lines (the first and the last
+        progress item are always printed; 0 prints every item)
+
+    Exceptions of the job propagate; on KeyboardInterrupt the job is closed
+    (its ``finally`` blocks run) and the interrupt re-raised.
+    """
+    if out is None:
+        def out(line):
+            print(line, flush=True)
+            sys.stdout.flush()
+    last_time = None
+    pending = None
+    start = time.monotonic()
+    try:
+        while True:
+            try:
+                item = next(job)
+            except StopIteration as stop:
+                if pending is not None:
+                    out(format_progress(name, *pending))
+                out(f"{name}: done in {time.monotonic() - start:.1f} s")
+                return stop.value
+            pending = _unpack(item)
+            now = time.monotonic()
+            if last_time is None or now - last_time >= min_interval:
+                out(format_progress(name, *pending))
+                last_time, pending = now, None
+    except KeyboardInterrupt:
+        job.close()
+        out(f"{name}: interrupted")
+        raise
+
+
+class ModalJobMixin:
+    """Base for operators that run a core job modally with progress and Esc to cancel.
+
+    Use as ``class HOI_OT_x(ModalJobMixin, bpy.types.Operator)`` and define:
+
+    * ``make_job(self, context)`` -> the job generator (read settings here;
+      raise HoiError for bad input, which is reported and cancels);
+    * ``finish(self, context, result)`` -> ``{'FINISHED'}`` or
+      ``{'CANCELLED'}``: apply the job's result to the scene;
+    * optionally ``cleanup(self, context)``: runs once however the job ends
+      (finished, cancelled, failed).
+
+    ``invoke`` runs modally when there is a window and falls back to
+    ``execute`` (synchronous, console progress) in the background.
+    ``job_name`` names the job in the status bar and the console.
+    """
+
+    job_name = "HOI"
+    #: seconds between timer ticks, and seconds of work per tick
+    timer_interval = 0.05
+    step_budget = 0.04
+
+    _job = None
+    _timer = None
+    _progress_started = False
+    _last_label = ""
+
+    # -- to override --------------------------------------------------------------------
+    def make_job(self, context):
+        raise NotImplementedError
+
+    def finish(self, context, result):
+        return {'FINISHED'}
+
+    def cleanup(self, context):
+        pass
+
+    # -- synchronous --------------------------------------------------------------------
+    def execute(self, context):
+        try:
+            job = self.make_job(context)
+            try:
+                result = run_job(job, self.job_name)
+            finally:
+                job.close()
+            return self.finish(context, result)
+        except HoiError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        finally:
+            self.cleanup(context)
+
+    # -- modal --------------------------------------------------------------------------
+    def invoke(self, context, event):
+        if context.window is None or getattr(context.window_manager, "windows", None) is None \
+                or len(context.window_manager.windows) == 0:
+            return self.execute(context)
+        state = self.start_job(context)
+        if state != {'RUNNING_MODAL'}:
+            return state
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(self.timer_interval, window=context.window)
+        wm.modal_handler_add(self)
+        return {'RUNNING_MODAL'}
+
+    def start_job(self, context):
+        """Make the job and start the progress display; {'RUNNING_MODAL'} or {'CANCELLED'}."""
+        try:
+            self._job = self.make_job(context)
+        except HoiError as exc:
+            self.report({'ERROR'}, str(exc))
+            self.cleanup(context)
+            return {'CANCELLED'}
+        context.window_manager.progress_begin(0.0, 1.0)
+        self._progress_started = True
+        self._last_label = ""
+        self._status(context, "starting (Esc to cancel)")
+        return {'RUNNING_MODAL'}
+
+    def modal(self, context, event):
+        if event.type == 'ESC':
+            return self.cancel_job(context)
+        if event.type == 'TIMER':
+            return self.step(context)
+        return {'PASS_THROUGH'}
+
+    def step(self, context, budget: float | None = None):
+        """Advance the job for up to ``budget`` seconds (at least one item).
+
+        Returns {'RUNNING_MODAL'} while it runs, then what ``finish`` returns,
+        or {'CANCELLED'} after a HoiError (reported).
+        """
+        budget = self.step_budget if budget is None else budget
+        deadline = time.monotonic() + budget
+        item = _SENTINEL
+        try:
+            while True:
+                try:
+                    item = next(self._job)
+                except StopIteration as stop:
+                    self._end(context)
+                    try:
+                        return self.finish(context, stop.value)
+                    except HoiError as exc:
+                        self.report({'ERROR'}, str(exc))
+                        return {'CANCELLED'}
+                    finally:
+                        self.cleanup(context)
+                if time.monotonic() >= deadline:
+                    break
+        except HoiError as exc:
+            self._end(context)
+            self.report({'ERROR'}, str(exc))
+            self.cleanup(context)
+            return {'CANCELLED'}
+        except BaseException:
+            self._end(context)
+            self.cleanup(context)
+            raise
+        step, total, label = _unpack(item)
+        fraction = _fraction(step, total)
+        if fraction is not None:
+            context.window_manager.progress_update(fraction)
+        self._last_label = format_progress(self.job_name, step, total, label)
+        self._status(context, self._last_label.partition(": ")[2] + "  (Esc to cancel)")
+        return {'RUNNING_MODAL'}
+
+    def cancel_job(self, context):
+        """Stop the job (Esc): close the generator, report, clean up; {'CANCELLED'}."""
+        if self._job is not None:
+            self._job.close()
+        self._end(context)
+        self.report({'WARNING'}, f"{self.job_name}: cancelled")
+        self.cleanup(context)
+        return {'CANCELLED'}
+
+    def cancel(self, context):
+        """Blender calls this when it ends the modal operator itself (e.g. closing the file)."""
+        if self._job is not None:
+            self._job.close()
+            self._end(context)
+            self.cleanup(context)
+
+    # -- helpers ------------------------------------------------------------------------
+    def _status(self, context, text):
+        workspace = getattr(context, "workspace", None)
+        if workspace is not None:
+            workspace.status_text_set(f"{self.job_name}: {text}" if text else None)
+
+    def _end(self, context):
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+        if self._progress_started:
+            wm.progress_end()
+            self._progress_started = False
+        self._status(context, None)
+        self._job = None
+
+
+__all__ = ["run_job", "format_progress", "ModalJobMixin"]

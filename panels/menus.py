@@ -1,0 +1,41 @@
+"""Menu entries: Add > HOI Hand and File > Export > HOI Hand (.fbx)."""
+
+import bpy
+
+ADD_HAND = "hoi.add_hand"
+EXPORT_FBX = "hoi.export_fbx"
+
+
+def operator_exists(idname: str) -> bool:
+    """True when the operator ``module.name`` is registered (menus draw without it)."""
+    module, _, name = idname.partition(".")
+    try:
+        getattr(getattr(bpy.ops, module), name).get_rna_type()
+    except (AttributeError, KeyError):
+        return False
+    return True
+
+
+def draw_add(self, context):
+    self.layout.operator(ADD_HAND, text="HOI Hand", icon='HAND')
+
+
+def draw_export(self, context):
+    if operator_exists(EXPORT_FBX):
+        self.layout.operator(EXPORT_FBX, text="HOI Hand (.fbx)")
+
+
+_MENUS = (
+    ("VIEW3D_MT_add", draw_add),
+    ("TOPBAR_MT_file_export", draw_export),
+)
+
+
+def register():
+    for menu, draw in _MENUS:
+        getattr(bpy.types, menu).append(draw)
+
+
+def unregister():
+    for menu, draw in reversed(_MENUS):
+        getattr(bpy.types, menu).remove(draw)
