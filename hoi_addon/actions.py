@@ -152,6 +152,14 @@ def _fcurves_of(rig, action) -> dict:
     return curves
 
 
+def free_action_name(base: str) -> str:
+    """``<base>_<n>`` with the first n >= 1 not used by an Action (scene.md: ``HOI_<object>_<n>``)."""
+    n = 1
+    while f"{base}_{n}" in bpy.data.actions:
+        n += 1
+    return f"{base}_{n}"
+
+
 # -- writing ------------------------------------------------------------------------------
 def _as_frames(pose: HandPose) -> HandPose:
     if not isinstance(pose, HandPose):
@@ -294,5 +302,6 @@ def read_pose_action(rig, action=None, frames=None) -> HandPose:
     return HandPose(palm, angles, offsets)
 
 
-__all__ = ["write_pose_action", "read_pose_action", "action_frames", "uses_layered_actions",
+__all__ = ["write_pose_action", "read_pose_action", "action_frames", "free_action_name",
+           "uses_layered_actions",
            "matrix_to_quaternion", "quaternion_to_matrix", "continuous_quaternions"]

@@ -149,3 +149,11 @@ def test_bad_inputs(fresh_file, core):
     # a single pose (no frame axis) is one frame
     one = core.actions.write_pose_action(rig, random_pose(core, 1, seed=10)[0])
     assert core.actions.read_pose_action(rig, one).angles.shape == (1, 15, 3)
+
+
+def test_free_action_name(fresh_file, core):
+    rig, _ = core.rig.build_hand(fresh_file, core.anatomy.default_anatomy("right"))
+    assert core.actions.free_action_name("HOI_cup") == "HOI_cup_1"
+    core.actions.write_pose_action(rig, random_pose(core, 1, seed=12), name="HOI_cup_1")
+    core.actions.write_pose_action(rig, random_pose(core, 1, seed=13), name="HOI_cup_2")
+    assert core.actions.free_action_name("HOI_cup") == "HOI_cup_3"

@@ -125,3 +125,42 @@ def test_preferences_id_is_the_root_package(addon):
 
     assert preferences.ROOT_PACKAGE == "hoi_animator"
     assert preferences.HOI_AddonPreferences.bl_idname == addon.__name__
+
+
+class _Layout:
+    """Records what a draw function asks of a layout (the bpy module cannot draw)."""
+
+    def __init__(self, log):
+        self.log = log
+
+    def __getattr__(self, name):
+        def call(*args, **kw):
+            self.log.append((name, args, kw))
+            if name == "operator":
+                return types.SimpleNamespace()
+            return _Layout(self.log)
+        return call
+
+
+def test_sidebar_and_menus_draw(fresh_file):
+    from hoi_animator.panels import menus
+    from hoi_animator.panels.sidebar import HOI_PT_main
+
+    bpy.ops.hoi.add_hand(side='LEFT')
+    log = []
+    HOI_PT_main.draw(types.SimpleNamespace(layout=_Layout(log)), fresh_file)
+    operators = [(args[0], kw.get("text")) for name, args, kw in log if name == "operator"]
+    assert ("hoi.add_hand", "Add Hand") in operators
+    labels = [kw.get("text") for name, args, kw in log if name == "label"]
+    assert "Hands in the scene: 1" in labels and "HOI Hand.L" in labels
+    props = [args[1] for name, args, kw in log if name == "prop"]
+    assert {"side", "anatomy_preset", "scale", "naming_preset"} <= set(props)
+    if menus.operator_exists("hoi.export_fbx"):
+        assert ("hoi.export_fbx", "Export FBX") in operators
+
+    log = []
+    menus.draw_add(types.SimpleNamespace(layout=_Layout(log)), fresh_file)
+    assert log == [("operator", ("hoi.add_hand",), {"text": "HOI Hand", "icon": 'HAND'})]
+    log = []
+    menus.draw_export(types.SimpleNamespace(layout=_Layout(log)), fresh_file)
+    assert len(log) == (1 if menus.operator_exists("hoi.export_fbx") else 0)
