@@ -23,8 +23,7 @@ from mathutils import Vector
 from ..core.anatomy import Anatomy
 from ..core.errors import HoiError, SceneError
 from ..core.handmodel import (
-    ABD, JOINT_HAS_DOF, N_SEGMENTS, ROOT_SEGMENTS, SEGMENT_KEYPOINTS, SEGMENT_NAMES, SEGMENT_PARENT,
-    SIDES,
+    ABD, JOINT_HAS_DOF, N_SEGMENTS, ROOT_SEGMENTS, SEGMENT_KEYPOINTS, SEGMENT_PARENT, SIDES,
 )
 from ..core.naming import bone_names
 
@@ -290,4 +289,4 @@ def rest_matrices(rig) -> np.ndarray:
 
 
 __all__ = ["build_hand", "find_hands", "anatomy_of", "is_hoi_hand", "side_of", "rig_bone_names",
-           "rest_matrices", "PROP_HAND", "PROP_ANATOMY", "SEGMENT_NAMES"]
+           "rest_matrices", "PROP_HAND", "PROP_ANATOMY"]

@@ -164,3 +164,17 @@ def test_sidebar_and_menus_draw(fresh_file):
     log = []
     menus.draw_export(types.SimpleNamespace(layout=_Layout(log)), fresh_file)
     assert len(log) == (1 if menus.operator_exists("hoi.export_fbx") else 0)
+
+
+def test_core_error_is_reported_and_cancels(fresh_file, monkeypatch):
+    from hoi_animator.core.errors import SceneError
+    from hoi_animator.operators import add_hand
+
+    def refuse(*args, **kwargs):
+        raise SceneError("scene 'Scene': no room for a hand")
+
+    monkeypatch.setattr(add_hand, "build_hand", refuse)
+    before = fingerprint()
+    with pytest.raises(RuntimeError, match="no room for a hand"):
+        bpy.ops.hoi.add_hand()
+    assert fingerprint() == before

@@ -186,3 +186,20 @@ def test_build_hand_restores_edit_mode(fresh_file, modules):
         assert len(rig.data.bones) == 16
     finally:
         bpy.ops.object.mode_set(mode='OBJECT')
+
+
+def test_failed_build_leaves_nothing_behind(fresh_file, modules, monkeypatch):
+    def before():
+        return {kind: sorted(b.name for b in getattr(bpy.data, kind))
+                for kind in ("objects", "collections", "armatures", "meshes")}
+
+    state = before()
+
+    def broken(*args, **kwargs):
+        raise modules.errors.InvalidInputError("mesh generator failed")
+
+    monkeypatch.setattr(modules.rig, "_build_mesh", broken)
+    with pytest.raises(modules.errors.InvalidInputError, match="mesh generator failed"):
+        modules.rig.build_hand(fresh_file, modules.anatomy.default_anatomy("right"))
+    assert before() == state
+    assert fresh_file.mode == 'OBJECT'
