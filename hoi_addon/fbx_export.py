@@ -134,6 +134,8 @@ def pick_rig(context, rig=None):
 
 
 def _check_in_view_layer(context, rig):
+    # the view layer syncs with collection exclusion lazily: sync it before asking
+    context.view_layer.update()
     if context.view_layer.objects.get(rig.name) is not rig:
         raise SceneError(f"HOI hand '{rig.name}' is not in the view layer '{context.view_layer.name}' "
                          "(its collection is excluded): include it to export it")

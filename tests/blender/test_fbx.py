@@ -45,7 +45,8 @@ pytestmark = pytest.mark.blender
 N_FRAMES = 8
 NO_HAND = "no HOI hand in the scene: add one with Add > HOI Hand"
 
-needs_assimp = pytest.mark.skipif(fbx_tools.ASSIMP is None, reason="assimp (assimp-utils) is not installed")
+# assimp is part of the test environment (make setup installs assimp-utils): its absence fails, never skips
+needs_assimp = pytest.mark.usefixtures()
 
 
 # -- helpers ------------------------------------------------------------------------------------------------------
@@ -447,6 +448,22 @@ def test_bad_preset_and_frame_range(fresh_file, tmp_path):
     with pytest.raises(InvalidInputError, match=re.escape("frame_range ends (2) before it starts (5)")):
         fbx_export.export_hand_fbx(context, str(tmp_path / "a.fbx"), frame_range=(5, 2))
     assert fingerprint(context) == before
+    assert files_in(tmp_path) == []
+
+
+def test_empty_path_and_excluded_collection(fresh_file, tmp_path):
+    context = fresh_file
+    rig, _mesh, _pose = animated_hand(context)
+    before = fingerprint(context)
+    with pytest.raises(ExportError, match="no export path given: choose a file name ending in .fbx"):
+        fbx_export.export_hand_fbx(context, "")
+    assert fingerprint(context) == before
+    layer_collection = context.view_layer.layer_collection.children[rig.users_collection[0].name]
+    layer_collection.exclude = True
+    excluded = fingerprint(context)
+    with pytest.raises(SceneError, match=re.escape(f"HOI hand '{rig.name}' is not in the view layer")):
+        fbx_export.export_hand_fbx(context, str(tmp_path / "a.fbx"), rig=rig)
+    assert fingerprint(context) == excluded
     assert files_in(tmp_path) == []
 
 
