@@ -26,10 +26,16 @@ open3d are used there only, deterministic):
   radius): phalanges of one finger with each other and each finger with the
   palm. Different fingers are joined by a hard minimum so that no blend
   bridges the gaps between them.
-* Marching cubes (Lewiner) at ``VOXEL`` spacing, Taubin smoothing, quadric
-  decimation to about ``TARGET_VERTICES`` and a last Taubin pass. The result
-  is checked to be one watertight, manifold, consistently wound component
-  with outward normals.
+* Marching cubes (Lewiner) at ``VOXEL`` spacing (fine enough to keep the
+  finger gaps open), Taubin smoothing, quadric decimation (open3d), then
+  isotropic remeshing (Botsch and Kobbelt 2004: split long edges, collapse
+  short ones under the link condition, flip edges toward valence 6,
+  tangential relaxation, projection onto the implicit surface, each vertex
+  onto its own finger's field) to about ``TARGET_VERTICES`` evenly sized,
+  well-shaped triangles, which deform better than decimation's slivers. The
+  result is checked to be one watertight, manifold, consistently wound
+  component with outward normals and no edge joining two fingers away from
+  the webs.
 * Skin weights: "bone heat" (Baran and Popovic, "Automatic rigging and
   animation of 3D characters", SIGGRAPH 2007; the method of Blender's
   automatic weights). Every vertex is given its segment: the finger (or the
@@ -99,6 +105,7 @@ BLEND_PALM_PARTS = 0.010  # between the slab, the carpus and the hypothenar
 BREADTH_RATIO = 1.04      # side-to-side / front-to-back radius before clipping
 TIP_FLATTEN = 0.82        # front-to-back squash of the fingertip's cap
 TARGET_VERTICES = 7500
+WEB_DISTANCE = 0.004     # skin this near the palm's surface is web, not finger
 HEAT = 5.0                # bone-heat constant (Baran & Popovic use 1; 5 narrows the blends)
 PALM_INDICES = np.array([0, 1, 5, 9, 13, 17])  # wrist, thumb_cmc, four MCPs
 
@@ -307,27 +314,28 @@ def skinning_matrices(anatomy: Anatomy, segment_poses: np.ndarray) -> np.ndarray
     return poses @ _invert(anatomy.rest_frames)
 
 
-def skin_vertices(mesh: HandMesh, anatomy: Anatomy, segment_poses: np.ndarray,
-                  chunk: int = 32) -> np.ndarray:
+def skin_vertices(mesh: HandMesh, anatomy: Anatomy, segment_poses: np.ndarray) -> np.ndarray:
     """Linear blend skinning: (..., 16, 4, 4) segment poses -> (..., V, 3) vertices, metres.
 
     ``mesh`` must be ``hand_mesh(anatomy)`` (its vertices in the anatomy's
     rest pose). v' = sum_s w_s (T_s @ inverse(rest_frame_s)) v, as Blender's
-    Armature modifier without preserve volume. Frames are processed in
-    chunks of ``chunk`` to bound memory.
+    Armature modifier without preserve volume. Computed as one product
+    (V, 16*4) @ (..., 16*4, 3) of the weighted homogeneous rest vertices and
+    the skinning matrices.
     """
     if mesh.side != anatomy.side:
         raise InvalidInputError(f"a {mesh.side} hand mesh cannot be skinned with a {anatomy.side} anatomy")
     m = skinning_matrices(anatomy, segment_poses)
     lead = m.shape[:-3]
-    flat = m.reshape((-1, N_SEGMENTS, 4, 4))[:, :, :3, :].reshape(-1, N_SEGMENTS, 12)
     v = np.asarray(mesh.vertices, dtype=float)
     w = np.asarray(mesh.weights, dtype=float)
-    out = np.empty((flat.shape[0], len(v), 3))
-    for start in range(0, flat.shape[0], max(1, int(chunk))):
-        blend = (w @ flat[start:start + chunk]).reshape(-1, len(v), 3, 4)   # (f, V, 3, 4)
-        out[start:start + chunk] = np.einsum("fvij,vj->fvi", blend[..., :3], v) + blend[..., 3]
-    return out.reshape(lead + (len(v), 3))
+    if w.shape != (len(v), N_SEGMENTS):
+        raise InvalidInputError(f"hand mesh weights must be ({len(v)}, 16), not {w.shape}")
+    homogeneous = np.concatenate([v, np.ones((len(v), 1))], axis=1)              # (V, 4)
+    weighted = (w[:, :, None] * homogeneous[:, None, :]).reshape(len(v), 4 * N_SEGMENTS)
+    # (..., 16, 3, 4) -> (..., 16, 4, 3) -> (..., 64, 3): row (s, j), column i = M_s[i, j]
+    mats = np.swapaxes(m[..., :3, :], -1, -2).reshape(lead + (4 * N_SEGMENTS, 3))
+    return weighted @ mats
 
 
 # =====================================================================================
@@ -431,7 +439,7 @@ class _HandShape:
     def carpus(self, p):
         hl = self.hl
         return self._ellipsoid(p, self.kp[0] + np.array([-0.005, 0.025, 0.0]) * hl / 0.187,
-                               np.eye(3), np.array([0.026, 0.030, 0.0175]) * hl / 0.187)
+                               np.eye(3), np.array([0.025, 0.030, 0.0185]) * hl / 0.187)
 
     def hypothenar(self, p):
         hl = self.hl / 0.187
@@ -448,8 +456,8 @@ class _HandShape:
         s = 1
         f = self.frames[s]
         length = self.anatomy.segment_lengths[s]
-        centre = f[:3, 3] + f[:3, :3] @ np.array([-0.0045, 0.42 * length, 0.0050])
-        semi = np.array([0.0150, 0.58 * length, 0.0135]) * np.array([1.0, 1.0, 1.0])
+        centre = f[:3, 3] + f[:3, :3] @ np.array([-0.0045, 0.42 * length, 0.0040])
+        semi = np.array([0.0150, 0.58 * length, 0.0120])
         return self._ellipsoid(p, centre, f[:3, :3], semi)
 
     def palm(self, p):
@@ -469,6 +477,12 @@ class _HandShape:
         """(6, ...) distances of the palm and the five finger chains."""
         return np.stack([self.palm(p)] + [self.chain(f, p) for f in range(5)])
 
+    def part_sdf(self, p: np.ndarray, owner: int) -> np.ndarray:
+        """The field of the palm (owner 0: the whole hand) or of one finger joined to the palm."""
+        if owner == 0:
+            return self.sdf(p)
+        return _smin(self.palm(p), self.chain(owner - 1, p), BLEND_THUMB if owner == 1 else BLEND_PALM)
+
     def sdf(self, p: np.ndarray, parts: np.ndarray | None = None) -> np.ndarray:
         parts = self.parts(p) if parts is None else parts
         out = None
@@ -478,10 +492,13 @@ class _HandShape:
         return out
 
     # -- labels for the weights
+    def owners(self, vertices: np.ndarray) -> np.ndarray:
+        """(V,) 0 for the palm or 1 + finger index: the part nearest to every vertex."""
+        return np.argmin(self.parts(vertices), axis=0)
+
     def labels(self, vertices: np.ndarray) -> np.ndarray:
         """(V,) segment of every vertex: nearest chain, then the joint planes."""
-        parts = self.parts(vertices)
-        owner = np.argmin(parts, axis=0)          # 0 palm, 1..5 fingers
+        owner = self.owners(vertices)
         label = np.zeros(len(vertices), dtype=np.int64)
         local_y = np.einsum("sj,vj->sv", self.inv[:, 1, :3], vertices) + self.inv[:, 1, 3][:, None]
         for f in range(5):
@@ -646,20 +663,23 @@ def build_template(anatomy: Anatomy | None = None, voxel: float = VOXEL,
     mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(verts.astype(np.float64)),
                                      o3d.utility.Vector3iVector(faces.astype(np.int32)))
     mesh = mesh.filter_smooth_taubin(number_of_iterations=10)
-    target_faces = 2 * target_vertices - 4
-    mesh = mesh.simplify_quadric_decimation(target_number_of_triangles=int(target_faces))
+    # quadric decimation first (fast, keeps the shape), then isotropic remeshing
+    # for even, well-shaped triangles that deform well (decimation leaves slivers)
+    mesh = mesh.simplify_quadric_decimation(target_number_of_triangles=int(2 * target_vertices))
     mesh.remove_degenerate_triangles()
     mesh.remove_duplicated_triangles()
     mesh.remove_duplicated_vertices()
     mesh.remove_unreferenced_vertices()
-    mesh = mesh.filter_smooth_taubin(number_of_iterations=6)
     verts = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.triangles, dtype=np.int64)
+    _check_closed(verts, faces, "decimated")
+    verts, faces = remesh(verts, faces, shape.owners(verts), shape.part_sdf, target_vertices)
     verts, faces = _canonical_order(verts, faces)
     _check_closed(verts, faces, "template")
     if _signed_volume(verts, faces) < 0:
         faces = faces[:, ::-1].copy()
     verts32 = verts.astype(np.float32)
+    _check_fingers_apart(shape, verts, faces)
     label = shape.labels(verts32.astype(np.float64))
     dist = shape.bone_distance(verts32.astype(np.float64), label)
     weights = limit_influences(bone_heat_weights(verts32.astype(np.float64), faces, label, dist))
@@ -678,6 +698,255 @@ def build_template(anatomy: Anatomy | None = None, voxel: float = VOXEL,
         "thickness": anatomy.thickness.astype(np.float64),
         "voxel": np.array(voxel),
     }
+
+
+# -- isotropic remeshing (Botsch & Kobbelt 2004: split, collapse, flip, relax, project) --
+def _edge_table(faces: np.ndarray, n_vertices: int):
+    """Unique edges of a closed manifold mesh with their two half-edges.
+
+    Returns (edges (E, 2), half (E, 2, 2) of (face, corner) with the edge
+    running corner -> corner + 1 in that face). Raises if an edge has not
+    exactly two faces.
+    """
+    f = np.repeat(np.arange(len(faces)), 3)
+    k = np.tile(np.arange(3), len(faces))
+    a = faces[f, k]
+    b = faces[f, (k + 1) % 3]
+    key = np.minimum(a, b) * n_vertices + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    if len(key) % 2 or np.any(key[0::2] != key[1::2]) or np.any(key[1:-1:2] == key[2::2]):
+        raise InvalidInputError("remeshing needs a closed, edge-manifold mesh")
+    first, second = order[0::2], order[1::2]
+    edges = np.stack([np.minimum(a, b)[first], np.maximum(a, b)[first]], axis=1)
+    half = np.stack([np.stack([f[first], k[first]], 1), np.stack([f[second], k[second]], 1)], axis=1)
+    return edges, half
+
+
+def _neighbours(faces: np.ndarray, n_vertices: int) -> list:
+    nb = [set() for _ in range(n_vertices)]
+    for a, b, c in faces.tolist():
+        nb[a].update((b, c))
+        nb[b].update((a, c))
+        nb[c].update((a, b))
+    return nb
+
+
+def _split_long(verts, faces, owner, high):
+    while True:
+        edges, half = _edge_table(faces, len(verts))
+        length = np.linalg.norm(verts[edges[:, 0]] - verts[edges[:, 1]], axis=1)
+        cand = np.flatnonzero(length > high)
+        if len(cand) == 0:
+            return verts, faces, owner
+        cand = cand[np.argsort(-length[cand], kind="stable")]
+        used = np.zeros(len(faces), dtype=bool)
+        chosen = []
+        for e in cand.tolist():
+            f0, f1 = half[e, 0, 0], half[e, 1, 0]
+            if not (used[f0] or used[f1]):
+                used[f0] = used[f1] = True
+                chosen.append(e)
+        chosen = np.array(chosen)
+        m = len(verts) + np.arange(len(chosen))
+        verts = np.concatenate([verts, 0.5 * (verts[edges[chosen, 0]] + verts[edges[chosen, 1]])])
+        oa, ob = owner[edges[chosen, 0]], owner[edges[chosen, 1]]
+        owner = np.concatenate([owner, np.where(oa == ob, oa, 0)])
+        new_faces = []
+        faces = faces.copy()
+        for side in range(2):
+            fi, ki = half[chosen, side, 0], half[chosen, side, 1]
+            a = faces[fi, ki]
+            b = faces[fi, (ki + 1) % 3]
+            c = faces[fi, (ki + 2) % 3]
+            faces[fi] = np.stack([a, m, c], axis=1)
+            new_faces.append(np.stack([m, b, c], axis=1))
+        faces = np.concatenate([faces] + new_faces)
+
+
+def _face_normals(verts, faces):
+    n = np.cross(verts[faces[:, 1]] - verts[faces[:, 0]], verts[faces[:, 2]] - verts[faces[:, 0]])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+
+
+def _normal(p0, p1, p2):
+    """Unit normal of a triangle of three (x, y, z) tuples, or None if degenerate (plain floats)."""
+    ux, uy, uz = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
+    vx, vy, vz = p2[0] - p0[0], p2[1] - p0[1], p2[2] - p0[2]
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    norm = (nx * nx + ny * ny + nz * nz) ** 0.5
+    if norm < 1e-30:
+        return None
+    return nx / norm, ny / norm, nz / norm
+
+
+def _collapse_short(verts, faces, owner, low, high):
+    edges, _ = _edge_table(faces, len(verts))
+    length = np.linalg.norm(verts[edges[:, 0]] - verts[edges[:, 1]], axis=1)
+    cand = np.flatnonzero(length < low)
+    cand = cand[np.argsort(length[cand], kind="stable")]
+    nb = _neighbours(faces, len(verts))
+    vf = [[] for _ in range(len(verts))]
+    face_list = faces.tolist()
+    for fi, (a, b, c) in enumerate(face_list):
+        vf[a].append(fi)
+        vf[b].append(fi)
+        vf[c].append(fi)
+    normals = _face_normals(verts, faces).tolist()
+    pts = verts.tolist()
+    high2 = high * high
+    locked = np.zeros(len(verts), dtype=bool)
+    removed_f = np.zeros(len(faces), dtype=bool)
+    for e in cand.tolist():
+        a, b = int(edges[e, 0]), int(edges[e, 1])
+        if locked[a] or locked[b]:
+            continue
+        if len(nb[a] & nb[b]) != 2 or len(nb[a]) < 4 or len(nb[b]) < 4:
+            continue
+        pa, pb = pts[a], pts[b]
+        mid = ((pa[0] + pb[0]) * 0.5, (pa[1] + pb[1]) * 0.5, (pa[2] + pb[2]) * 0.5)
+        ring = (nb[a] | nb[b]) - {a, b}
+        if any((pts[x][0] - mid[0]) ** 2 + (pts[x][1] - mid[1]) ** 2 + (pts[x][2] - mid[2]) ** 2 > high2
+               for x in ring):
+            continue
+        both = set(vf[a]) & set(vf[b])
+        changed = [fi for fi in set(vf[a]) | set(vf[b]) if fi not in both]
+        ok = True
+        for fi in changed:
+            tri = [mid if x == a or x == b else pts[x] for x in face_list[fi]]
+            n = _normal(*tri)
+            old = normals[fi]
+            if n is None or n[0] * old[0] + n[1] * old[1] + n[2] * old[2] < 0.3:
+                ok = False
+                break
+        if not ok:
+            continue
+        for fi in both:
+            removed_f[fi] = True
+        for fi in changed:
+            face_list[fi] = [a if x == b else x for x in face_list[fi]]
+        pts[a] = mid
+        if owner[a] != owner[b]:
+            owner[a] = 0
+        locked[a] = locked[b] = True
+        locked[list(ring)] = True
+    faces = np.array(face_list, dtype=np.int64)[~removed_f]
+    return _compact(np.array(pts), faces, owner)
+
+
+def _compact(verts, faces, owner):
+    used = np.unique(faces)
+    remap = np.full(len(verts), -1)
+    remap[used] = np.arange(len(used))
+    return verts[used], remap[faces], owner[used]
+
+
+def _flip_for_valence(verts, faces):
+    edges, half = _edge_table(faces, len(verts))
+    n = len(verts)
+    valence = np.bincount(edges.ravel(), minlength=n).astype(np.int64)
+    existing = set((edges[:, 0] * n + edges[:, 1]).tolist())
+    normals = _face_normals(verts, faces).tolist()
+    pts = verts.tolist()
+    faces = faces.copy()
+    used = np.zeros(len(faces), dtype=bool)
+    fi0, ki0 = half[:, 0, 0], half[:, 0, 1]
+    fi1, ki1 = half[:, 1, 0], half[:, 1, 1]
+    c_all = faces[fi0, (ki0 + 2) % 3]
+    d_all = faces[fi1, (ki1 + 2) % 3]
+    for e in range(len(edges)):
+        f0, f1 = int(fi0[e]), int(fi1[e])
+        if used[f0] or used[f1]:
+            continue
+        k0 = int(ki0[e])
+        a, b = int(faces[f0, k0]), int(faces[f0, (k0 + 1) % 3])
+        c, d = int(c_all[e]), int(d_all[e])
+        if valence[a] <= 4 or valence[b] <= 4 or c == d:
+            continue
+        before = sum((valence[x] - 6) ** 2 for x in (a, b, c, d))
+        after = ((valence[a] - 7) ** 2 + (valence[b] - 7) ** 2
+                 + (valence[c] - 5) ** 2 + (valence[d] - 5) ** 2)
+        if after >= before:
+            continue
+        key = min(c, d) * n + max(c, d)
+        if key in existing:
+            continue
+        new0, new1 = (c, a, d), (d, b, c)
+        n0, n1 = normals[f0], normals[f1]
+        avg = (n0[0] + n1[0], n0[1] + n1[1], n0[2] + n1[2])
+        good = True
+        for tri in (new0, new1):
+            nrm = _normal(pts[tri[0]], pts[tri[1]], pts[tri[2]])
+            if nrm is None or nrm[0] * avg[0] + nrm[1] * avg[1] + nrm[2] * avg[2] < 1.4:
+                good = False
+        if not good:
+            continue
+        faces[f0] = new0
+        faces[f1] = new1
+        used[f0] = used[f1] = True
+        existing.discard(min(a, b) * n + max(a, b))
+        existing.add(key)
+        valence[a] -= 1
+        valence[b] -= 1
+        valence[c] += 1
+        valence[d] += 1
+    return faces
+
+
+def _relax_and_project(verts, faces, owner, part_sdf, iterations=1, step=0.5):
+    edges, _ = _edge_table(faces, len(verts))
+    n = len(verts)
+    for _ in range(iterations):
+        total = np.zeros((n, 3))
+        np.add.at(total, edges[:, 0], verts[edges[:, 1]])
+        np.add.at(total, edges[:, 1], verts[edges[:, 0]])
+        count = np.bincount(edges.ravel(), minlength=n)[:, None]
+        move = total / count - verts
+        fn = np.cross(verts[faces[:, 1]] - verts[faces[:, 0]], verts[faces[:, 2]] - verts[faces[:, 0]])
+        vn = np.zeros((n, 3))
+        for k in range(3):
+            np.add.at(vn, faces[:, k], fn)
+        vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-30)
+        move -= np.sum(move * vn, axis=1, keepdims=True) * vn
+        verts = verts + step * move
+    out = verts.copy()
+    for o in np.unique(owner):  # each vertex onto the surface of its own part
+        sel = owner == o
+        out[sel] = _project(verts[sel], lambda p, o=o: part_sdf(p, int(o)))
+    return out
+
+
+def _project(verts, sdf, steps=3, h=1e-4):
+    offsets = np.array([[h, 0, 0], [-h, 0, 0], [0, h, 0], [0, -h, 0], [0, 0, h], [0, 0, -h]])
+    for _ in range(steps):
+        d = sdf(verts)
+        around = sdf((verts[:, None, :] + offsets[None]).reshape(-1, 3)).reshape(-1, 6)
+        grad = np.stack([around[:, 0] - around[:, 1], around[:, 2] - around[:, 3],
+                         around[:, 4] - around[:, 5]], axis=1) / (2 * h)
+        g2 = np.maximum(np.sum(grad * grad, axis=1, keepdims=True), 1e-12)
+        verts = verts - (d[:, None] * grad) / g2
+    return verts
+
+
+def remesh(verts, faces, owner, part_sdf, target_vertices: int, iterations: int = 5):
+    """Isotropic remeshing of a closed mesh to about ``target_vertices``.
+
+    owner : (V,) part of every vertex (0 the palm, 1 + finger); ``part_sdf(p, o)``
+    is the field whose zero set vertices of part o are projected onto (a
+    finger's own field keeps its skin from jumping onto a neighbour's).
+    """
+    tri = verts[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    # edge length of an ideal mesh of that many vertices; 1.19 corrects for the
+    # edges the collapses cannot remove (measured on the hand)
+    target = 1.19 * np.sqrt(2.0 * area / (np.sqrt(3.0) * target_vertices))
+    low, high = 0.8 * target, 4.0 / 3.0 * target
+    for _ in range(iterations):
+        verts, faces, owner = _split_long(verts, faces, owner, high)
+        verts, faces, owner = _collapse_short(verts, faces, owner.copy(), low, high)
+        faces = _flip_for_valence(verts, faces)
+        verts = _relax_and_project(verts, faces, owner, part_sdf, iterations=2)
+    return verts, faces
 
 
 def _canonical_order(verts: np.ndarray, faces: np.ndarray):
@@ -718,6 +987,23 @@ def _check_closed(verts: np.ndarray, faces: np.ndarray, what: str) -> None:
         raise InvalidInputError(f"{what} mesh: {', '.join(problems)}")
 
 
+def _check_fingers_apart(shape: _HandShape, verts: np.ndarray, faces: np.ndarray) -> None:
+    """Raise if an edge joins the skin of two different fingers away from the webs (fused fingers)."""
+    owner = shape.owners(verts)
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    a, b = owner[edges[:, 0]], owner[edges[:, 1]]
+    fused = (a > 0) & (b > 0) & (a != b)
+    # at the webs the skin of two fingers meets on the palm's edge: allowed there
+    web = np.zeros(len(edges), dtype=bool)
+    if np.any(fused):
+        near_palm = shape.palm(verts) < WEB_DISTANCE
+        web = near_palm[edges[:, 0]] & near_palm[edges[:, 1]]
+    fused &= ~web
+    if np.any(fused):
+        pairs = sorted({(int(min(x, y)), int(max(x, y))) for x, y in zip(a[fused], b[fused])})
+        raise InvalidInputError(f"template mesh: fingers fused ({pairs}); lower VOXEL or raise FINGER_GAP")
+
+
 def save_template(arrays: dict, path: str | Path = TEMPLATE_PATH) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -727,42 +1013,83 @@ def save_template(arrays: dict, path: str | Path = TEMPLATE_PATH) -> Path:
     return path
 
 
-def render_preview(mesh: HandMesh, path: str | Path, title: str = "") -> None:
-    """A small matplotlib picture (palmar, dorsal and side views, coloured by segment)."""
+def render_preview(meshes, path: str | Path, title: str = "", colour_by_segment: bool = True) -> None:
+    """A matplotlib picture of one or more (vertices, faces, weights) meshes.
+
+    meshes : list of (label, vertices (V, 3), faces (T, 3), weights (V, 16),
+    view direction (3,) from the mesh toward the viewer, up (3,)). Orthographic
+    views drawn back to front with Lambert shading; colours by dominant segment.
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+    from matplotlib.collections import PolyCollection
 
     cmap = plt.get_cmap("tab20")
-    dominant = np.argmax(mesh.weights, axis=1)
-    colours = cmap(dominant % 20)[:, :3]
-    fig = plt.figure(figsize=(12, 5.2), dpi=90)
-    views = [("dorsal", -90, -90), ("palmar", 90, -90), ("radial side", 0, 0), ("oblique", 35, -60)]
-    tri = mesh.vertices[mesh.faces]
-    normals = mesh.face_normals()
-    face_col = colours[mesh.faces].mean(axis=1)
-    for i, (name, elev, azim) in enumerate(views):
-        ax = fig.add_subplot(1, len(views), i + 1, projection="3d")
-        e, a = np.radians(elev), np.radians(azim)
-        view = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
-        shade = 0.35 + 0.65 * np.clip(normals @ view, 0.0, 1.0)
-        coll = Poly3DCollection(tri, facecolors=face_col * shade[:, None], edgecolor="none")
-        ax.add_collection3d(coll)
-        lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
-        c, r = 0.5 * (lo + hi), 0.5 * np.max(hi - lo)
+    fig, axes = plt.subplots(1, len(meshes), figsize=(3.2 * len(meshes), 4.6), dpi=110)
+    axes = np.atleast_1d(axes)
+    for ax, (label, verts, faces, weights, view, up) in zip(axes, meshes):
+        view = np.asarray(view, float) / np.linalg.norm(view)
+        right = np.cross(np.asarray(up, float), view)
+        right /= np.linalg.norm(right)
+        up = np.cross(view, right)
+        tri = verts[faces]
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        facing = n @ view > 0
+        light = np.clip(n @ (view + 0.4 * up + 0.3 * right) / np.linalg.norm(view + 0.4 * up + 0.3 * right),
+                        0.0, 1.0)
+        if colour_by_segment:
+            base = cmap(np.argmax(weights, axis=1) % 20)[:, :3][faces].mean(axis=1)
+        else:
+            base = np.tile([0.93, 0.76, 0.66], (len(faces), 1))
+        col = base * (0.3 + 0.7 * light[:, None])
+        depth = tri.mean(axis=1) @ view
+        order = np.argsort(depth)
+        order = order[facing[order]]
+        xy = np.stack([tri @ right, tri @ up], axis=-1)[order] * 1000.0
+        ax.add_collection(PolyCollection(xy, facecolors=col[order], edgecolors=col[order] * 0.85,
+                                         linewidths=0.1))
+        pts = np.stack([verts @ right, verts @ up], axis=-1) * 1000.0
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        c, r = 0.5 * (lo + hi), 0.55 * np.max(hi - lo)
         ax.set_xlim(c[0] - r, c[0] + r)
         ax.set_ylim(c[1] - r, c[1] + r)
-        ax.set_zlim(c[2] - r, c[2] + r)
-        ax.set_box_aspect((1, 1, 1))
-        ax.view_init(elev=elev, azim=azim)
-        ax.set_axis_off()
-        ax.set_title(name)
+        ax.set_aspect("equal")
+        ax.set_title(label, fontsize=9)
+        ax.tick_params(labelsize=6)
     if title:
-        fig.suptitle(title)
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def preview_views(anatomy: Anatomy | None = None, template: dict | None = None) -> list:
+    """The standard preview: rest pose from four sides and two skinned poses."""
+    from .anatomy import default_anatomy
+    from .kinematics import HandPose, forward_kinematics
+
+    anatomy = default_anatomy() if anatomy is None else anatomy
+    mesh = hand_mesh(anatomy, template)
+    v, f, w = mesh.vertices, mesh.faces, mesh.weights
+    y, z = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    views = [("dorsal", v, f, w, -z, y), ("palmar", v, f, w, z, y),
+             ("radial side", v, f, w, np.array([1.0, 0, 0]), y),
+             ("ulnar side", v, f, w, np.array([-1.0, 0, 0]), y)]
+    fist = np.zeros((15, 3))
+    fist[3:, 0] = np.radians(np.tile([75.0, 95.0, 60.0], 4))
+    fist[0] = np.radians([35.0, -20.0, 0.0])
+    fist[1:3, 0] = np.radians([35.0, 40.0])
+    spread = np.zeros((15, 3))
+    spread[[3, 9, 12], 1] = np.radians([-15.0, 10.0, 20.0])
+    spread[0, 1] = np.radians(-50.0)
+    spread[3:, 0] = np.radians(np.tile([20.0, 15.0, 5.0], 4))
+    for name, angles, view in (("fist (LBS)", fist, np.array([0.6, -0.3, 0.75])),
+                               ("spread (LBS)", spread, -z)):
+        posed = skin_vertices(mesh, anatomy, forward_kinematics(anatomy, HandPose(np.eye(4), angles)))
+        views.append((name, posed, f, w, view, y))
+    return views
 
 
 def main(argv=None) -> int:
@@ -784,8 +1111,10 @@ def main(argv=None) -> int:
     if args.preview:
         from .anatomy import default_anatomy
 
-        mesh = hand_mesh(default_anatomy(), load_template(args.output))
-        render_preview(mesh, args.preview, f"{len(mesh.vertices)} vertices, {len(mesh.faces)} faces")
+        template = load_template(args.output)
+        render_preview(preview_views(default_anatomy(), template), args.preview,
+                       f"synthetic hand: {len(template['vertices'])} vertices, "
+                       f"{len(template['faces'])} faces (colour: dominant segment)")
         print(f"wrote {args.preview}")
     return 0
 

@@ -112,7 +112,7 @@ def test_flexed_finger_keeps_its_distal_skin_rigid(mesh, right):
 def test_skinning_batches_broadcast(mesh, right, random_pose, rng):
     pose = random_pose(rng, 5)
     poses = forward_kinematics(right, pose).reshape(5, 1, 16, 4, 4)
-    out = skin_vertices(mesh, right, poses, chunk=2)
+    out = skin_vertices(mesh, right, poses)
     assert out.shape == (5, 1, len(mesh.vertices), 3)
     single = skin_vertices(mesh, right, poses[3, 0])
     np.testing.assert_allclose(out[3, 0], single, atol=1e-12)
