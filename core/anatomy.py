@@ -29,6 +29,14 @@ The default anatomy (thesis 3.5.2 and 4.2, "an average adult right hand"):
   proportions (MCP spacing about 19 mm, the metacarpal arc falling off toward
   the little finger, the adducted thumb reaching the index PIP); they are
   our choice, not a published table, and scale with hand length.
+* Rest frames (hand-model.md: +Y along the segment, +Z palmar) take the
+  palm's normal as the palmar direction of the fingers. The thumb's pad does
+  not face the palm's normal: the thumb column is pronated relative to the
+  fingers (Kapandji, *The Physiology of the Joints*, vol. 1, on the thumb's
+  axial rotation), so the thumb segments' +Z is the palm normal turned by
+  THUMB_PRONATION_DEG = 60 degrees about the thumb's axis toward the fingers
+  (our estimate for the flat hand, where the thumb rests on its radial
+  edge). Thumb flexion then bends it across the palm, as in a fist.
 * Thickness is the front-to-back diameter of each segment (the thesis's
   "thickness", 4.2.2), chosen within the finger breadths and depths that
   anthropometric surveys report (index proximal phalanx about 19 mm,
@@ -96,6 +104,10 @@ _THICKNESS_187 = {
     "ring_pp": 0.018, "ring_ip": 0.016, "ring_dp": 0.014,
     "little_pp": 0.016, "little_ip": 0.0145, "little_dp": 0.0125,
 }
+
+#: rotation of the thumb segments' rest +Z (pad) from the palm normal toward the
+#: fingers about each thumb segment's axis, degrees (see the module docstring)
+THUMB_PRONATION_DEG = 60.0
 
 ANATOMY_FORMAT = "hoi.anatomy"
 ANATOMY_FORMAT_VERSION = 1
@@ -249,8 +261,20 @@ def _rest_frames(kp: np.ndarray, side: str) -> np.ndarray:
     rotations = np.empty((N_SEGMENTS, 3, 3))
     rotations[0] = palm
     for s in range(1, N_SEGMENTS):
-        rotations[s] = frame_from_y_and_z_hint(y_axes[s], palm[:, 2], SEGMENT_NAMES[s])
+        z_hint = palm[:, 2]
+        if s in FINGER_SEGMENTS[0]:
+            # the thumb column is pronated: its pad faces partly toward the fingers,
+            # so its flexion bends it across the palm (to the ulnar side)
+            z_hint = _rotate_about(z_hint, y_axes[s], -side_sign(side) * np.radians(THUMB_PRONATION_DEG))
+        rotations[s] = frame_from_y_and_z_hint(y_axes[s], z_hint, SEGMENT_NAMES[s])
     return make_transform(rotations, origins)
+
+
+def _rotate_about(vector: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues' rotation of (3,) ``vector`` about (3,) ``axis`` by ``angle`` radians."""
+    k = axis / np.linalg.norm(axis)
+    return (vector * np.cos(angle) + np.cross(k, vector) * np.sin(angle)
+            + k * np.dot(k, vector) * (1.0 - np.cos(angle)))
 
 
 def rectify_phalanges(lengths: np.ndarray, ratio: float) -> np.ndarray:

@@ -27,7 +27,8 @@ def fist_animation(frames: int):
     for j, name in enumerate(JOINT_NAMES):
         finger, joint = name.split("_")
         if finger == "thumb":
-            fist[j] = {"tm": (25, -10, 0), "mcp": (45, 0, 0), "ip": (55, 0, 0)}[joint]
+            # the thumb folds across the palm and wraps over the index and middle fingers
+            fist[j] = {"tm": (40, -15, 0), "mcp": (40, 0, 0), "ip": (50, 0, 0)}[joint]
         else:
             # the little finger closes a little further at the MCP, as real fists do
             mcp = 85 + 3 * ("index", "middle", "ring", "little").index(finger)
@@ -50,8 +51,8 @@ def setup_render(scene, rig, mesh, size=(640, 480), samples=24):
     camera = bpy.data.objects.new("Demo Camera", bpy.data.cameras.new("Demo Camera"))
     scene.collection.objects.link(camera)
     camera.data.lens = 50.0
-    direction = Vector((0.35, -1.0, 0.45)).normalized()
-    camera.location = centre + direction * radius * 4.2
+    direction = Vector((-0.5, 1.0, 0.6)).normalized()  # behind the knuckles, a little from above
+    camera.location = centre + direction * radius * 3.4
     camera.rotation_euler = (centre - camera.location).to_track_quat("-Z", "Y").to_euler()
     scene.camera = camera
 
@@ -105,7 +106,7 @@ def main(argv=None):
 
     anatomy = default_anatomy("right")
     rig, mesh = build_hand(bpy.context, anatomy, name="HOI Hand")
-    # stand the hand up, palm toward the viewer (the rig's +Z is palmar, +Y the fingers)
+    # stand the hand up, palm facing -Y (the rig's +Z is palmar, +Y the fingers)
     rig.rotation_euler = (np.radians(90.0), 0.0, 0.0)
     angles = fist_animation(args.frames)
     pose = HandPose(np.broadcast_to(np.eye(4), (args.frames, 4, 4)).copy(), angles)
@@ -120,7 +121,7 @@ def main(argv=None):
 
     png_path = out / "hand.png"
     if not args.no_render:
-        scene.frame_set(args.frames * 3 // 8)  # the fist half closed
+        scene.frame_set(args.frames // 2)  # the fist closed
         setup_render(scene, rig, mesh)
         scene.render.filepath = str(png_path)
         bpy.ops.render.render(write_still=True)

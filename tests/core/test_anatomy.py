@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from core.anatomy import (
-    ANATOMY_PRESETS, HAMILTON_DUNSMUIR_RATIO, Anatomy, default_anatomy, rectify_phalanges,
+    ANATOMY_PRESETS, HAMILTON_DUNSMUIR_RATIO, THUMB_PRONATION_DEG, Anatomy, default_anatomy,
+    rectify_phalanges,
 )
 from core.errors import AnatomyError, FileFormatError
 from core.handmodel import FINGER_SEGMENTS, FINGERS, SEGMENT_NAMES
@@ -58,7 +59,13 @@ def test_rest_frames_are_right_handed_with_z_palmar(side):
                                atol=1e-12)
     np.testing.assert_allclose(np.linalg.det(rotations), 1.0, atol=1e-12)
     np.testing.assert_allclose(frames[0], np.eye(4), atol=1e-12)  # anatomy lives in its palm frame
-    assert np.all(rotations[:, 2, 2] > 0.95)  # +Z palmar: the palm normal, flat hand
+    fingers = [s for s in range(16) if s not in (1, 2, 3)]
+    assert np.all(rotations[fingers, 2, 2] > 0.95)  # +Z palmar: the palm normal, flat hand
+    # the thumb is pronated: its pad faces between the palm normal and the fingers
+    thumb_z = rotations[1:4, :, 2]
+    np.testing.assert_allclose(thumb_z @ [0, 0, 1], np.cos(np.radians(THUMB_PRONATION_DEG)), atol=0.02)
+    toward_fingers = np.sign(anatomy.rest_keypoints[9, 0] - anatomy.rest_keypoints[1, 0])
+    assert np.all(np.sign(thumb_z[:, 0]) == toward_fingers)
     thumb_side = np.sign(anatomy.rest_keypoints[1, 0])
     assert thumb_side == (1 if side == "right" else -1)
     # +X points to the thumb on a right hand and away from it on a left one
