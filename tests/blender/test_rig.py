@@ -39,9 +39,11 @@ def test_bone_rest_matrices_equal_anatomy_rest_frames(fresh_file, modules, side)
     tails = np.array([rig.data.bones[n].tail_local for n in names])
     assert np.abs(heads - kp[seg_kp[:, 0]]).max() < 1e-7
     assert np.abs(tails - kp[seg_kp[:, 1]]).max() < 1e-7
-    # +Z palmar on every bone: flexion is local X everywhere, Z agrees with the palm's normal
+    # +Z palmar on every finger bone: flexion is local X everywhere, Z agrees with the palm's
+    # normal; the thumb's pad (+Z) is pronated toward the fingers, still on the palmar side
     palm_z = frames[0, :3, 2]
-    assert np.all(rest[1:, :3, 2] @ palm_z > 0.9)
+    assert np.all(rest[4:, :3, 2] @ palm_z > 0.9)
+    assert np.all(rest[1:4, :3, 2] @ palm_z > 0.4)
     assert tuple(rig.location) == pytest.approx((0.3, -0.2, 1.0))
 
 
