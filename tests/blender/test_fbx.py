@@ -45,8 +45,8 @@ pytestmark = pytest.mark.blender
 N_FRAMES = 8
 NO_HAND = "no HOI hand in the scene: add one with Add > HOI Hand"
 
-# assimp is part of the test environment (make setup installs assimp-utils): its absence fails, never skips
-needs_assimp = pytest.mark.usefixtures()
+# assimp is part of the test environment (make setup installs assimp-utils): its absence
+# fails these tests (fbx_tools raises), it never skips them
 
 
 # -- helpers ------------------------------------------------------------------------------------------------------
@@ -208,7 +208,6 @@ def test_reimported_bones_match_every_frame(fresh_file, tmp_path, preset):
 
 # -- what an independent reader sees ------------------------------------------------------------------------------
 
-@needs_assimp
 def test_assimp_sees_16_deform_bones_no_leaves_one_take(fresh_file, tmp_path):
     context = fresh_file
     rig, _mesh, _pose = animated_hand(context)
@@ -238,7 +237,6 @@ def test_assimp_sees_16_deform_bones_no_leaves_one_take(fresh_file, tmp_path):
     assert counts["Animation Channels"] == 16 + 1
 
 
-@needs_assimp
 @pytest.mark.parametrize("preset,side", [("MIXAMO", "right"), ("UNREAL", "right"), ("UNREAL", "left")])
 def test_assimp_names_follow_the_preset(fresh_file, tmp_path, preset, side):
     context = fresh_file
@@ -255,7 +253,6 @@ def test_assimp_names_follow_the_preset(fresh_file, tmp_path, preset, side):
     assert [b.name for b in rig.data.bones] == list(bone_names("RIGIFY", side))
 
 
-@needs_assimp
 def test_without_mesh_only_the_armature_is_written(fresh_file, tmp_path):
     context = fresh_file
     rig, mesh, _pose = animated_hand(context)
