@@ -6,15 +6,6 @@ bpy and ``core``; ``core`` never imports this package.
 """
 
 from . import preferences, properties
+from .registration import modules_registrar
 
-_MODULES = (preferences, properties)
-
-
-def register():
-    for module in _MODULES:
-        module.register()
-
-
-def unregister():
-    for module in reversed(_MODULES):
-        module.unregister()
+register, unregister = modules_registrar((preferences, properties))

@@ -30,14 +30,4 @@ def get_preferences(context=None):
     return addon.preferences if addon is not None else None
 
 
-_CLASSES = (HOI_AddonPreferences,)
-
-
-def register():
-    for cls in _CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(_CLASSES):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory((HOI_AddonPreferences,))

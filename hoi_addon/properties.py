@@ -45,17 +45,12 @@ class HOI_PG_settings(bpy.types.PropertyGroup):
         items=NAMING_PRESET_ITEMS, default='RIGIFY')
 
 
-_CLASSES = (HOI_PG_settings,)
-
-
 def register():
-    for cls in _CLASSES:
-        bpy.utils.register_class(cls)
+    bpy.utils.register_class(HOI_PG_settings)
     bpy.types.Scene.hoi = PointerProperty(type=HOI_PG_settings, name="HOI Animator")
 
 
 def unregister():
     if hasattr(bpy.types.Scene, "hoi"):
         del bpy.types.Scene.hoi
-    for cls in reversed(_CLASSES):
-        bpy.utils.unregister_class(cls)
+    bpy.utils.unregister_class(HOI_PG_settings)

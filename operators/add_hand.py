@@ -61,14 +61,4 @@ class HOI_OT_add_hand(bpy.types.Operator):
         return {'FINISHED'}
 
 
-_CLASSES = (HOI_OT_add_hand,)
-
-
-def register():
-    for cls in _CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(_CLASSES):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory((HOI_OT_add_hand,))

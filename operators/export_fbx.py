@@ -73,14 +73,4 @@ class HOI_OT_export_fbx(bpy.types.Operator, ExportHelper):
         return {'FINISHED'}
 
 
-_CLASSES = (HOI_OT_export_fbx,)
-
-
-def register():
-    for cls in _CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(_CLASSES):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory((HOI_OT_export_fbx,))

@@ -1,15 +1,6 @@
 """UI only: the HOI sidebar and menu entries; draw functions, no logic."""
 
+from ..hoi_addon.registration import modules_registrar
 from . import menus, sidebar
 
-_MODULES = (sidebar, menus)
-
-
-def register():
-    for module in _MODULES:
-        module.register()
-
-
-def unregister():
-    for module in reversed(_MODULES):
-        module.unregister()
+register, unregister = modules_registrar((sidebar, menus))

@@ -52,14 +52,4 @@ class HOI_PT_main(bpy.types.Panel):
             box.label(text="FBX export is not available", icon='INFO')
 
 
-_CLASSES = (HOI_PT_main,)
-
-
-def register():
-    for cls in _CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(_CLASSES):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory((HOI_PT_main,))
