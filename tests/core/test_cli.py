@@ -67,3 +67,19 @@ def test_unwritable_output_is_reported(tmp_path):
     result = hoi("anatomy", "-o", tmp_path / "missing" / "a.json")
     assert result.returncode == 2
     assert "does not exist" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_hand_mesh_writes_a_watertight_mesh_of_the_anatomy(tmp_path):
+    import trimesh
+
+    out = tmp_path / "hand.ply"
+    result = hoi("hand-mesh", "--preset", "small", "--side", "left", "-o", out)
+    assert result.returncode == 0, result.stderr
+    mesh = trimesh.load(out, process=False)
+    assert mesh.is_watertight and mesh.volume > 0
+    # the left hand's thumb lies at -x and reaches farther out than the little finger at +x;
+    # its length is the small preset's (wrist at y = 0)
+    assert -mesh.vertices[:, 0].min() > mesh.vertices[:, 0].max() + 0.005
+    assert 0.17 < mesh.vertices[:, 1].max() - min(mesh.vertices[:, 1].min(), 0.0) < 0.20
+    bad = hoi("hand-mesh", "-o", tmp_path / "hand.txt")
+    assert bad.returncode == 2 and ".ply, .obj" in bad.stderr
