@@ -82,10 +82,7 @@ import numpy as np
 
 from .anatomy import Anatomy
 from .errors import FileFormatError, InvalidInputError
-from .handmodel import (
-    ATTACHMENT_KEYPOINTS, FINGER_SEGMENTS, N_SEGMENTS, SEGMENT_KEYPOINTS, SEGMENT_NAMES,
-    check_side,
-)
+from .handmodel import FINGER_SEGMENTS, N_SEGMENTS, SEGMENT_KEYPOINTS, SEGMENT_NAMES
 
 TEMPLATE_PATH = Path(__file__).resolve().parent / "data" / "hand_template.npz"
 TEMPLATE_FORMAT = "hoi.hand_template"

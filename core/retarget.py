@@ -24,7 +24,6 @@ Procedure, per frame:
 
 from __future__ import annotations
 
-import numpy as np
 
 from .anatomy import Anatomy
 from .errors import InvalidInputError

@@ -8,7 +8,7 @@ session; every test starts from a fresh empty file.
 import bpy  # the bpy module is part of the environment: a missing one must fail, not skip
 import pytest
 
-from sample_scenes._bootstrap import ROOT, load_addon  # noqa: F401
+from sample_scenes._bootstrap import load_addon
 
 
 @pytest.fixture(scope="session")

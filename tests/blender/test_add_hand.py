@@ -3,7 +3,6 @@
 import types
 
 import bpy
-import numpy as np
 import pytest
 
 pytestmark = pytest.mark.blender
