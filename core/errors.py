@@ -29,3 +29,18 @@ class SceneError(HoiError):
 
 class ExportError(HoiError):
     """Writing an output file failed (path not writable, exporter error)."""
+
+
+class RecordingError(FileFormatError):
+    """A recording cannot be read or written: corrupt record, missing channel, bad image.
+
+    path, topic, frame : what the message names (topic and frame may be None)
+    """
+
+    def __init__(self, message: str, path=None, topic=None, frame=None):
+        super().__init__(message)
+        self.path, self.topic, self.frame = path, topic, frame
+
+
+class RecordingWarning(UserWarning):
+    """Something in a recording is off but its complete frames are usable (e.g. truncation)."""
