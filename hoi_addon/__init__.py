@@ -5,7 +5,7 @@ readers and writers (Actions), FBX export and the progress runner. Imports
 bpy and ``core``; ``core`` never imports this package.
 """
 
-from . import preferences, properties
+from . import pointcloud, preferences, properties
 from .registration import modules_registrar
 
-register, unregister = modules_registrar((preferences, properties))
+register, unregister = modules_registrar((preferences, properties, pointcloud))

@@ -1,9 +1,11 @@
-"""Menu entries: Add > HOI Hand and File > Export > HOI Hand (.fbx)."""
+"""Menu entries: Add > HOI Hand, File > Export > HOI Hand (.fbx), File > Import > HOI Recording and Scanned Mesh."""
 
 import bpy
 
 ADD_HAND = "hoi.add_hand"
 EXPORT_FBX = "hoi.export_fbx"
+IMPORT_RECORDING = "hoi.import_recording"
+IMPORT_SCAN = "hoi.import_scan"
 
 
 def operator_exists(idname: str) -> bool:
@@ -25,9 +27,17 @@ def draw_export(self, context):
         self.layout.operator(EXPORT_FBX, text="HOI Hand (.fbx)")
 
 
+def draw_import(self, context):
+    if operator_exists(IMPORT_RECORDING):
+        self.layout.operator(IMPORT_RECORDING, text="HOI Recording (.mcap)")
+    if operator_exists(IMPORT_SCAN):
+        self.layout.operator(IMPORT_SCAN, text="Scanned Mesh (PLY/OBJ)")
+
+
 _MENUS = (
     ("VIEW3D_MT_add", draw_add),
     ("TOPBAR_MT_file_export", draw_export),
+    ("TOPBAR_MT_file_import", draw_import),
 )
 
 
