@@ -1,0 +1,125 @@
+"""``hoi`` subcommands about skin colour segmentation: skin-roc (thesis figure 3.5)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .errors import ExportError, InvalidInputError
+
+#: the objects of figure 3.5: a red, a green and a blue candle and a brown pot (and a grey one)
+ROC_OBJECTS = ("red", "green", "blue", "brown", "grey")
+#: line colours of the plot
+_PLOT_COLORS = {"red": "#c0302a", "green": "#2f8f3a", "blue": "#2a3fb0", "brown": "#7a4a20", "grey": "#777777"}
+
+
+def skin_roc(seed: int = 0, hands: int = 20, images: int = 4, max_fpr: float = 0.05, detector=None):
+    """ROC curves of skin against each object of ROC_OBJECTS on isolation images (figure 3.5).
+
+    Returns (thresholds, {object: (tpr, fpr)}, rows) where each row is
+    (object, tpr, fpr, theta, tpr_filtered, fpr_filtered): the best per-pixel
+    operating point with fpr <= max_fpr and, at that theta, the rates after
+    the detector's median filter over each image's labels.
+    """
+    import numpy as np
+
+    from .skin import SkinDetector, default_thresholds, isolation_image, operating_point, roc
+
+    if hands < 1 or images < 1:
+        raise InvalidInputError(f"--hands and --images must be at least 1, got {hands} and {images}")
+    detector = detector or SkinDetector()
+    thresholds = default_thresholds()
+    hand_images = [isolation_image("hand", seed=seed * 1000 + i, monk=i % 10 + 1) for i in range(hands)]
+    skin = np.concatenate([c[m] for c, m in hand_images])
+    curves, rows = {}, []
+    for k, name in enumerate(ROC_OBJECTS):
+        object_images = [isolation_image(name, seed=seed * 1000 + 100 * (k + 1) + i) for i in range(images)]
+        tpr, fpr = roc(detector, skin, np.concatenate([c[m] for c, m in object_images]), thresholds)
+        curves[name] = (tpr, fpr)
+        best_tpr, best_fpr, theta = operating_point(tpr, fpr, thresholds, max_fpr)
+        filtered = SkinDetector(theta=theta, table_size=detector.table_size, median=detector.median,
+                                dark=detector.dark)
+        hits = sum(int(filtered.segment(c)[m].sum()) for c, m in hand_images)
+        false = sum(int(filtered.segment(c)[m].sum()) for c, m in object_images)
+        total_false = sum(int(m.sum()) for _, m in object_images)
+        rows.append((name, best_tpr, best_fpr, theta, hits / len(skin), false / total_false))
+    return thresholds, curves, rows
+
+
+def plot_roc(curves, rows, path: str, max_fpr: float = 0.05) -> None:
+    """Write the ROC plot (PNG, matplotlib Agg) to ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4.6, 3.8), dpi=90)
+    for name, tpr, fpr, *_ in rows:
+        curve_tpr, curve_fpr = curves[name]
+        label = f"{name} (TPR {tpr:.1%} at FPR {fpr:.1%})"
+        ax.plot(curve_fpr, curve_tpr, color=_PLOT_COLORS.get(name, "k"), lw=1.6, label=label)
+        ax.plot([fpr], [tpr], "o", color=_PLOT_COLORS.get(name, "k"), ms=4)
+    ax.axvline(max_fpr, color="0.6", lw=0.8, ls="--")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.01)
+    ax.set_xlabel("false positive rate (object pixels taken for skin)")
+    ax.set_ylabel("true positive rate (skin pixels)")
+    ax.set_title("Skin detection vs object colour (thesis fig. 3.5)", fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.tick_params(labelsize=7)
+    ax.xaxis.label.set_size(8)
+    ax.yaxis.label.set_size(8)
+    fig.tight_layout()
+    target = Path(path)
+    if not target.parent.is_dir():
+        plt.close(fig)
+        raise ExportError(f"{path}: the folder {target.parent} does not exist; create it or choose another path")
+    temporary = target.with_name(f".{target.stem}.tmp.png")
+    try:
+        fig.savefig(temporary, format="png")
+        temporary.replace(target)
+    except OSError as exc:
+        temporary.unlink(missing_ok=True)
+        raise ExportError(f"{path}: cannot be written ({exc.strerror})") from None
+    finally:
+        plt.close(fig)
+
+
+def cmd_skin_roc(args) -> int:
+    from .skin import SkinDetector
+
+    if not str(args.output).lower().endswith(".png"):
+        raise ExportError(f"{args.output}: the plot is a PNG; choose a .png file name")
+    if not Path(args.output).parent.is_dir():
+        raise ExportError(f"{args.output}: the folder {Path(args.output).parent} does not exist; "
+                          "create it or choose another path")
+    detector = SkinDetector(table_size=args.table_size, median=args.median)
+    _, curves, rows = skin_roc(seed=args.seed, hands=args.hands, images=args.images, detector=detector)
+    plot_roc(curves, rows, args.output)
+    print(f"skin vs object pixels, captured in isolation (synthetic, seed {args.seed}: {args.hands} hands "
+          f"over the 10 Monk Skin Tones, {args.images} images per object); {detector!r}")
+    median = f"{args.median}x{args.median} median"
+    print("per pixel: the best TPR with FPR <= 5 % and its theta_skin; then, at that theta, "
+          f"the rates after the {median} over each image's labels")
+    print(f"{'object':<7} {'TPR':>6} {'FPR':>5} {'theta':>6} | {median + ' TPR':>17} {'FPR':>5}")
+    for name, tpr, fpr, theta, tpr_f, fpr_f in rows:
+        print(f"{name:<7} {tpr:6.1%} {fpr:5.1%} {theta:6.3f} | {tpr_f:17.1%} {fpr_f:5.1%}")
+    print(f"-> {args.output}")
+    return 0
+
+
+def add_commands(sub) -> None:
+    """Add this module's subcommands to the ``hoi`` parser's subparsers."""
+    p = sub.add_parser("skin-roc", help="ROC curves of skin detection against red, green, blue, brown objects",
+                       description="Skin colour detection (thesis 3.2: Jones & Rehg mixtures, rg table, "
+                                   "median filter): ROC curves of hand pixels against the pixels of "
+                                   "differently coloured objects, each captured in isolation (synthetic "
+                                   "images), like thesis figure 3.5. Prints, per object, the true positive "
+                                   "rate at a false positive rate <= 5 %% and its threshold, and plots.")
+    p.add_argument("-o", "--output", metavar="ROC.png", default="skin_roc.png",
+                   help="the plot (default: skin_roc.png)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the synthetic images (default 0)")
+    p.add_argument("--hands", type=int, default=20, help="hand images, cycling through the Monk tones (default 20)")
+    p.add_argument("--images", type=int, default=4, help="images per object (default 4)")
+    p.add_argument("--table-size", type=int, default=256, help="rg lookup table cells per axis (default 256)")
+    p.add_argument("--median", type=int, default=5, help="median filter size, odd (default 5; 1 = none)")
+    p.set_defaults(func=cmd_skin_roc)
