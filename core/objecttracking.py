@@ -1,0 +1,402 @@
+"""Object tracking: the per-frame 6D pose of a known mesh (thesis 3.3, 5.3, 6.2.1).
+
+"With the mesh of the object available, we determine in an offline process
+the object's 6d pose (translation and orientation) for each frame ... by
+fitting the mesh to the observation with ICP" (5.3). Per frame the depth is
+back-projected, skin-coloured points are removed (``core.skin`` on the
+registered colour image), and points sampled on the mesh are registered to
+the remaining points with point-to-plane ICP (``core.scanning.icp``:
+rejection by distance and normal angle, coarse to fine), initialised by the
+previous frame's pose; the first frame starts from its ``/object/pose`` when
+the recording has one (only that frame's is read), else from a global
+registration (FPFH features + RANSAC, and a set of rotations). Only the model
+points the camera can see at the initial pose take part: facing the camera
+and not hidden by the mesh itself (open3d ray casting).
+
+Articulated objects (6.2.1): "for articulated objects we produce a separate
+mesh for each extreme articulation" - one mesh per state (phone open /
+closed, camera lens in / out); every state is fitted in every frame and the
+state with the better fit is kept. The fit score is the mean of two shares
+at the finest ICP distance (3 mm): visible model points with an accepted
+correspondence, and observed points near the object explained by the model;
+ties go to the lower RMSE. When the states' articulation values are known
+(``state_articulation``), the chosen state's values are reported as the
+frame's articulation.
+
+A frame whose best fitness is under ``lost_fitness`` (0.3) is re-initialised
+by global registration; if that fails too, the frame has no pose and the next
+frame starts again from global registration.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import HoiError, InvalidInputError
+from .scanning import (Cloud, ScanSettings, Target, _calibration_K, _invert, frame_cloud,
+                       global_registration, icp)
+
+
+@dataclass
+class TrackSettings(ScanSettings):
+    """ScanSettings plus the tracker's own values."""
+
+    model_voxel: float = 0.002        # spacing of the points sampled on the mesh
+    icp_distances: tuple = (0.01, 0.005, 0.003)   # frame to frame: motion under 1 cm
+    icp_iterations: int = 10
+    lost_fitness: float = 0.3         # below: re-initialise by global registration
+    state_hysteresis: float = 0.02    # another state must score this much better to switch
+
+
+@dataclass
+class TrackResult:
+    """What :func:`track_frames` returns.
+
+    poses (F, 4, 4): object frame -> camera (NaN where lost); states: per frame the state name
+    (None where lost); fitness (F,), rmse (F,) m of the chosen state; scores {state: (F,)};
+    articulation: per frame a dict or None; methods: per frame "given", "global", "icp", "lost";
+    warnings: list of str.
+    """
+
+    poses: np.ndarray
+    states: list
+    fitness: np.ndarray
+    rmse: np.ndarray
+    scores: dict
+    articulation: list
+    methods: list
+    warnings: list = field(default_factory=list)
+
+
+class StateModel:
+    """A state's mesh as points with outward normals (object frame), and its extent."""
+
+    def __init__(self, name, vertices, faces, settings: TrackSettings):
+        import open3d as o3d
+
+        vertices = np.asarray(vertices, dtype=np.float64)
+        faces = np.asarray(faces, dtype=np.int64)
+        if len(vertices) == 0 or len(faces) == 0:
+            raise InvalidInputError(f"mesh of state {name!r} has no triangles")
+        mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices),
+                                         o3d.utility.Vector3iVector(faces.astype(np.int32)))
+        area = mesh.get_surface_area()
+        if not area > 0:
+            raise InvalidInputError(f"mesh of state {name!r} has no area")
+        mesh.compute_triangle_normals()
+        count = int(min(200000, max(2000, 4 * area / settings.model_voxel ** 2)))
+        o3d.utility.random.seed(settings.seed)
+        dense = mesh.sample_points_uniformly(count, use_triangle_normal=True)
+        sparse = dense.voxel_down_sample(settings.model_voxel)
+        normals = np.asarray(sparse.normals)
+        normals = normals / (np.linalg.norm(normals, axis=1, keepdims=True) + 1e-12)
+        self.name = name
+        self.cloud = Cloud(np.asarray(sparse.points).copy(), normals)
+        self.centre = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
+        self.radius = float(np.linalg.norm(vertices.max(axis=0) - vertices.min(axis=0)) / 2)
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.scene.add_triangles(vertices.astype(np.float32), faces.astype(np.uint32))
+        self.o3d = o3d
+        self.min_cos_view = math.cos(math.radians(settings.max_view_angle_deg))
+
+    def visible(self, pose, camera=None) -> Cloud:
+        """The model points seen by the camera at ``pose`` (object frame): facing the camera at
+        most ``max_view_angle_deg`` from the line of sight (as the scan's points) and not hidden
+        by another part of the mesh (ray casting); with ``camera`` (K, width, height), also
+        inside the image."""
+        eye = _invert(pose)[:3, 3]                      # the camera centre in the object frame
+        ray = self.cloud.points - eye
+        cos_view = -np.sum(ray * self.cloud.normals, axis=1) / (np.linalg.norm(ray, axis=1) + 1e-12)
+        facing = cos_view > self.min_cos_view      # as the scan: no grazing points
+        if camera is not None:
+            K, width, height = camera
+            p = self.cloud.points @ pose[:3, :3].T + pose[:3, 3]
+            z = np.maximum(p[:, 2], 1e-9)
+            u = K[0, 0] * p[:, 0] / z + K[0, 2]
+            v = K[1, 1] * p[:, 1] / z + K[1, 2]
+            facing &= (p[:, 2] > 0) & (u >= 0) & (u <= width - 1) & (v >= 0) & (v <= height - 1)
+        if facing.sum() < 20:
+            return self.cloud
+        points, normals, ray = self.cloud.points[facing], self.cloud.normals[facing], ray[facing]
+        rays = np.concatenate([np.broadcast_to(eye, ray.shape), ray], axis=1).astype(np.float32)
+        hit = self.scene.cast_rays(self.o3d.core.Tensor(rays))["t_hit"].numpy()
+        tolerance = 0.002 / (np.linalg.norm(ray, axis=1) + 1e-12)
+        seen = hit >= 1.0 - tolerance
+        if seen.sum() < 20:
+            return Cloud(points, normals)
+        return Cloud(points[seen], normals[seen])
+
+    def flip_normals(self):
+        self.cloud = Cloud(self.cloud.points, -self.cloud.normals)
+
+
+def _scan_share(model: StateModel, pose, scan: Target, distance, radius) -> float:
+    """Share of the observed points within ``radius`` of the object's centre that lie within
+    ``distance`` of the model at ``pose``."""
+    from scipy.spatial import cKDTree
+
+    centre = pose[:3, :3] @ model.centre + pose[:3, 3]
+    near = scan.tree.query_ball_point(centre, radius)
+    if len(near) == 0:
+        return 0.0
+    points = scan.cloud.points[near]
+    moved = model.cloud.transformed(pose)
+    dist, _ = cKDTree(moved.points).query(points, distance_upper_bound=distance)
+    return float(np.mean(np.isfinite(dist)))
+
+
+@dataclass
+class _Fit:
+    pose: np.ndarray
+    fitness: float
+    rmse: float
+    share: float
+    method: str
+
+    @property
+    def score(self) -> float:
+        return 0.5 * (self.fitness + self.share)
+
+
+def _fit_state(model: StateModel, scan: Target, init, settings: TrackSettings, radius, method,
+               camera=None):
+    source = model.visible(init, camera)
+    result = icp(source, scan, init, settings)
+    # refine with the visibility of the fitted pose
+    source = model.visible(result.transform, camera)
+    result = icp(source, scan, result.transform, settings, distances=settings.icp_distances[-2:])
+    share = _scan_share(model, result.transform, scan, settings.icp_distances[-1], radius)
+    return _Fit(result.transform, result.fitness, result.rmse, share, method)
+
+
+def _global_fit(model: StateModel, scan: Target, settings: TrackSettings, radius, camera=None):
+    """Global initialisation: candidates from FPFH + RANSAC (open3d) and from the 60 rotations
+    of the icosahedral group placed at the observed points' centroid (set back by half the
+    object's radius along the line of sight, since only the front is seen); each is refined by a
+    short ICP, the four best by the full one; the best score wins."""
+    from scipy.spatial.transform import Rotation
+
+    candidates = [global_registration(model.cloud, scan.cloud, voxel=max(0.004, model.radius / 10),
+                                      settings=settings)]
+    centroid = scan.cloud.points.mean(axis=0)
+    centroid = centroid + 0.5 * model.radius * centroid / (np.linalg.norm(centroid) + 1e-12)
+    for rotation in Rotation.create_group("I").as_matrix():
+        candidate = np.eye(4)
+        candidate[:3, :3] = rotation
+        candidate[:3, 3] = centroid - rotation @ model.centre
+        candidates.append(candidate)
+    quick = []
+    for candidate in candidates:
+        result = icp(model.visible(candidate, camera), scan, candidate, settings,
+                     distances=(0.03, 0.015), iterations=6)
+        share = _scan_share(model, result.transform, scan, 0.005, radius)
+        quick.append((result.fitness + share, result.transform))
+    quick.sort(key=lambda item: -item[0])
+    fits = [_fit_state(model, scan, transform, settings, radius, "global", camera)
+            for _, transform in quick[:4]]
+    return max(fits, key=lambda fit: (fit.score, -fit.rmse))
+
+
+def _orient_normals(models, scan: Target, pose, settings):
+    """Meshes wound inside out (e.g. some scanned meshes) get their normals flipped: the sign
+    with more accepted correspondences at the first pose wins."""
+    from .scanning import correspondences
+
+    for model in models.values():
+        moved = model.cloud.transformed(pose)
+        as_is, _ = correspondences(moved, scan, settings.icp_distances[1], settings.normal_angle_deg)
+        flipped, _ = correspondences(Cloud(moved.points, -moved.normals), scan,
+                                     settings.icp_distances[1], settings.normal_angle_deg)
+        if len(flipped) > 1.5 * max(len(as_is), 1):
+            model.flip_normals()
+
+
+def track_frames(frames, calibration, meshes: dict, settings: TrackSettings | None = None,
+                 state_articulation: dict | None = None, use_skin: bool = True,
+                 total: int | None = None, source: str = "the recording"):
+    """Track a known (possibly articulated) mesh through frames; a generator yielding
+    ``(step, total, label)`` and returning a :class:`TrackResult`.
+
+    frames : iterable of objects with ``.depth`` (H, W) m, ``.color`` (H, W, 3) uint8 or None,
+        ``.object_pose`` (4, 4) or None (only the first frame's is read, as the initial pose)
+    meshes : {state name: (vertices (V, 3) m, faces (T, 3))} in the object frame; one entry for
+        a rigid object
+    state_articulation : {state name: {articulation name: value}} where known
+    """
+    settings = settings or TrackSettings()
+    if not meshes:
+        raise InvalidInputError("object tracking needs at least one mesh")
+    K, width, height = _calibration_K(calibration)
+    camera = (K, width, height)
+    models = {name: StateModel(name, v, f, settings) for name, (v, f) in meshes.items()}
+    radius = 1.3 * max(m.radius for m in models.values())
+    names = list(models)
+    poses, states, fitness, rmse, arts, methods, warnings = [], [], [], [], [], [], []
+    scores = {name: [] for name in names}
+    pose, state, previous_pose = None, None, None
+    count = 0
+    oriented = False
+    for index, frame in enumerate(frames):
+        count += 1
+        yield index, total, f"tracking frame {index}"
+        depth = getattr(frame, "depth", None)
+        if depth is None:
+            raise InvalidInputError(f"{source}: frame {index} has no depth image; tracking needs depth")
+        depth = np.asarray(depth)
+        if depth.shape != (height, width):
+            raise InvalidInputError(f"{source}: frame {index}: depth is {depth.shape[1]}x{depth.shape[0]}, "
+                                    f"the calibration says {width}x{height}")
+        cloud, _ = frame_cloud(depth, K, settings, getattr(frame, "color", None), use_skin)
+        fits = {}
+        if len(cloud) >= settings.min_points:
+            scan = Target(cloud)
+            if pose is None:
+                given = getattr(frame, "object_pose", None) if index == 0 else None
+                if given is not None:
+                    init, method = np.asarray(given, dtype=np.float64), "given"
+                else:
+                    init, method = None, "global"
+            else:
+                # constant-velocity prediction from the last two poses
+                init = pose if previous_pose is None else pose @ _invert(previous_pose) @ pose
+                method = "icp"
+            if init is not None and not oriented:
+                _orient_normals(models, scan, init, settings)
+                oriented = True
+            for name, model in models.items():
+                if init is None:
+                    fits[name] = _global_fit(model, scan, settings, radius, camera)
+                else:
+                    fits[name] = _fit_state(model, scan, init, settings, radius, method, camera)
+                    if fits[name].fitness < settings.lost_fitness:
+                        again = _global_fit(model, scan, settings, radius, camera)
+                        if again.score > fits[name].score:
+                            fits[name] = again
+            if not oriented and fits:
+                oriented = True
+        for name in names:
+            scores[name].append(fits[name].score if name in fits else 0.0)
+        best = None
+        if fits:
+            ranked = sorted(fits, key=lambda n: (-fits[n].score, fits[n].rmse))
+            best = ranked[0]
+            if state in fits and best != state and \
+                    fits[best].score < fits[state].score + settings.state_hysteresis:
+                best = state
+        if best is None or fits[best].fitness < settings.lost_fitness:
+            poses.append(np.full((4, 4), np.nan)), states.append(None), fitness.append(
+                fits[best].fitness if best else 0.0)
+            rmse.append(float("inf")), arts.append(None), methods.append("lost")
+            warnings.append(f"{source}: frame {index}: the object was not found "
+                            f"({len(cloud)} object points" +
+                            (f", best fitness {fits[best].fitness:.2f})" if best else ")"))
+            pose, previous_pose = None, None
+            continue
+        chosen = fits[best]
+        previous_pose, pose, state = pose, chosen.pose, best
+        poses.append(chosen.pose), states.append(best), fitness.append(chosen.fitness)
+        rmse.append(chosen.rmse), methods.append(chosen.method)
+        arts.append(dict(state_articulation[best]) if state_articulation and best in state_articulation
+                    else None)
+    if count == 0:
+        raise InvalidInputError(f"{source}: no frames to track")
+    if all(m == "lost" for m in methods):
+        raise HoiError(f"{source}: the object was found in no frame (no /object/pose for the first "
+                       f"frame and global registration failed); check the mesh (metres, the object's "
+                       f"frame) or give the first frame's /object/pose")
+    return TrackResult(np.array(poses), states, np.array(fitness), np.array(rmse),
+                       {n: np.array(s) for n, s in scores.items()}, arts, methods, warnings)
+
+
+def track_recording(path, meshes: dict | None = None, out_path=None,
+                    settings: TrackSettings | None = None, state_articulation: dict | None = None,
+                    use_skin: bool = True, start: int = 0, stop: int | None = None,
+                    keep_color: bool = True, source: str | None = None):
+    """Track the object of a recording; a generator returning a :class:`TrackResult`.
+
+    meshes : {state: (vertices, faces)}; None: the recording's "object.ply" attachment.
+    out_path : when given, write the result as a recording (see :func:`write_tracking`).
+    """
+    from .recording import open_recording
+
+    with open_recording(path) as recording:
+        if recording.frame_count == 0 or not recording.channels.get("/camera/depth"):
+            raise InvalidInputError(f"{path}: the recording has no depth frames (/camera/depth); "
+                                    f"object tracking needs depth")
+        if meshes is None:
+            attached = recording.object_mesh()
+            if attached is None:
+                raise InvalidInputError(f"{path}: no mesh given and the recording carries no "
+                                        f"'object.ply' attachment; pass --mesh MESH.ply")
+            meshes = {"object": attached}
+        end = recording.frame_count if stop is None else min(stop, recording.frame_count)
+        result = yield from track_frames(recording.iter_frames(start, end), recording.calibration,
+                                         meshes, settings, state_articulation, use_skin,
+                                         total=end - start, source=str(path))
+        result.warnings = list(recording.warnings) + result.warnings
+    if out_path is not None:
+        yield from write_tracking(path, out_path, result, meshes, start=start, keep_color=keep_color,
+                                  source=source)
+    return result
+
+
+def write_tracking(in_path, out_path, result: TrackResult, meshes: dict, start: int = 0,
+                   keep_color: bool = True, source: str | None = None):
+    """Write a tracking result as a recording: the input's calibration and /camera/depth (a
+    required channel of ``shared/spec/recording.md``), its /camera/color (unless
+    ``keep_color`` is False), and /object/pose and /object/articulation per frame where tracked.
+    The first state's mesh is attached as "object.ply". Written to a temporary file beside
+    ``out_path`` and renamed when complete. A generator (progress)."""
+    import os
+    from pathlib import Path
+
+    from .errors import ExportError
+    from .recording import RecordingWriter, open_recording
+
+    target = Path(out_path)
+    if not target.parent.is_dir():
+        raise ExportError(f"{out_path}: the folder {target.parent} does not exist; create it or "
+                          f"choose another path")
+    if target.resolve() == Path(in_path).resolve():
+        raise ExportError(f"{out_path}: is the input recording; choose another output file")
+    temporary = target.with_name(f".{target.name}.tmp")
+    n = len(result.poses)
+    try:
+        with open_recording(in_path) as recording:
+            with RecordingWriter(str(temporary), recording.calibration, hand_side=recording.hand_side,
+                                 source=source or f"hoi track-object {in_path}",
+                                 ground_truth=False) as writer:
+                first = next(iter(meshes.values()))
+                writer.attach_object_mesh(np.asarray(first[0]), np.asarray(first[1]))
+                for i, frame in enumerate(recording.iter_frames(start, start + n)):
+                    pose = result.poses[i]
+                    writer.write_frame(
+                        frame.timestamp_ns, frame.depth,
+                        color=frame.color if keep_color else None,
+                        object_pose=None if not np.all(np.isfinite(pose)) else pose,
+                        articulation=result.articulation[i] if result.articulation[i] else None)
+                    yield i + 1, n, f"writing frame {i}"
+        os.replace(temporary, target)
+    except OSError as exc:
+        raise ExportError(f"{out_path}: cannot be written ({exc.strerror or exc})") from None
+    finally:
+        if temporary.exists():
+            temporary.unlink()
+
+
+def pose_errors(estimated: np.ndarray, truth: np.ndarray):
+    """Per-frame (rotation error (F,) degrees, translation error (F,) metres); NaN where either
+    pose is missing."""
+    estimated, truth = np.asarray(estimated, float), np.asarray(truth, float)
+    relative = np.einsum("fji,fjk->fik", truth[:, :3, :3], estimated[:, :3, :3])
+    cos = np.clip((np.trace(relative, axis1=1, axis2=2) - 1) / 2, -1, 1)
+    rotation = np.degrees(np.arccos(cos))
+    translation = np.linalg.norm(estimated[:, :3, 3] - truth[:, :3, 3], axis=1)
+    return rotation, translation
+
+
+__all__ = ["TrackSettings", "TrackResult", "StateModel", "track_frames", "track_recording",
+           "write_tracking", "pose_errors"]

@@ -1,0 +1,109 @@
+"""Object tracking (core.objecttracking): rigid and articulated poses on rendered frames, errors.
+
+Frames are ray cast here (the helpers of test_scanning.py: a trimesh mug, a pinhole camera 96 px
+wide, depth noise and quantisation); the phone is core.objects' clamshell phone with its lid
+posed per frame. Ground truth is the poses the frames were rendered with, never a tracker output.
+"""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import trimesh
+
+from core.errors import HoiError, InvalidInputError
+from core.objecttracking import pose_errors, track_frames
+from core.scanning import run
+
+
+def _helpers():
+    """test_scanning.py's data helpers (pytest's importlib mode puts no test folder on sys.path)."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("scanning_test_helpers",
+                                                  Path(__file__).with_name("test_scanning.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_h = _helpers()
+BLUE, SKIN, camera, capture, finger_mesh, mug_mesh, render, rotation, turning_poses = (
+    _h.BLUE, _h.SKIN, _h.camera, _h.capture, _h.finger_mesh, _h.mug_mesh, _h.render, _h.rotation,
+    _h.turning_poses)
+
+GREY = (170, 175, 190)
+
+
+def test_rigid_mug_from_the_first_pose():
+    mug = mug_mesh()
+    poses = turning_poses(8, degrees_per_frame=5.0)
+    frames, cal = capture(poses, [(mug, BLUE)])
+    result = run(track_frames(frames, cal, {"mug": (mug.vertices, mug.faces)}, use_skin=False))
+    assert result.methods[0] == "given" and result.methods[1:] == ["icp"] * 7
+    rot, trans = pose_errors(result.poses, np.array(poses))
+    assert np.median(rot) <= 1.0 and np.median(trans) <= 0.002
+    assert trans.max() < 0.002
+    assert result.states == ["mug"] * 8
+
+
+def test_first_pose_by_global_registration_and_skin_removed():
+    mug, finger = mug_mesh(), finger_mesh()
+    poses = turning_poses(4, degrees_per_frame=4.0)
+    frames, cal = capture(poses, [(mug, BLUE), (finger, SKIN)], with_pose=False)
+    result = run(track_frames(frames, cal, {"mug": (mug.vertices, mug.faces)}))
+    assert result.methods[0] == "global"
+    rot, trans = pose_errors(result.poses, np.array(poses))
+    assert np.median(rot) <= 1.0 and np.median(trans) <= 0.002
+
+
+def phone_capture(frames=12, transition=(4, 8)):
+    from core.objects import make_object
+
+    phone = make_object("phone")
+    states = phone.states()
+    lid = np.zeros(frames)
+    a, b = transition
+    lid[a:b] = np.linspace(0, states["open"]["lid"], b - a + 2)[1:-1]
+    lid[b:] = states["open"]["lid"]
+    cal = camera()
+    rng = np.random.default_rng(3)
+    poses, shots = [], []
+    for k in range(frames):
+        pose = rotation([1, 0, 0], 150) @ rotation([0, 0, 1], 3 * k) @ rotation([1, 0, 0], 2 * k)
+        pose[:3, 3] = np.array([0.002 * k, 0.0, 0.25]) - pose[:3, :3] @ [0, 0, 0.01]
+        vertices, faces, _ = phone.mesh({"lid": lid[k]})
+        depth, color, _ = render([(trimesh.Trimesh(vertices, faces, process=False), GREY)], pose, cal, rng)
+        poses.append(pose)
+        shots.append(SimpleNamespace(depth=depth, color=color, object_pose=pose if k == 0 else None))
+    return phone, states, lid, np.array(poses), shots, cal
+
+
+def test_articulated_phone_state_and_pose():
+    phone, states, lid, poses, frames, cal = phone_capture()
+    result = run(track_frames(frames, cal, phone.state_meshes(), state_articulation=states,
+                              use_skin=False))
+    truth = np.where(lid == 0, "closed", np.where(lid == states["open"]["lid"], "open", "moving"))
+    for k, (expected, found) in enumerate(zip(truth, result.states)):
+        if expected != "moving":
+            assert found == expected, f"frame {k}: {found} instead of {expected}"
+    steady = truth != "moving"
+    rot, trans = pose_errors(result.poses[steady], poses[steady])
+    assert np.median(rot) <= 1.0 and np.median(trans) <= 0.002
+    assert result.articulation[0] == {"lid": 0.0}
+    assert result.articulation[-1] == {"lid": states["open"]["lid"]}
+
+
+def test_bad_meshes_and_frames_are_refused():
+    cal = camera()
+    mug = mug_mesh()
+    empty = SimpleNamespace(depth=np.full((72, 96), np.nan, np.float32), color=None, object_pose=None)
+    with pytest.raises(InvalidInputError, match="at least one mesh"):
+        run(track_frames([empty], cal, {}))
+    with pytest.raises(InvalidInputError, match="mesh of state 'open' has no triangles"):
+        run(track_frames([empty], cal, {"open": (np.zeros((0, 3)), np.zeros((0, 3), int))}))
+    with pytest.raises(InvalidInputError, match="frame 0 has no depth image"):
+        run(track_frames([SimpleNamespace(depth=None)], cal, {"mug": (mug.vertices, mug.faces)}))
+    with pytest.raises(HoiError, match="the object was found in no frame"):
+        run(track_frames([empty, empty], cal, {"mug": (mug.vertices, mug.faces)}))
