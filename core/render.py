@@ -222,23 +222,6 @@ class Renderer:
         # front of the camera projects inside the projections of its corners): cast those.
         box = self._image_box([m[0] for m in meshes])
         n_pix = h * w
-        t = np.full(n_pix, np.inf, dtype=np.float32)
-        gid = np.full(n_pix, -1, dtype=np.int64)
-        prim = np.zeros(n_pix, dtype=np.int64)
-        uvs = np.zeros((n_pix, 2), dtype=np.float32)
-        if box is not None:
-            r0, r1, c0, c1 = box
-            rays = np.zeros((r1 - r0, c1 - c0, 6), dtype=np.float32)
-            rays[..., 3:] = self.directions[r0:r1, c0:c1]
-            hit = scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
-            index = (np.arange(r0, r1)[:, None] * w + np.arange(c0, c1)[None, :]).reshape(-1)
-            t[index] = hit["t_hit"].numpy().reshape(-1)
-            g = hit["geometry_ids"].numpy().reshape(-1).astype(np.int64)
-            g[g == self._invalid] = -1
-            gid[index] = g
-            prim[index] = hit["primitive_ids"].numpy().reshape(-1)
-            uvs[index] = hit["primitive_uvs"].numpy().reshape(-1, 2)
-
         depth = np.full(n_pix, np.nan, dtype=np.float32)
         label = np.zeros(n_pix, dtype=np.int16)
         geometry = np.full(n_pix, -1, dtype=np.int16)
@@ -248,15 +231,28 @@ class Renderer:
         color = np.empty((n_pix, 3), dtype=np.uint8)
         color[:] = self.background
         dirs = self.directions.reshape(-1, 3)
+        if box is not None:
+            r0, r1, c0, c1 = box
+            rays = np.zeros((r1 - r0, c1 - c0, 6), dtype=np.float32)
+            rays[..., 3:] = self.directions[r0:r1, c0:c1]
+            hit = scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
+            box_index = (np.arange(r0, r1)[:, None] * w + np.arange(c0, c1)[None, :]).reshape(-1)
+            t = hit["t_hit"].numpy().reshape(-1)
+            gid = hit["geometry_ids"].numpy().reshape(-1)
+            prim = hit["primitive_ids"].numpy().reshape(-1)
+            uvs = hit["primitive_uvs"].numpy().reshape(-1, 2)
+        else:
+            meshes = []     # nothing can be seen
 
         for k, (v, f, albedo, mode) in enumerate(meshes):
             if ids[k] is None:
                 continue
-            pix = np.flatnonzero(gid == ids[k])
-            if len(pix) == 0:
+            in_box = np.flatnonzero(gid == ids[k])
+            if len(in_box) == 0:
                 continue
-            tri = prim[pix].astype(np.int64)
-            uv = uvs[pix]
+            pix = box_index[in_box]
+            tri = prim[in_box].astype(np.int64)
+            uv = uvs[in_box]
             w0 = (1.0 - uv[:, 0] - uv[:, 1])[:, None]
             corners = f[tri]                                               # (n, 3)
             vn = vertex_normals(v, f).astype(np.float32)
@@ -272,7 +268,7 @@ class Renderer:
                        + uv[:, 1:] * albedo[corners[:, 2]])
             else:
                 alb = albedo[tri]
-            z = t[pix]
+            z = t[in_box]
             points = d * z[:, None]
             to_light = self.light_position - points
             to_light /= np.maximum(np.linalg.norm(to_light, axis=1, keepdims=True), 1e-12)

@@ -44,7 +44,8 @@ configurable and off-able:
    images of the recording format). 0 turns it off.
 
 Color: Gaussian noise of ``color_noise`` 8-bit levels (sigma) on every
-channel (0 turns it off), rounded to integers.
+channel (0 turns it off), rounded to integers; synthetic captures add it on
+the rendered surfaces only (their background is an empty, uniform void).
 
 For speed, a frame's noise image (depth and color alike) is a window, at a
 random offset per frame, of one long Gaussian sequence drawn once per seed
@@ -217,17 +218,29 @@ class SensorModel:
             depth[valid] = np.round(depth[valid] / q) * q
         return depth
 
-    def apply_color(self, color, frame: int = 0) -> np.ndarray:
-        """(H, W, 3) uint8 -> (H, W, 3) uint8 with Gaussian noise of ``color_noise`` levels."""
+    def apply_color(self, color, frame: int = 0, mask=None) -> np.ndarray:
+        """(H, W, 3) uint8 -> (H, W, 3) uint8 with Gaussian noise of ``color_noise`` levels.
+
+        mask : optional (H, W) bool, the pixels that get noise (the synthetic
+            captures pass the rendered surfaces: their background is an empty
+            void of one colour, and noise there would only inflate the files).
+        """
         color = np.asarray(color)
         if color.ndim != 3 or color.shape[2] != 3:
             raise InvalidInputError(f"color image must be (H, W, 3), not {color.shape}")
         if self.color_noise <= 0:
             return color.astype(np.uint8, copy=True)
         n = color.size
-        noise = self._noise_window(n, frame, _COLOR, integer_sigma=self.color_noise)
-        noisy = color.astype(np.int16).reshape(-1) + noise
-        return np.clip(noisy, 0, 255).astype(np.uint8).reshape(color.shape)
+        noise = self._noise_window(n, frame, _COLOR, integer_sigma=self.color_noise).reshape(color.shape)
+        if mask is None:
+            noisy = color.astype(np.int16) + noise
+            return np.clip(noisy, 0, 255).astype(np.uint8)
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != color.shape[:2]:
+            raise InvalidInputError(f"color noise mask {mask.shape} must match the image {color.shape[:2]}")
+        out = color.astype(np.uint8, copy=True)
+        out[mask] = np.clip(color[mask].astype(np.int16) + noise[mask], 0, 255).astype(np.uint8)
+        return out
 
     def _noise_window(self, n: int, frame: int, step: int, integer_sigma: float | None = None) -> np.ndarray:
         """(n,) standard normal noise of one frame: a window, at a random offset per frame, of a
@@ -333,35 +346,58 @@ def silhouette_edges(depth: np.ndarray, label: np.ndarray, jump_m: float = 0.01)
     depth = np.asarray(depth, dtype=np.float32)
     label = np.asarray(label)
     hit = np.isfinite(depth)
-    d = np.where(hit, depth, np.inf)
     edge = np.zeros(depth.shape, dtype=bool)
-    for axis in (0, 1):
-        for shift in (1, -1):
-            nd = np.roll(d, shift, axis=axis)
-            nl = np.roll(label, shift, axis=axis)
-            e = (nl != label) | (nd > d + jump_m)
-            # np.roll wraps around: ignore the wrapped row / column
-            index = [slice(None), slice(None)]
-            index[axis] = 0 if shift == 1 else -1
-            e[tuple(index)] = False
-            edge |= e
+    rows = np.flatnonzero(hit.any(axis=1))
+    if len(rows) == 0:
+        return edge
+    cols = np.flatnonzero(hit.any(axis=0))
+    h, w = depth.shape
+    # work in the box of the hit pixels, one pixel wider
+    r0, r1 = max(rows[0] - 1, 0), min(rows[-1] + 2, h)
+    c0, c1 = max(cols[0] - 1, 0), min(cols[-1] + 2, w)
+    d = np.where(hit[r0:r1, c0:c1], depth[r0:r1, c0:c1], np.inf)
+    lab = label[r0:r1, c0:c1]
+    e = np.zeros(d.shape, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        # vertical neighbours: pixel (i, j) against (i + 1, j) and the reverse
+        diff = lab[1:] != lab[:-1]
+        e[:-1] |= diff | (d[1:] > d[:-1] + jump_m)
+        e[1:] |= diff | (d[:-1] > d[1:] + jump_m)
+        diff = lab[:, 1:] != lab[:, :-1]
+        e[:, :-1] |= diff | (d[:, 1:] > d[:, :-1] + jump_m)
+        e[:, 1:] |= diff | (d[:, :-1] > d[:, 1:] + jump_m)
+    edge[r0:r1, c0:c1] = e
     return edge & hit
 
 
 def grazing_mask(rendered, grazing_deg: float) -> np.ndarray:
     """(H, W) bool: hit pixels whose normal is more than ``grazing_deg`` from the viewing ray."""
-    cos = incidence_cos(rendered)
-    return np.isfinite(np.asarray(rendered.depth)) & (cos < np.cos(np.radians(grazing_deg)))
+    depth = np.asarray(rendered.depth)
+    index = np.flatnonzero(np.isfinite(depth))
+    cos = incidence_cos(rendered, index)
+    out = np.zeros(depth.size, dtype=bool)
+    out[index] = cos < np.cos(np.radians(grazing_deg))
+    return out.reshape(depth.shape)
 
 
-def incidence_cos(rendered) -> np.ndarray:
-    """(H, W) |cosine| of the angle between each pixel's normal and its viewing ray.
+def incidence_cos(rendered, index=None) -> np.ndarray:
+    """|cosine| of the angle between each pixel's normal and its viewing ray: (H, W), or (n,)
+    for the flat pixel indices ``index``.
 
     The rays are ``rendered.view_dirs`` (unit, camera frame); without them
     the optical axis (0, 0, 1) stands in for every pixel's ray.
     """
     normals = np.asarray(rendered.normals, dtype=np.float32)
+    shape = normals.shape[:2]
+    normals = normals.reshape(-1, 3)
     dirs = getattr(rendered, "view_dirs", None)
+    if index is not None:
+        normals = normals[index]
     if dirs is None:
-        return np.abs(normals[..., 2])
-    return np.abs(np.einsum("hwi,hwi->hw", normals, np.asarray(dirs, dtype=np.float32)))
+        cos = np.abs(normals[:, 2])
+    else:
+        dirs = np.asarray(dirs, dtype=np.float32).reshape(-1, 3)
+        if index is not None:
+            dirs = dirs[index]
+        cos = np.abs(np.einsum("ij,ij->i", normals, dirs))
+    return cos if index is not None else cos.reshape(shape)

@@ -197,3 +197,24 @@ def test_mismatched_motion_image_is_refused():
     rendered = plane(0.7)
     with pytest.raises(InvalidInputError, match="motion image"):
         SensorModel().apply(rendered, np.zeros((3, 3)))
+
+
+def test_color_noise_can_be_limited_to_a_mask():
+    color = np.full((40, 50, 3), 80, dtype=np.uint8)
+    mask = np.zeros((40, 50), dtype=bool)
+    mask[10:30, 20:40] = True
+    noisy = SensorModel(color_noise=3.0).apply_color(color, frame=2, mask=mask)
+    np.testing.assert_array_equal(noisy[~mask], 80)
+    assert noisy[mask].astype(float).std() == pytest.approx(3.0, rel=0.1)
+    with pytest.raises(InvalidInputError, match="mask"):
+        SensorModel().apply_color(color, mask=np.ones((4, 4), dtype=bool))
+
+
+def test_grazing_test_uses_the_pixel_rays_not_the_optical_axis():
+    # a plane seen off-axis: its normal is the optical axis but the rays at the image edge are oblique
+    cal = camera(160, 120, f=40.0)    # a wide lens: corner rays about 66 degrees off the axis
+    rendered = plane(0.7, cal)
+    cos = incidence_cos(rendered)
+    assert cos[60, 80] == pytest.approx(1.0, abs=1e-3) and cos[0, 0] < 0.5
+    depth = SensorModel(**{**OFF, "grazing_deg": 60.0}).apply(rendered)
+    assert np.isnan(depth[0, 0]) and np.isfinite(depth[60, 80])
