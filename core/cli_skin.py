@@ -12,8 +12,14 @@ ROC_OBJECTS = ("red", "green", "blue", "brown", "grey")
 _PLOT_COLORS = {"red": "#c0302a", "green": "#2f8f3a", "blue": "#2a3fb0", "brown": "#7a4a20", "grey": "#777777"}
 
 
-def skin_roc(seed: int = 0, hands: int = 20, images: int = 4, max_fpr: float = 0.05, detector=None):
+def skin_roc(seed: int = 0, hands: int = 20, images: int = 4, max_fpr: float = 0.05, detector=None,
+             source: str = "rendered"):
     """ROC curves of skin against each object of ROC_OBJECTS on isolation images (figure 3.5).
+
+    source : "rendered" (``core.skin.rendered_isolation_image``: the synthetic
+        captures' renderer and colour noise, the skinned hand) or "simple"
+        (``core.skin.isolation_image``: ellipsoids, exposure and white-balance
+        variation, linear-light sensor noise)
 
     Returns (thresholds, {object: (tpr, fpr)}, rows) where each row is
     (object, tpr, fpr, theta, tpr_filtered, fpr_filtered): the best per-pixel
@@ -22,8 +28,12 @@ def skin_roc(seed: int = 0, hands: int = 20, images: int = 4, max_fpr: float = 0
     """
     import numpy as np
 
-    from .skin import SkinDetector, default_thresholds, isolation_image, operating_point, roc
+    from .skin import SkinDetector, default_thresholds, isolation_image, operating_point, rendered_isolation_image, roc
 
+    sources = {"rendered": rendered_isolation_image, "simple": isolation_image}
+    if source not in sources:
+        raise InvalidInputError(f"source: expected one of {', '.join(sources)}, got {source!r}")
+    isolation_image = sources[source]
     if hands < 1 or images < 1:
         raise InvalidInputError(f"--hands and --images must be at least 1, got {hands} and {images}")
     detector = detector or SkinDetector()
@@ -93,10 +103,11 @@ def cmd_skin_roc(args) -> int:
         raise ExportError(f"{args.output}: the folder {Path(args.output).parent} does not exist; "
                           "create it or choose another path")
     detector = SkinDetector(table_size=args.table_size, median=args.median)
-    _, curves, rows = skin_roc(seed=args.seed, hands=args.hands, images=args.images, detector=detector)
+    _, curves, rows = skin_roc(seed=args.seed, hands=args.hands, images=args.images, detector=detector,
+                               source=args.source)
     plot_roc(curves, rows, args.output)
-    print(f"skin vs object pixels, captured in isolation (synthetic, seed {args.seed}: {args.hands} hands "
-          f"over the 10 Monk Skin Tones, {args.images} images per object); {detector!r}")
+    print(f"skin vs object pixels, captured in isolation ({args.source} synthetic images, seed {args.seed}: "
+          f"{args.hands} hands over the 10 Monk Skin Tones, {args.images} images per object); {detector!r}")
     median = f"{args.median}x{args.median} median"
     print("per pixel: the best TPR with FPR <= 5 % and its theta_skin; then, at that theta, "
           f"the rates after the {median} over each image's labels")
@@ -120,6 +131,9 @@ def add_commands(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the synthetic images (default 0)")
     p.add_argument("--hands", type=int, default=20, help="hand images, cycling through the Monk tones (default 20)")
     p.add_argument("--images", type=int, default=4, help="images per object (default 4)")
+    p.add_argument("--source", choices=("rendered", "simple"), default="rendered",
+                   help="rendered: the synthetic captures' renderer and skinned hand (default); "
+                        "simple: shaded ellipsoids with exposure, white-balance and sensor noise")
     p.add_argument("--table-size", type=int, default=256, help="rg lookup table cells per axis (default 256)")
     p.add_argument("--median", type=int, default=5, help="median filter size, odd (default 5; 1 = none)")
     p.set_defaults(func=cmd_skin_roc)

@@ -443,3 +443,110 @@ def isolation_pixels(subject: str, images: int, seed: int = 0, size=(120, 96)) -
         color, mask = isolation_image(subject, seed=seed * 1000 + i, size=size, monk=monk)
         parts.append(color[mask])
     return np.concatenate(parts)
+
+
+def _revolved_mesh(profile: np.ndarray, segments: int = 48) -> tuple[np.ndarray, np.ndarray]:
+    """A closed surface of revolution about +Z: profile (P, 2) of (radius, z), ends at radius 0."""
+    angle = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    ring = np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    rows = [np.column_stack([radius * ring, np.full(segments, z)]) for radius, z in profile]
+    vertices = np.concatenate(rows)
+    faces = []
+    for p in range(len(profile) - 1):
+        a, b = p * segments, (p + 1) * segments
+        for k in range(segments):
+            k1 = (k + 1) % segments
+            faces += [(a + k, a + k1, b + k1), (a + k, b + k1, b + k)]
+    return vertices, np.array(faces)
+
+
+def _isolation_object_mesh(subject: str) -> tuple[np.ndarray, np.ndarray]:
+    """A candle (cylinder, 2.5 cm radius, 14 cm) or, for brown, a pot (7 cm bowl), object frame +Z up."""
+    if subject == "brown":
+        t = np.linspace(0, np.pi, 17)
+        profile = np.column_stack([0.07 * np.sin(t) * (1 - 0.15 * np.cos(t)) + 1e-6, 0.055 * (1 - np.cos(t))])
+    else:
+        z = np.linspace(0, 0.14, 12)
+        profile = np.vstack([[1e-6, 0], np.column_stack([np.full(12, 0.025), z]), [1e-6, 0.14]])
+    return _revolved_mesh(profile)
+
+
+def _rotation(axis, angle) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_rotvec(np.asarray(axis, float) / np.linalg.norm(axis) * angle).as_matrix()
+
+
+@lru_cache(maxsize=4)
+def _person_mesh(person: int):
+    from .handmesh import hand_mesh
+    from .scenarios import persons
+
+    anatomy = persons(max(person + 1, 1), 0)[person]
+    return anatomy, hand_mesh(anatomy)
+
+
+def rendered_isolation_image(subject: str, seed: int = 0, resolution: tuple[int, int] = (320, 240),
+                             monk: int | None = None, color_noise: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
+    """A hand or one object alone, rendered like the synthetic captures: (color uint8, mask bool).
+
+    The project's own capture pipeline: ``core.render.Renderer`` (Kinect-like
+    camera, f = 525 px at 640 px width, Lambert shading, ambient 0.2-0.4, a
+    point light at a random place near the camera) and the colour noise of
+    ``core.sensor.SensorModel`` (``color_noise`` 8-bit levels). The hand is the
+    skinned synthetic hand of one of four persons (``core.scenarios.persons``)
+    in a random mild grasp-like pose, palm or back to the camera, 0.4-0.6 m
+    away, coloured by ``skin_tone`` (MST ``monk``, or random) and
+    ``skin_albedo`` on its rest-pose vertices; an object is a candle
+    (cylinder, red/green/blue/...) or, for "brown", a pot, coloured by
+    ``object_albedo``. mask: the subject's pixels (the render's label).
+    """
+    from types import SimpleNamespace
+
+    from .appearance import OBJECT_COLORS, object_albedo, skin_albedo, skin_tone
+    from .handmesh import skin_vertices
+    from .handmodel import joint_limits_deg
+    from .kinematics import HandPose, forward_kinematics
+    from .render import HAND_LABEL, OBJECT_LABEL, Renderer
+    from .sensor import SensorModel
+
+    if subject != "hand" and subject not in OBJECT_COLORS:
+        raise InvalidInputError(f"subject: expected 'hand' or one of {', '.join(OBJECT_COLORS)}, got {subject!r}")
+    width, height = resolution
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 303])
+    focal = 525.0 * width / 640.0
+    camera = SimpleNamespace(K=np.array([[focal, 0, (width - 1) / 2], [0, focal, (height - 1) / 2], [0, 0, 1]]),
+                             width=width, height=height)
+    renderer = Renderer(camera, ambient=rng.uniform(0.2, 0.4), light_position=rng.uniform(-0.2, 0.2, 3) * [1, 1, 0.2])
+    if subject == "hand":
+        anatomy, mesh = _person_mesh(int(rng.integers(4)))
+        limits = np.radians(joint_limits_deg(anatomy.side))
+        angles = limits[..., 0] + (limits[..., 1] - limits[..., 0]) * rng.uniform(0.3, 0.6, size=(15, 3))
+        angles[:, 2] = 0.0
+        segments = forward_kinematics(anatomy, HandPose(np.eye(4)[None], angles[None]))
+        vertices = skin_vertices(mesh, anatomy, segments)[0]
+        faces = np.asarray(mesh.faces)
+        albedo = skin_albedo(mesh.vertices, skin_tone(rng, monk), seed=int(rng.integers(1 << 30)),
+                             keypoints=anatomy.rest_keypoints)
+        kp = anatomy.rest_keypoints
+        normal = np.cross(kp[5] - kp[0], kp[17] - kp[0])
+        facing = np.array([0.0, 0.0, rng.choice([-1.0, 1.0])])
+        axis = np.cross(normal, facing)
+        angle = np.arccos(np.clip(normal @ facing / np.linalg.norm(normal), -1, 1))
+        rotation = _rotation(axis, angle) if np.linalg.norm(axis) > 1e-9 else np.eye(3)
+    else:
+        vertices, faces = _isolation_object_mesh(subject)
+        albedo = object_albedo(subject, vertices, seed=int(rng.integers(1 << 30)))
+        # +Z up in the object frame -> -Y (up) in the camera frame, tipped toward the camera
+        rotation = _rotation([1, 0, 0], np.pi / 2 + rng.uniform(-0.5, -0.1)) @ _rotation([0, 0, 1], rng.uniform(0, 6.3))
+    rotation = _rotation([0, 0, 1], rng.uniform(-0.6, 0.6)) @ _rotation(rng.normal(size=3), rng.uniform(0, 0.4)) \
+        @ rotation
+    placed = (vertices - vertices.mean(axis=0)) @ rotation.T + [0.0, 0.0, rng.uniform(0.4, 0.6)]
+    if subject == "hand":
+        rendered, label = renderer.render(placed, faces, albedo), HAND_LABEL
+    else:
+        rendered, label = renderer.render(None, None, None, objects=[(placed, faces, albedo)]), OBJECT_LABEL
+    mask = rendered.label == label
+    sensor = SensorModel(seed=int(rng.integers(1 << 30)), color_noise=color_noise)
+    noisy = sensor.apply_color(rendered.color, 0)     # noise on the subject only, as the captures do
+    return np.where(mask[..., None], noisy, rendered.color), mask

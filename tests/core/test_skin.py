@@ -9,9 +9,9 @@ import pytest
 from scipy.stats import norm
 
 from core.errors import InvalidInputError
-from core.skin import (JONES_REHG_NONSKIN, ColorMixture, JONES_REHG_SKIN, NONSKIN_MIXTURE, SKIN_MIXTURE, SkinDetector,
+from core.skin import (JONES_REHG_NONSKIN, JONES_REHG_SKIN, NONSKIN_MIXTURE, SKIN_MIXTURE, ColorMixture, SkinDetector,
                        bayes_without_prior, default_thresholds, isolation_image, isolation_pixels, operating_point,
-                       roc, skin_probability_rg, skin_table)
+                       rendered_isolation_image, roc, skin_probability_rg, skin_table)
 
 ROOT = Path(__file__).resolve().parents[2]
 LAUNCHER = ROOT / ".venv" / "bin" / "hoi"
@@ -119,15 +119,38 @@ def test_segment_with_depth_never_labels_pixels_without_depth(detector):
     assert not labels[:, :5].any() and not labels[:3].any() and labels[5:, 8:].all()
 
 
+def rendered_pixels(subject, images, seed):
+    parts = []
+    for i in range(images):
+        color, mask = rendered_isolation_image(subject, seed=seed * 1000 + i, monk=i % 10 + 1)
+        parts.append(color[mask])
+    return np.concatenate(parts)
+
+
+@pytest.mark.parametrize("source", ["simple", "rendered"])
 @pytest.mark.parametrize("name", ["blue", "green"])
-def test_skin_against_blue_and_green_objects_reaches_95_percent_at_5_percent_false_positives(detector, name):
+def test_skin_against_blue_and_green_objects_reaches_95_percent_at_5_percent_false_positives(detector, name,
+                                                                                             source):
     """The issue's goal, on synthetic isolation images; the mixtures are published, not fitted to them."""
-    skin = isolation_pixels("hand", 10, seed=11)       # one hand per Monk tone
-    objects = isolation_pixels(name, 3, seed=12)
+    pixels = isolation_pixels if source == "simple" else rendered_pixels
+    skin = pixels("hand", 10, seed=11)       # one hand per Monk tone
+    objects = pixels(name, 3, seed=12)
     thresholds = default_thresholds()
     tpr, fpr = roc(detector, skin, objects, thresholds)
     best_tpr, best_fpr, theta = operating_point(tpr, fpr, thresholds, 0.05)
     assert best_fpr <= 0.05 and best_tpr >= 0.95, (best_tpr, best_fpr, theta)
+
+
+def test_rendered_isolation_images_label_the_subject():
+    color, mask = rendered_isolation_image("hand", seed=2, monk=7)
+    assert color.shape == (240, 320, 3) and color.dtype == np.uint8 and 500 < mask.sum() < 0.5 * mask.size
+    background = color[~mask]
+    assert np.all(background == background[0])     # an empty void: no noise off the subject
+    assert color[mask].astype(int).std() > 2        # shading and noise on it
+    again, _ = rendered_isolation_image("hand", seed=2, monk=7)
+    np.testing.assert_array_equal(color, again)
+    candle, candle_mask = rendered_isolation_image("red", seed=2)
+    assert candle_mask.sum() > 500 and np.median(candle[candle_mask], axis=0).argmax() == 0
 
 
 def test_the_roc_is_monotone_and_spans_the_thresholds(detector):
@@ -168,7 +191,7 @@ def hoi(*args):
 
 def test_hoi_skin_roc_writes_the_png_and_prints_the_table(tmp_path):
     out = tmp_path / "roc.png"
-    result = hoi("skin-roc", "-o", out, "--seed", 3, "--hands", 10, "--images", 2,
+    result = hoi("skin-roc", "-o", out, "--seed", 3, "--hands", 10, "--images", 1,
                  "--table-size", 128)
     assert result.returncode == 0, result.stderr
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
