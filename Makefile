@@ -4,12 +4,21 @@ PYTHON ?= python3.11
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.setup-stamp
+# node packages for the independent MCAP check (tests/ts), pinned in package-lock.json
+NPM_STAMP := node_modules/.setup-stamp
 # Debian packages: libusb for open3d's library, assimp-utils to check FBX files in tests
 APT_PACKAGES := libusb-1.0-0 assimp-utils
 
 .PHONY: setup test test-core test-blender test-extension demo bench extension lock clean
 
-setup: $(STAMP)
+setup: $(STAMP) $(NPM_STAMP)
+
+# npm ci when node_modules is missing or package-lock.json is newer than the last install
+$(NPM_STAMP): package-lock.json
+	@command -v npm >/dev/null || { echo "setup: node 20 and npm are needed (Foxglove's @mcap/core checks the recordings in tests/ts)"; exit 1; }
+	@echo "setup: installing node packages into node_modules (pinned in package-lock.json)"
+	@npm ci --no-audit --no-fund
+	@touch $(NPM_STAMP)
 
 $(STAMP): requirements.lock Makefile
 	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
