@@ -310,10 +310,22 @@ class SkinDetector:
             valid = np.isfinite(d) & (d > 0)
             labels &= valid
         if self.median > 1:
-            labels = ndimage.median_filter(labels.astype(np.uint8), size=self.median, mode="nearest") > 0
+            labels = binary_median(labels, self.median)
         if valid is not None:
             labels &= valid
         return labels
+
+
+def binary_median(labels, size: int) -> np.ndarray:
+    """The binary median filter: (H, W) bool -> (H, W) bool over ``size`` x ``size`` windows (odd).
+
+    For 0/1 labels the median of a window is 1 exactly when more than half its
+    size^2 labels are 1, so it is computed as a box count (scipy.ndimage's
+    separable uniform filter, borders by nearest-pixel extension), several
+    times faster than ``ndimage.median_filter`` and identical to it.
+    """
+    mean = ndimage.uniform_filter(np.asarray(labels, dtype=np.float32), size=size, mode="nearest")
+    return mean * (size * size) > (size * size) / 2
 
 
 def default_thresholds(count: int = 201) -> np.ndarray:

@@ -6,11 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy import ndimage
 from scipy.stats import norm
 
 from core.errors import InvalidInputError
 from core.skin import (JONES_REHG_NONSKIN, JONES_REHG_SKIN, NONSKIN_MIXTURE, SKIN_MIXTURE, ColorMixture, SkinDetector,
-                       bayes_without_prior, default_thresholds, isolation_image, isolation_pixels, operating_point,
+                       bayes_without_prior, binary_median, default_thresholds, isolation_image, isolation_pixels, operating_point,
                        rendered_isolation_image, roc, skin_probability_rg, skin_table)
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -108,6 +109,13 @@ def test_the_median_filter_removes_isolated_pixels(detector):
     assert not any(filtered[y, x] for y, x in isolated)
     assert filtered[15, 15] and filtered[12:19, 12:19].all()
     assert filtered.sum() <= 11 * 11
+
+
+@pytest.mark.parametrize("size", [3, 5, 7])
+def test_the_binary_median_equals_scipys_median_filter(size):
+    labels = np.random.default_rng(size).random((60, 80)) < 0.45
+    expected = ndimage.median_filter(labels.astype(np.uint8), size=size, mode="nearest") > 0
+    np.testing.assert_array_equal(binary_median(labels, size), expected)
 
 
 def test_segment_with_depth_never_labels_pixels_without_depth(detector):
