@@ -55,6 +55,21 @@ def skin_roc(seed: int = 0, hands: int = 20, images: int = 4, max_fpr: float = 0
     return thresholds, curves, rows
 
 
+def recording_roc(paths, detector, max_fpr: float = 0.05):
+    """ROC rows for recordings with ground truth (``core.skin.capture_pixels``): (curves, rows)."""
+    from .skin import capture_pixels, default_thresholds, operating_point, roc
+
+    thresholds = default_thresholds()
+    curves, rows = {}, []
+    for path in paths:
+        skin, objects = capture_pixels(path)
+        name = Path(path).stem
+        tpr, fpr = roc(detector, skin, objects, thresholds)
+        curves[name] = (tpr, fpr)
+        rows.append((name, *operating_point(tpr, fpr, thresholds, max_fpr), None, None))
+    return curves, rows
+
+
 def plot_roc(curves, rows, path: str, max_fpr: float = 0.05) -> None:
     """Write the ROC plot (PNG, matplotlib Agg) to ``path``."""
     import matplotlib
@@ -66,7 +81,8 @@ def plot_roc(curves, rows, path: str, max_fpr: float = 0.05) -> None:
     for name, tpr, fpr, *_ in rows:
         curve_tpr, curve_fpr = curves[name]
         label = f"{name} (TPR {tpr:.1%} at FPR {fpr:.1%})"
-        ax.plot(curve_fpr, curve_tpr, color=_PLOT_COLORS.get(name, "k"), lw=1.6, label=label)
+        ax.plot(curve_fpr, curve_tpr, color=_PLOT_COLORS.get(name, "k"), lw=1.6, label=label,
+                ls="-" if name in _PLOT_COLORS else "--")
         ax.plot([fpr], [tpr], "o", color=_PLOT_COLORS.get(name, "k"), ms=4)
     ax.axvline(max_fpr, color="0.6", lw=0.8, ls="--")
     ax.set_xlim(0, 1)
@@ -103,17 +119,26 @@ def cmd_skin_roc(args) -> int:
         raise ExportError(f"{args.output}: the folder {Path(args.output).parent} does not exist; "
                           "create it or choose another path")
     detector = SkinDetector(table_size=args.table_size, median=args.median)
+    for path in args.recording:
+        if not Path(path).is_file():
+            raise InvalidInputError(f"{path}: no such recording")
     _, curves, rows = skin_roc(seed=args.seed, hands=args.hands, images=args.images, detector=detector,
                                source=args.source)
+    if args.recording:
+        more_curves, more_rows = recording_roc(args.recording, detector)
+        curves.update(more_curves)
+        rows += more_rows
     plot_roc(curves, rows, args.output)
     print(f"skin vs object pixels, captured in isolation ({args.source} synthetic images, seed {args.seed}: "
           f"{args.hands} hands over the 10 Monk Skin Tones, {args.images} images per object); {detector!r}")
     median = f"{args.median}x{args.median} median"
     print("per pixel: the best TPR with FPR <= 5 % and its theta_skin; then, at that theta, "
           f"the rates after the {median} over each image's labels")
-    print(f"{'object':<7} {'TPR':>6} {'FPR':>5} {'theta':>6} | {median + ' TPR':>17} {'FPR':>5}")
+    width = max(7, *(len(row[0]) for row in rows))
+    print(f"{'object':<{width}} {'TPR':>6} {'FPR':>5} {'theta':>6} | {median + ' TPR':>17} {'FPR':>5}")
     for name, tpr, fpr, theta, tpr_f, fpr_f in rows:
-        print(f"{name:<7} {tpr:6.1%} {fpr:5.1%} {theta:6.3f} | {tpr_f:17.1%} {fpr_f:5.1%}")
+        filtered = f"{tpr_f:17.1%} {fpr_f:5.1%}" if tpr_f is not None else f"{'(pixels of a recording)':>23}"
+        print(f"{name:<{width}} {tpr:6.1%} {fpr:5.1%} {theta:6.3f} | {filtered}")
     print(f"-> {args.output}")
     return 0
 
@@ -134,6 +159,9 @@ def add_commands(sub) -> None:
     p.add_argument("--source", choices=("rendered", "simple"), default="rendered",
                    help="rendered: the synthetic captures' renderer and skinned hand (default); "
                         "simple: shaded ellipsoids with exposure, white-balance and sensor noise")
+    p.add_argument("--recording", metavar="REC.mcap", action="append", default=[],
+                   help="also a recording with ground truth (e.g. a synthetic sample): its hand pixels "
+                        "against its object's pixels, labelled from /hand/keypoints and /object/pose; repeatable")
     p.add_argument("--table-size", type=int, default=256, help="rg lookup table cells per axis (default 256)")
     p.add_argument("--median", type=int, default=5, help="median filter size, odd (default 5; 1 = none)")
     p.set_defaults(func=cmd_skin_roc)

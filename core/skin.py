@@ -498,6 +498,67 @@ def _person_mesh(person: int):
     return anatomy, hand_mesh(anatomy)
 
 
+def _kinect_camera(resolution):
+    from types import SimpleNamespace
+
+    width, height = resolution
+    focal = 525.0 * width / 640.0
+    return SimpleNamespace(K=np.array([[focal, 0, (width - 1) / 2], [0, focal, (height - 1) / 2], [0, 0, 1]]),
+                           width=width, height=height)
+
+
+def _placed_hand(rng, monk=None, distance=(0.4, 0.6)):
+    """The skinned hand of one of four persons in a random mild pose, facing the camera (palm or back).
+
+    Returns (vertices (V, 3), faces, albedo (V, 3), keypoints (21, 3)), camera frame.
+    """
+    from .appearance import skin_albedo, skin_tone
+    from .handmesh import skin_vertices
+    from .handmodel import joint_limits_deg
+    from .kinematics import HandPose, forward_kinematics, keypoints_from_segments
+
+    anatomy, mesh = _person_mesh(int(rng.integers(4)))
+    limits = np.radians(joint_limits_deg(anatomy.side))
+    angles = limits[..., 0] + (limits[..., 1] - limits[..., 0]) * rng.uniform(0.3, 0.6, size=(15, 3))
+    angles[:, 2] = 0.0
+    segments = forward_kinematics(anatomy, HandPose(np.eye(4)[None], angles[None]))
+    vertices = skin_vertices(mesh, anatomy, segments)[0]
+    keypoints = keypoints_from_segments(anatomy, segments)[0]
+    albedo = skin_albedo(mesh.vertices, skin_tone(rng, monk), seed=int(rng.integers(1 << 30)),
+                         keypoints=anatomy.rest_keypoints)
+    kp = anatomy.rest_keypoints
+    normal = np.cross(kp[5] - kp[0], kp[17] - kp[0])
+    facing = np.array([0.0, 0.0, rng.choice([-1.0, 1.0])])
+    axis = np.cross(normal, facing)
+    angle = np.arccos(np.clip(normal @ facing / np.linalg.norm(normal), -1, 1))
+    rotation = _rotation(axis, angle) if np.linalg.norm(axis) > 1e-9 else np.eye(3)
+    rotation = _random_turn(rng) @ rotation
+    centre = vertices.mean(axis=0)
+    offset = np.array([0.0, 0.0, rng.uniform(*distance)])
+    return ((vertices - centre) @ rotation.T + offset, np.asarray(mesh.faces), albedo,
+            (keypoints - centre) @ rotation.T + offset)
+
+
+def _random_turn(rng) -> np.ndarray:
+    return _rotation([0, 0, 1], rng.uniform(-0.6, 0.6)) @ _rotation(rng.normal(size=3), rng.uniform(0, 0.4))
+
+
+def _placed_object(subject, rng, distance=(0.4, 0.6)):
+    """A candle or (brown) pot upright, tipped toward the camera: (vertices, faces, albedo, pose (4, 4))."""
+    from .appearance import object_albedo
+
+    vertices, faces = _isolation_object_mesh(subject)
+    albedo = object_albedo(subject, vertices, seed=int(rng.integers(1 << 30)))
+    # +Z up in the object frame -> -Y (up) in the camera frame, tipped toward the camera
+    rotation = _rotation([1, 0, 0], np.pi / 2 + rng.uniform(-0.5, -0.1)) @ _rotation([0, 0, 1], rng.uniform(0, 6.3))
+    rotation = _random_turn(rng) @ rotation
+    centre = vertices.mean(axis=0)
+    pose = np.eye(4)
+    pose[:3, :3] = rotation
+    pose[:3, 3] = np.array([0.0, 0.0, rng.uniform(*distance)]) - rotation @ centre
+    return vertices @ rotation.T + pose[:3, 3], faces, albedo, pose
+
+
 def rendered_isolation_image(subject: str, seed: int = 0, resolution: tuple[int, int] = (320, 240),
                              monk: int | None = None, color_noise: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
     """A hand or one object alone, rendered like the synthetic captures: (color uint8, mask bool).
@@ -513,52 +574,90 @@ def rendered_isolation_image(subject: str, seed: int = 0, resolution: tuple[int,
     (cylinder, red/green/blue/...) or, for "brown", a pot, coloured by
     ``object_albedo``. mask: the subject's pixels (the render's label).
     """
-    from types import SimpleNamespace
-
-    from .appearance import OBJECT_COLORS, object_albedo, skin_albedo, skin_tone
-    from .handmesh import skin_vertices
-    from .handmodel import joint_limits_deg
-    from .kinematics import HandPose, forward_kinematics
+    from .appearance import OBJECT_COLORS
     from .render import HAND_LABEL, OBJECT_LABEL, Renderer
     from .sensor import SensorModel
 
     if subject != "hand" and subject not in OBJECT_COLORS:
         raise InvalidInputError(f"subject: expected 'hand' or one of {', '.join(OBJECT_COLORS)}, got {subject!r}")
-    width, height = resolution
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 303])
-    focal = 525.0 * width / 640.0
-    camera = SimpleNamespace(K=np.array([[focal, 0, (width - 1) / 2], [0, focal, (height - 1) / 2], [0, 0, 1]]),
-                             width=width, height=height)
-    renderer = Renderer(camera, ambient=rng.uniform(0.2, 0.4), light_position=rng.uniform(-0.2, 0.2, 3) * [1, 1, 0.2])
+    renderer = Renderer(_kinect_camera(resolution), ambient=rng.uniform(0.2, 0.4),
+                        light_position=rng.uniform(-0.2, 0.2, 3) * [1, 1, 0.2])
     if subject == "hand":
-        anatomy, mesh = _person_mesh(int(rng.integers(4)))
-        limits = np.radians(joint_limits_deg(anatomy.side))
-        angles = limits[..., 0] + (limits[..., 1] - limits[..., 0]) * rng.uniform(0.3, 0.6, size=(15, 3))
-        angles[:, 2] = 0.0
-        segments = forward_kinematics(anatomy, HandPose(np.eye(4)[None], angles[None]))
-        vertices = skin_vertices(mesh, anatomy, segments)[0]
-        faces = np.asarray(mesh.faces)
-        albedo = skin_albedo(mesh.vertices, skin_tone(rng, monk), seed=int(rng.integers(1 << 30)),
-                             keypoints=anatomy.rest_keypoints)
-        kp = anatomy.rest_keypoints
-        normal = np.cross(kp[5] - kp[0], kp[17] - kp[0])
-        facing = np.array([0.0, 0.0, rng.choice([-1.0, 1.0])])
-        axis = np.cross(normal, facing)
-        angle = np.arccos(np.clip(normal @ facing / np.linalg.norm(normal), -1, 1))
-        rotation = _rotation(axis, angle) if np.linalg.norm(axis) > 1e-9 else np.eye(3)
+        vertices, faces, albedo, _ = _placed_hand(rng, monk)
+        rendered, label = renderer.render(vertices, faces, albedo), HAND_LABEL
     else:
-        vertices, faces = _isolation_object_mesh(subject)
-        albedo = object_albedo(subject, vertices, seed=int(rng.integers(1 << 30)))
-        # +Z up in the object frame -> -Y (up) in the camera frame, tipped toward the camera
-        rotation = _rotation([1, 0, 0], np.pi / 2 + rng.uniform(-0.5, -0.1)) @ _rotation([0, 0, 1], rng.uniform(0, 6.3))
-    rotation = _rotation([0, 0, 1], rng.uniform(-0.6, 0.6)) @ _rotation(rng.normal(size=3), rng.uniform(0, 0.4)) \
-        @ rotation
-    placed = (vertices - vertices.mean(axis=0)) @ rotation.T + [0.0, 0.0, rng.uniform(0.4, 0.6)]
-    if subject == "hand":
-        rendered, label = renderer.render(placed, faces, albedo), HAND_LABEL
-    else:
-        rendered, label = renderer.render(None, None, None, objects=[(placed, faces, albedo)]), OBJECT_LABEL
+        vertices, faces, albedo, _ = _placed_object(subject, rng)
+        rendered, label = renderer.render(None, None, None, objects=[(vertices, faces, albedo)]), OBJECT_LABEL
     mask = rendered.label == label
     sensor = SensorModel(seed=int(rng.integers(1 << 30)), color_noise=color_noise)
     noisy = sensor.apply_color(rendered.color, 0)     # noise on the subject only, as the captures do
     return np.where(mask[..., None], noisy, rendered.color), mask
+
+
+# --- evaluation on recorded captures with ground truth (e.g. the synthetic sample recordings) ---
+
+#: keypoint pairs whose segments stand for the hand's volume: the finger chains and a fan over the palm
+_HAND_BONES = ([(0, 1), (1, 2), (2, 3), (3, 4)]
+               + [(b + i, b + i + 1) for b in (5, 9, 13, 17) for i in range(3)]
+               + [(0, 5), (0, 9), (0, 13), (0, 17), (5, 9), (9, 13), (13, 17), (1, 5), (2, 5)])
+
+
+def _distance_to_bones(points: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
+    a = keypoints[[i for i, _ in _HAND_BONES]]
+    b = keypoints[[j for _, j in _HAND_BONES]]
+    ab = b - a
+    t = np.clip(((points[:, None, :] - a) * ab).sum(-1) / np.maximum((ab**2).sum(-1), 1e-12), 0, 1)
+    closest = a + t[..., None] * ab
+    return np.linalg.norm(points[:, None, :] - closest, axis=-1).min(axis=1)
+
+
+def frame_masks(renderer, calibration, mesh, frame, hand_margin: float = 0.025, object_tolerance: float = 0.008,
+                clearance: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
+    """(skin, object) masks (H, W) bool of one frame from its ground truth (see :func:`capture_pixels`)."""
+    depth = np.asarray(frame.depth, dtype=float)
+    valid = np.isfinite(depth) & (depth > 0)
+    vertices = mesh[0] @ frame.object_pose[:3, :3].T + frame.object_pose[:3, 3]
+    rendered = renderer.render(None, None, None, objects=[(vertices, mesh[1], np.full(3, 0.5))])
+    on_object = valid & (np.abs(depth - np.nan_to_num(rendered.depth, nan=-1.0)) < object_tolerance)
+    points = calibration.backproject(np.where(valid, depth, np.nan))
+    near = np.full(depth.shape, np.inf)
+    near[valid] = _distance_to_bones(points[valid], np.asarray(frame.hand_keypoints, float))
+    return valid & ~on_object & (near < hand_margin), on_object & (near > clearance)
+
+
+def capture_pixels(path, frames: int = 12, hand_margin: float = 0.025, object_tolerance: float = 0.008,
+                   clearance: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
+    """Skin and object pixels of a recording with ground truth: (skin (N, 3), object (M, 3)) uint8.
+
+    Labels come from the ground truth, not from colour: a pixel is the
+    object's where its depth lies within ``object_tolerance`` of the attached
+    object mesh rendered at the frame's /object/pose (the rest mesh: moved
+    articulated parts do not count) and it is over ``clearance`` from the
+    hand; it is skin where it is not the object's and its point lies within
+    ``hand_margin`` of the hand's bones (segments between the ground-truth
+    keypoints, with a fan over the palm). Pixels in between are left out.
+    ``frames`` frames spread evenly over the recording are used.
+    """
+    from .recording import open_recording
+    from .render import Renderer
+
+    skin, objects = [], []
+    with open_recording(path) as rec:
+        mesh = rec.object_mesh()
+        if not rec.ground_truth or mesh is None:
+            raise InvalidInputError(f"{path}: skin evaluation needs a recording with ground truth "
+                                    "(/hand/keypoints, /object/pose) and its object.ply attachment")
+        renderer = Renderer(rec.calibration, ambient=1.0)
+        indices = np.unique(np.linspace(0, rec.frame_count - 1, min(frames, rec.frame_count)).round().astype(int))
+        for index in indices:
+            frame = rec.frame(int(index))
+            if frame.color is None or frame.hand_keypoints is None or frame.object_pose is None:
+                continue
+            skin_mask, object_mask = frame_masks(renderer, rec.calibration, mesh, frame, hand_margin,
+                                                 object_tolerance, clearance)
+            skin.append(frame.color[skin_mask])
+            objects.append(frame.color[object_mask])
+    if not skin or sum(len(s) for s in skin) == 0 or sum(len(o) for o in objects) == 0:
+        raise InvalidInputError(f"{path}: no frame shows both hand and object pixels")
+    return np.concatenate(skin), np.concatenate(objects)

@@ -235,3 +235,77 @@ def test_bad_input_gives_a_clear_message(detector, call, message):
     with pytest.raises(InvalidInputError) as info:
         call(detector)
     assert message in str(info.value)
+
+
+def write_scene_recording(path, subject, frames=3, seed=0):
+    """A small ground-truth recording of a hand beside a candle, rendered together; returns the labels."""
+    from core.recording import CameraCalibration, RecordingWriter
+    from core.render import Renderer
+    from core.sensor import SensorModel
+    from core.skin import _isolation_object_mesh, _kinect_camera, _placed_hand, _placed_object
+
+    rng = np.random.default_rng(seed)
+    camera = _kinect_camera((320, 240))
+    calibration = CameraCalibration(camera.K, camera.width, camera.height)
+    renderer = Renderer(calibration)
+    sensor = SensorModel(seed=seed)
+    labels = []
+    with RecordingWriter(path, calibration, ground_truth=True, source="test_skin") as writer:
+        writer.attach_object_mesh(*_isolation_object_mesh(subject))
+        for i in range(frames):
+            hv, hf, ha, keypoints = _placed_hand(rng, monk=i % 10 + 1, distance=(0.45, 0.5))
+            shift = np.array([-0.05, 0.0, 0.0])
+            ov, of, oa, pose = _placed_object(subject, rng, distance=(0.5, 0.55))
+            pose[:3, 3] += [0.06, 0.0, 0.0]
+            rendered = renderer.render(hv + shift, hf, ha, objects=[(ov + [0.06, 0, 0], of, oa)])
+            color = np.where(rendered.valid[..., None], sensor.apply_color(rendered.color, i), rendered.color)
+            writer.write_frame(i * 33_000_000, rendered.depth, color, object_pose=pose,
+                               hand_keypoints=keypoints + shift)
+            labels.append(rendered.label)
+    return labels
+
+
+@pytest.mark.parametrize("name", ["blue", "green"])
+def test_on_a_recorded_capture_skin_reaches_95_percent_at_5_percent_false_positives(detector, tmp_path, name):
+    from core.recording import open_recording
+    from core.render import Renderer
+    from core.skin import capture_pixels, frame_masks
+
+    path = tmp_path / f"{name}.mcap"
+    labels = write_scene_recording(path, name, frames=3, seed=5)
+    # the ground-truth-derived masks agree with the renderer's labels
+    with open_recording(path) as rec:
+        renderer = Renderer(rec.calibration, ambient=1.0)
+        for index, label in enumerate(labels):
+            skin_mask, object_mask = frame_masks(renderer, rec.calibration, rec.object_mesh(), rec.frame(index))
+            assert skin_mask.sum() > 0.8 * (label == 1).sum() and (label[skin_mask] == 1).mean() > 0.99
+            assert object_mask.sum() > 0.5 * (label == 2).sum() and (label[object_mask] == 2).mean() > 0.99
+    skin, objects = capture_pixels(path)
+    thresholds = default_thresholds()
+    tpr, fpr = roc(detector, skin, objects, thresholds)
+    best_tpr, best_fpr, _ = operating_point(tpr, fpr, thresholds, 0.05)
+    assert best_fpr <= 0.05 and best_tpr >= 0.95
+
+
+def test_capture_pixels_needs_ground_truth(tmp_path):
+    from core.recording import CameraCalibration, RecordingWriter
+    from core.skin import capture_pixels
+
+    path = tmp_path / "plain.mcap"
+    with RecordingWriter(path, CameraCalibration(np.diag([262.5, 262.5, 1.0]), 32, 24)) as writer:
+        writer.write_frame(0, np.full((24, 32), 0.5), np.zeros((24, 32, 3), np.uint8))
+    with pytest.raises(InvalidInputError, match="needs a recording with ground truth"):
+        capture_pixels(path)
+
+
+def test_hoi_skin_roc_adds_rows_for_recordings(tmp_path):
+    path = tmp_path / "hand_and_blue_candle.mcap"
+    write_scene_recording(path, "blue", frames=2, seed=8)
+    out = tmp_path / "roc.png"
+    result = hoi("skin-roc", "-o", out, "--hands", 2, "--images", 1, "--table-size", 64, "--source", "simple",
+                 "--recording", path)
+    assert result.returncode == 0, result.stderr
+    row = [line.split() for line in result.stdout.splitlines() if line.startswith("hand_and_blue_candle")]
+    assert row and float(row[0][1].rstrip("%")) >= 95
+    result = hoi("skin-roc", "-o", out, "--recording", tmp_path / "none.mcap")
+    assert result.returncode == 2 and "no such recording" in result.stderr
