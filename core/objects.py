@@ -15,7 +15,8 @@ at the base centre, where the object stands on a table, +Z up):
   two fingers", "only one finger fits"). A mug of 80 mm diameter and 95 mm
   height with a D-shaped handle (an elliptical tube whose ends enter the
   wall) on +X; the inner opening of the handle, measured along the wall, is
-  45, 35 and 20 mm tall. ``ObjectModel.info`` holds the opening's height
+  45, 37 and 20 mm tall (the medium one just fits two fingers' middle
+  phalanges, about 34 mm together). ``ObjectModel.info`` holds the opening's height
   and width; ``features`` the handle's top, bottom and the opening's centre.
 * ``phone``: a clamshell phone lying on its back: body (with a hinge barrel
   and 12 keys raised 1 mm on its inner face, ``features["key_0"]`` ..
@@ -70,7 +71,7 @@ CUP_SPECS = {
     # handle's inner surface at mid height; tube: the handle's tube radius
     "cup_big": {"thesis": "cup 1", "color": "red", "opening_height": 0.045,
                 "opening_width": 0.026, "tube": 0.0055},
-    "cup_medium": {"thesis": "cup 3", "color": "blue", "opening_height": 0.035,
+    "cup_medium": {"thesis": "cup 3", "color": "blue", "opening_height": 0.037,
                    "opening_width": 0.021, "tube": 0.005},
     "cup_tiny": {"thesis": "cup 2", "color": "green", "opening_height": 0.020,
                  "opening_width": 0.013, "tube": 0.004},
@@ -149,6 +150,41 @@ class Part:
     faces: np.ndarray
     color: np.ndarray
     articulation: str | None = None
+    #: the analytic shape the mesh was made from, for exact signed distances:
+    #: ("revolve", profile (n, 2)), ("box", size (3,), centre (3,)),
+    #: ("cylinder", radius, p0 (3,), p1 (3,)) or ("tube", path (n, 3), radius)
+    shape: tuple | None = None
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) rest-frame points -> (N,) metres to the part's surface, negative inside."""
+        if self.shape is None:
+            raise InvalidInputError(f"part {self.name!r} has no analytic shape")
+        kind = self.shape[0]
+        p = np.asarray(points, dtype=float)
+        if kind == "revolve":
+            q = np.stack([np.hypot(p[:, 0], p[:, 1]), p[:, 2]], axis=1)
+            return _polygon_sdf(self.shape[1], q)
+        if kind == "box":
+            size, centre = self.shape[1], self.shape[2]
+            d = np.abs(p - centre) - 0.5 * np.asarray(size)
+            return np.linalg.norm(np.maximum(d, 0.0), axis=1) + np.minimum(d.max(axis=1), 0.0)
+        if kind == "cylinder":
+            radius, p0, p1 = self.shape[1], np.asarray(self.shape[2]), np.asarray(self.shape[3])
+            axis = p1 - p0
+            length = np.linalg.norm(axis)
+            axis = axis / length
+            t = (p - p0) @ axis
+            radial = np.linalg.norm(p - p0 - t[:, None] * axis, axis=1)
+            d = np.stack([radial - radius, np.abs(t - 0.5 * length) - 0.5 * length], axis=1)
+            return np.linalg.norm(np.maximum(d, 0.0), axis=1) + np.minimum(d.max(axis=1), 0.0)
+        if kind == "tube":
+            path, radius = np.asarray(self.shape[1]), self.shape[2]
+            d = _polyline_distance(path, p) - radius
+            # flat caps: beyond the end planes is outside
+            t0 = (path[1] - path[0]) / np.linalg.norm(path[1] - path[0])
+            t1 = (path[-1] - path[-2]) / np.linalg.norm(path[-1] - path[-2])
+            return np.maximum(d, np.maximum((path[0] - p) @ t0, (p - path[-1]) @ t1))
+        raise InvalidInputError(f"part {self.name!r}: unknown shape {kind!r}")
 
 
 @dataclass
@@ -244,6 +280,24 @@ class ObjectModel:
             v, f, _ = self.mesh(values)
             out[state] = (v, f)
         return out
+
+    def signed_distance(self, points: np.ndarray, articulation: dict | None = None,
+                        parts=None) -> np.ndarray:
+        """(N, 3) object-frame points -> (N,) metres to the posed object's surface
+        (negative inside any part), from the parts' analytic shapes.
+
+        parts : names of the parts to consider (default all)
+        """
+        points = np.asarray(points, dtype=float)
+        values = self.articulation_values(articulation)
+        best = np.full(len(points), np.inf)
+        for p in self.parts:
+            if parts is not None and p.name not in parts:
+                continue
+            t = self.part_transform(p, values)
+            local = (points - t[:3, 3]) @ t[:3, :3]     # inverse rigid transform
+            best = np.minimum(best, p.signed_distance(local))
+        return best
 
     def bounds(self, articulation: dict | None = None) -> np.ndarray:
         """(2, 3) axis-aligned bounds of the posed mesh."""
@@ -389,6 +443,35 @@ def tube(path: np.ndarray, radius: float, sections: int = 20) -> tuple[np.ndarra
     return vertices, _orient_outward(vertices, faces)
 
 
+def _polygon_sdf(polygon: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Signed distance of 2D points (N, 2) to a closed polygon (n, 2) (negative inside)."""
+    a = np.asarray(polygon, dtype=float)
+    b = np.roll(a, -1, axis=0)
+    e = b - a                                            # (n, 2)
+    w = q[:, None, :] - a[None]                          # (N, n, 2)
+    t = np.clip(np.einsum("nij,ij->ni", w, e) / np.maximum(np.einsum("ij,ij->i", e, e), 1e-300), 0, 1)
+    d2 = np.sum((w - t[..., None] * e) ** 2, axis=-1)
+    # edges on the axis of revolution (r = 0 at both ends) are not surface
+    d2[:, (a[:, 0] == 0.0) & (b[:, 0] == 0.0)] = np.inf
+    d = np.sqrt(np.min(d2, axis=1))
+    # crossing number for the sign
+    y = q[:, 1, None]
+    cond = (a[None, :, 1] <= y) != (b[None, :, 1] <= y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_cross = a[None, :, 0] + (y - a[None, :, 1]) * e[None, :, 0] / e[None, :, 1]
+    inside = np.sum(cond & (q[:, 0, None] < x_cross), axis=1) % 2 == 1
+    return np.where(inside, -d, d)
+
+
+def _polyline_distance(path: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Distance of points (N, 3) to the polyline ``path`` (n, 3)."""
+    a, b = path[:-1], path[1:]
+    e = b - a
+    w = p[:, None, :] - a[None]
+    t = np.clip(np.einsum("nij,ij->ni", w, e) / np.einsum("ij,ij->i", e, e), 0.0, 1.0)
+    return np.sqrt(np.min(np.sum((w - t[..., None] * e) ** 2, axis=-1), axis=1))
+
+
 def _color(name) -> np.ndarray:
     if isinstance(name, str):
         if name not in PALETTE:
@@ -416,6 +499,7 @@ def _cup(name: str, color=None) -> ObjectModel:
     inner_bottom = np.array([(0.5 * (r - w), b), (0.0, b)])
     profile = np.concatenate([[(0.0, 0.0)], foot, wall_out, rim, wall_in, inner_bottom])
     bv, bf = revolve(profile, sections=64)
+    body_shape = ("revolve", profile)
 
     # handle: an elliptical tube in the XZ plane on +X, centred on the outer wall
     t = spec["tube"]
@@ -427,7 +511,7 @@ def _cup(name: str, color=None) -> ObjectModel:
     path = np.stack([r + semi_x * np.cos(theta), np.zeros_like(theta), zc + semi_z * np.sin(theta)], 1)
     hv, hf = tube(path, t, sections=20)
     col = _color(spec["color"] if color is None else color)
-    parts = [Part("body", bv, bf, col), Part("handle", hv, hf, col)]
+    parts = [Part("body", bv, bf, col, shape=body_shape), Part("handle", hv, hf, col, shape=("tube", path, t))]
     features = {
         "handle_top": np.array([r + semi_x * 0.25, 0.0, zc + semi_z]),
         "handle_bottom": np.array([r + semi_x * 0.25, 0.0, zc - semi_z]),
@@ -456,8 +540,13 @@ def _phone(color=None) -> ObjectModel:
     lv, lf = box((wx, ly, tl), (0.0, 0.0, lid_z0 + 0.5 * tl), divisions=6)
     # the screen: on the lid's inner (lower, when closed) face, toward the hinge
     sv, sf = box((0.034, 0.040, 0.0006), (0.0, 0.018, lid_z0 - 0.0003 + 1e-5))
-    parts = [Part("body", bv, bf, col), Part("hinge", barrel_v, barrel_f, _color("grey")),
-             Part("lid", lv, lf, col, "lid"), Part("screen", sv, sf, _color("black"), "lid")]
+    parts = [Part("body", bv, bf, col, shape=("box", (wx, ly, tb), (0.0, 0.0, 0.5 * tb))),
+             Part("hinge", barrel_v, barrel_f, _color("grey"),
+                  shape=("cylinder", 0.0045, (-0.5 * wx + 0.004, hinge_y, hinge_z),
+                         (0.5 * wx - 0.004, hinge_y, hinge_z))),
+             Part("lid", lv, lf, col, "lid", shape=("box", (wx, ly, tl), (0.0, 0.0, lid_z0 + 0.5 * tl))),
+             Part("screen", sv, sf, _color("black"), "lid",
+                  shape=("box", (0.034, 0.040, 0.0006), (0.0, 0.018, lid_z0 - 0.0003 + 1e-5)))]
     features, feature_parts = {}, {}
     key_size = (0.010, 0.0065, PHONE_KEY_H)
     xs = (-0.0125, 0.0, 0.0125)
@@ -467,11 +556,15 @@ def _phone(color=None) -> ObjectModel:
         row, column = divmod(k, 3)
         centre = np.array([xs[column], ys[row], tb + 0.5 * PHONE_KEY_H])
         kv, kf = box(key_size, centre)
-        parts.append(Part(key, kv, kf, key_col))
+        parts.append(Part(key, kv, kf, key_col, shape=("box", key_size, centre)))
         features[key] = centre + np.array([0.0, 0.0, 0.5 * PHONE_KEY_H])
     # where the thumb pushes the lid open: the lid's free edge, outer side when closed
     features["lid_edge"] = np.array([0.0, -0.5 * ly, lid_z0 + 0.5 * tl])
     feature_parts["lid_edge"] = "lid"
+    # where the thumb pushes the lid up to flick it open: the lid's right (+X) side face,
+    # low, beside the keypad's upper rows
+    features["lid_push"] = np.array([0.5 * wx, 0.004, lid_z0 + 0.0015])
+    feature_parts["lid_push"] = "lid"
     features["screen"] = np.array([0.0, 0.018, lid_z0 - 0.0006])
     feature_parts["screen"] = "lid"
     lid = Articulation("lid", "hinge", axis=(-1.0, 0.0, 0.0), origin=(0.0, hinge_y, hinge_z),
@@ -497,10 +590,15 @@ def _camera(color=None) -> ObjectModel:
                                 sections=32)
     button = np.array([-0.032, 0.002, sz])
     btn_v, btn_f = cylinder(0.0055, button - (0, 0, 0.001), button + (0, 0, 0.003), sections=24)
-    parts = [Part("body", bv, bf, col), Part("lens_ring", ring_v, ring_f, _color("black")),
-             Part("lens", lens_v, lens_f, _color("silver"), "lens"),
-             Part("glass", glass_v, glass_f, _color("black"), "lens"),
-             Part("button", btn_v, btn_f, _color("silver"))]
+    parts = [Part("body", bv, bf, col, shape=("box", (sx, sy, sz), (0.0, 0.0, 0.5 * sz))),
+             Part("lens_ring", ring_v, ring_f, _color("black"),
+                  shape=("cylinder", 0.021, (lens_x, front + 0.002, lens_z), (lens_x, front - 0.006, lens_z))),
+             Part("lens", lens_v, lens_f, _color("silver"), "lens",
+                  shape=("cylinder", 0.016, (lens_x, front + 0.020, lens_z), (lens_x, front - 0.010, lens_z))),
+             Part("glass", glass_v, glass_f, _color("black"), "lens",
+                  shape=("cylinder", 0.010, (lens_x, front - 0.0095, lens_z), (lens_x, front - 0.0108, lens_z))),
+             Part("button", btn_v, btn_f, _color("silver"),
+                  shape=("cylinder", 0.0055, button - (0, 0, 0.001), button + (0, 0, 0.003)))]
     features = {"button": button + np.array([0.0, 0.0, 0.003]),
                 "lens_front": np.array([lens_x, front - 0.0108, lens_z])}
     feature_parts = {"lens_front": "lens"}
@@ -527,7 +625,7 @@ def _pestle(color=None) -> ObjectModel:
     col = _color("wood" if color is None else color)
     features = {"grip": np.array([0.0, 0.0, 0.105]), "tip": np.array([0.0, 0.0, 0.0]),
                 "top": np.array([0.0, 0.0, length])}
-    return ObjectModel("pestle", [Part("pestle", v, f, col)], {}, features, {},
+    return ObjectModel("pestle", [Part("pestle", v, f, col, shape=("revolve", profile))], {}, features, {},
                        {"length": length, "radius_end": r_end, "radius_neck": r_neck})
 
 
@@ -546,7 +644,7 @@ def _mortar(color=None) -> ObjectModel:
     v, f = revolve(profile, sections=56)
     col = _color("stone" if color is None else color)
     features = {"bowl_bottom": np.array([0.0, 0.0, floor])}
-    return ObjectModel("mortar", [Part("mortar", v, f, col)], {}, features, {},
+    return ObjectModel("mortar", [Part("mortar", v, f, col, shape=("revolve", profile))], {}, features, {},
                        {"radius": r_top, "height": height, "bowl_radius": r_in, "floor": floor})
 
 

@@ -7,7 +7,7 @@ on tracked demonstrations with objects (figure 4.15 and chapter 5: the cups;
 chapter 6: the camera, the clamshell phone, mortar and pestle). The
 scenarios below script those motions for our synthetic captures:
 
-``make_scenario(name, frames=None, anatomy=None, seed=0, occlusion_level=0)``
+``make_scenario(name, frames=None, anatomy=None, seed=0, occlusion_level=0, **options)``
 
 * ``fist`` (160 frames): the hand faces the camera at 0.7 m, forms a fist
   and opens twice, first with joined fingers, then after spreading them.
@@ -17,8 +17,10 @@ scenarios below script those motions for our synthetic captures:
 * ``cup`` (``cup=`` "cup_big" by default, or "cup_medium", "cup_tiny"):
   approach, grasp the handle (two fingers through it; one for the tiny
   handle), lift, put back, release.
-* ``phone``: hold the closed phone, open the lid with the thumb, dial digits
-  with the thumb tip, close.
+* ``phone`` (``digits=`` the number to dial, default 6 random digits from
+  ``seed``): hold the closed phone, push the lid up at its side with the
+  thumb and flick it open, dial (the thumb tip on each key's centre, lifted
+  between keys), close.
 * ``camera``: the index finger presses the shutter button; the lens
   emerges ``CAMERA_DELAY_FRAMES`` after the press; twice out and back.
 * ``pestle``: a hand holding a pestle crushes in a mortar (the mortar is
@@ -26,13 +28,29 @@ scenarios below script those motions for our synthetic captures:
 
 Poses are in the camera frame (OpenCV: x right, y down, z forward), metres,
 radians, 30 frames per second. Joint angles follow key poses with a
-cubic ease between keys (zero velocity at every key), so motion is smooth; grasps are authored against the object's surface by
+cubic ease between keys (zero velocity at every key), so motion is
+smooth; grasps are authored against the object's surface by
 ``core.grasping_tools`` (least squares on contact targets, soft joint
 limits and penetration of the skinned hand into the object).
 
+Grips are authored once per object and hand: for the default hand they are
+stored in ``AUTHORED`` (made by ``python -m core.scenarios --author``, which
+runs the optimiser from the designed start poses) and only measured at run
+time; another hand starts from the stored grip, moved so that its contact
+fingers' keypoints keep their places (the retargeting rule of
+hand-model.md), and is refined on its own skin (a few seconds). The fingers'
+lifting and the thumb's per-key poses are solved per scenario (capsule
+model, fast). Measured on the default hand: the cups' grasps touch the
+handle within 0.1 mm with at most 1.1 (big), 2.0 (medium) and 2.0 (tiny)
+mm of skin inside; known limits: the phone grip puts the thumb's base near
+the keypad's lower right corner, so pushing the lid open takes the thumb's
+TM joint about 28 degrees past its soft extension limit, and the keys
+nearest its base (3, 6, 9, #) need the IP flexed up to about 20 degrees
+past its range.
+
 ``frames`` stretches or compresses a scenario's timeline uniformly (the
-script's key frames scale with it). ``seed`` varies the small motion
-details (sway of the wrist, timing jitter) and the dialled number.
+script's key frames scale with it). ``seed`` varies the slow sway of the
+wrist (fist, phone, camera) and the dialled number.
 ``persons(n, seed)`` gives varied hand anatomies.
 """
 
@@ -44,13 +62,15 @@ import numpy as np
 
 from .anatomy import ANATOMY_PRESETS, Anatomy, default_anatomy
 from .errors import InvalidInputError
-from .handmodel import ATTACHMENT_KEYPOINTS, FINGER_SEGMENTS, JOINT_NAMES, N_JOINTS, SEGMENT_KEYPOINTS
+from .handmodel import (
+    ATTACHMENT_KEYPOINTS, FINGER_SEGMENTS, N_JOINTS, SEGMENT_KEYPOINTS, SEGMENT_NAMES,
+)
 from .kinematics import HandPose
 from .transforms import make_transform
 
 FPS = 30.0
 SCENARIO_NAMES = ("fist", "occlusion", "cup", "phone", "camera", "pestle")
-DEFAULT_FRAMES = {"fist": 160, "occlusion": 45, "cup": 150, "phone": 300, "camera": 150, "pestle": 120}
+DEFAULT_FRAMES = {"fist": 160, "occlusion": 45, "cup": 180, "phone": 300, "camera": 150, "pestle": 120}
 OCCLUSION_LEVELS = 7  # 0 .. 6
 
 #: fingers' joint indices into JOINT_NAMES (mcp, pip, dip); thumb: (tm, mcp, ip)
@@ -366,8 +386,588 @@ def _mirror(scenario: Scenario, anatomy: Anatomy) -> Scenario:
                     occluders=occluders, events=scenario.events)
 
 
+# =====================================================================================
+# grasps (authored with core.grasping_tools, cached per object and anatomy)
+# =====================================================================================
+_GRASP_CACHE: dict = {}
+AUTHOR_NFEV = 30
+
+#: grips authored for the default hand by ``python -m core.scenarios --author``
+#: (palm: the top 3 rows of the palm pose in the object frame; angles: degrees)
+AUTHORED: dict = {
+    "cup_big": {"palm": [0.127594, -0.139413, 0.981980, 0.059311, -0.025356, -0.990207, -0.137287, 0.121814, 0.991502, -0.007383, -0.129879, 0.042353],
+               "angles": [-8.037, 1.092, 0.000, 11.593, 0.000, 0.000, -0.114, 0.000, 0.000, 3.744, -8.870, 0.000, 72.594, 0.000, 0.000, 75.623, 0.000, 0.000, 8.169, -15.496, 0.000, 79.450, 0.000, 0.000, 83.490, 0.000, 0.000, 40.000, 0.000, 0.000, 90.000, 0.000, 0.000, 60.000, 0.000, 0.000, 45.000, 0.000, 0.000, 90.000, 0.000, 0.000, 60.000, 0.000, 0.000]},
+    "cup_medium": {"palm": [-0.103432, -0.032534, 0.994104, 0.053637, 0.032864, -0.999031, -0.029275, 0.109486, 0.994093, 0.029643, 0.104401, 0.034363],
+               "angles": [-22.383, 4.687, 0.000, 12.551, 0.000, 0.000, 43.095, 0.000, 0.000, -4.992, -12.274, 0.000, 108.207, 0.000, 0.000, 49.108, 0.000, 0.000, 0.712, -24.137, 0.000, 108.678, 0.000, 0.000, 70.066, 0.000, 0.000, 40.000, 0.000, 0.000, 90.000, 0.000, 0.000, 60.000, 0.000, 0.000, 45.000, 0.000, 0.000, 90.000, 0.000, 0.000, 60.000, 0.000, 0.000]},
+    "cup_tiny": {"palm": [0.659896, -0.220568, 0.718253, 0.075713, -0.104308, -0.973577, -0.203142, 0.121534, 0.744081, 0.059133, -0.665467, 0.024996],
+               "angles": [5.176, 18.639, 0.000, -5.370, 0.000, 0.000, -12.931, 0.000, 0.000, -29.141, 5.508, 0.000, 71.925, 0.000, 0.000, 66.085, 0.000, 0.000, 50.000, 0.000, 0.000, 95.000, 0.000, 0.000, 60.000, 0.000, 0.000, 55.000, 0.000, 0.000, 95.000, 0.000, 0.000, 60.000, 0.000, 0.000, 60.000, 0.000, 0.000, 95.000, 0.000, 0.000, 60.000, 0.000, 0.000]},
+    "phone": {"palm": [0.443851, -0.165126, -0.880755, 0.041122, 0.402617, 0.914830, 0.031382, -0.078338, 0.800560, -0.368536, 0.472531, 0.000330],
+               "angles": [-17.703, -53.156, 0.000, 65.387, 0.000, 0.000, 93.927, 0.000, 0.000, 56.479, 19.346, 0.000, 56.911, 0.000, 0.000, 52.080, 0.000, 0.000, 66.003, 4.429, 0.000, 79.990, 0.000, 0.000, 26.257, 0.000, 0.000, 81.067, -8.268, 0.000, 68.561, 0.000, 0.000, 19.820, 0.000, 0.000, 60.000, 0.000, 0.000, 70.000, 0.000, 0.000, 40.000, 0.000, 0.000]},
+    "camera": {"palm": [0.039773, -0.087680, 0.995354, -0.071496, 0.222895, -0.970263, -0.094376, 0.109129, 0.974031, 0.225614, -0.019047, 0.006477],
+               "angles": [2.018, -28.411, 0.000, 28.231, 0.000, 0.000, 11.066, 0.000, 0.000, 18.978, -15.849, 0.000, 69.303, 0.000, 0.000, 29.219, 0.000, 0.000, 10.368, 3.039, 0.000, 78.626, 0.000, 0.000, 14.258, 0.000, 0.000, 11.570, 2.379, 0.000, 72.242, 0.000, 0.000, 19.738, 0.000, 0.000, 39.945, -0.000, 0.000, 84.899, 0.000, 0.000, 50.014, 0.000, 0.000]},
+    "pestle": {"palm": [-0.014862, 0.185890, -0.982458, 0.027139, -0.020907, 0.982294, 0.186175, -0.079781, 0.999671, 0.023307, -0.010713, 0.114616],
+               "angles": [1.933, -33.677, 0.000, 37.404, 0.000, 0.000, 61.717, 0.000, 0.000, 51.806, 10.599, 0.000, 82.322, 0.000, 0.000, 31.946, 0.000, 0.000, 57.322, 5.349, 0.000, 89.170, 0.000, 0.000, 33.156, 0.000, 0.000, 53.572, 3.131, 0.000, 86.129, 0.000, 0.000, 35.963, 0.000, 0.000, 46.740, 3.494, 0.000, 63.434, 0.000, 0.000, 31.405, 0.000, 0.000]},
+}
+
+
+def _anatomy_key(anatomy: Anatomy) -> tuple:
+    return (anatomy.rest_keypoints.tobytes(), anatomy.thickness.tobytes(), anatomy.side)
+
+
+def _cached(key, anatomy, make):
+    full = (key, _anatomy_key(anatomy))
+    if full not in _GRASP_CACHE:
+        if len(_GRASP_CACHE) > 256:
+            _GRASP_CACHE.clear()
+        _GRASP_CACHE[full] = make()
+    return _GRASP_CACHE[full]
+
+
+def _default_key() -> tuple:
+    return _anatomy_key(default_anatomy())
+
+
+def _stored_pose(name: str):
+    """The authored pose of the default hand for grip ``name`` (palm, angles), or None."""
+    entry = AUTHORED.get(name)
+    if entry is None:
+        return None
+    palm = np.eye(4)
+    palm[:3, :] = np.asarray(entry["palm"], float).reshape(3, 4)
+    u, _, vt = np.linalg.svd(palm[:3, :3])      # re-orthonormalise the rounded rotation
+    palm[:3, :3] = u @ vt
+    return palm, np.radians(np.asarray(entry["angles"], float).reshape(N_JOINTS, 3))
+
+
+def _retargeted_palm(anatomy: Anatomy, stored, contacts) -> np.ndarray:
+    """Palm pose that puts ``anatomy``'s contact fingers (same joint angles) where the
+    default hand's were: a rigid fit of their distal keypoints (the retargeting rule of
+    hand-model.md, fingertips kept)."""
+    from .handmodel import SEGMENT_KEYPOINTS
+    from .kinematics import pose_keypoints
+    from .transforms import rigid_fit
+
+    palm, angles = stored
+    idx = set()
+    for c in contacts:
+        s_ = SEGMENT_NAMES.index(c.segment)
+        idx.update(int(k) for k in SEGMENT_KEYPOINTS[s_])
+        if s_ > 0:
+            idx.add(int(SEGMENT_KEYPOINTS[s_ - 1, 0]) if s_ % 3 != 1 else int(SEGMENT_KEYPOINTS[s_, 0]))
+    idx = sorted(idx)
+    target = pose_keypoints(default_anatomy(), HandPose(palm, angles))[idx]
+    local = pose_keypoints(anatomy, HandPose(np.eye(4), angles))[idx]
+    return rigid_fit(local, target)
+
+
+def _author(name, anatomy, obj, contacts, palm0, a0, articulation=None, free_joints=None, **kw):
+    """Author a grip: the stored pose for the default hand (measured, not re-optimised);
+    for another hand the stored pose refined on that hand; else optimised from (palm0, a0)."""
+    from .grasping_tools import author_pose, evaluate_pose
+
+    stored = _stored_pose(name)
+    if stored is not None and _anatomy_key(anatomy) == _default_key():
+        result = evaluate_pose(anatomy, obj, HandPose(*stored), contacts, articulation)
+    elif stored is not None:
+        palm = _retargeted_palm(anatomy, stored, contacts)
+        result = author_pose(anatomy, obj, contacts, palm, stored[1], articulation=articulation,
+                             free_joints=free_joints, rounds=1, max_nfev=12, model="both", **kw)
+    else:
+        result = author_pose(anatomy, obj, contacts, palm0, a0, articulation=articulation,
+                             free_joints=free_joints, rounds=2, max_nfev=AUTHOR_NFEV, model="both", **kw)
+    result.info["contacts"] = contacts
+    return result
+
+
+def _palm_from_axes(x_axis, y_axis, anchor_point, anchor_keypoint, anatomy):
+    """Palm pose whose +X, +Y are the given object-frame axes (Z = X x Y) with
+    the rest keypoint ``anchor_keypoint`` at ``anchor_point``."""
+    y = np.asarray(y_axis, float) / np.linalg.norm(y_axis)
+    x = np.asarray(x_axis, float)
+    x = x - np.dot(x, y) * y
+    x /= np.linalg.norm(x)
+    r = np.stack([x, y, np.cross(x, y)], axis=1)
+    return make_transform(r, np.asarray(anchor_point, float) - r @ anatomy.rest_keypoints[anchor_keypoint])
+
+
+def cup_grasp(cup, anatomy: Anatomy):
+    """The handle grasp of a cup (object frame): index and middle through the handle
+    (index only for the tiny handle), hooked around its outer bar, the thumb's pad on
+    top of the handle. Returns a GraspResult."""
+    from .grasping_tools import Contact
+
+    def make():
+        r, t = cup.info["radius"], cup.info["handle_tube_radius"]
+        sx, sz = cup.info["handle_semi_axes"]
+        zc = cup.info["handle_centre_z"]
+        xb = r + sx
+        two = cup.info["handle_opening_height"] > 0.03
+        half = 0.5 * anatomy.thickness[4]
+        z_index = zc + sz - t - half if two else zc
+        # palm: radial side (+X) up, fingers along -Y through the handle, palmar toward +X
+        palm0 = _palm_from_axes((0, 0, 1), (0, -1, 0), (xb - t - half, 0.030, z_index), 5, anatomy)
+        a0 = hand_angles(thumb=((0, -10, 0), (0, 0, 0), (10, 0, 0)), index=(5, 0, 85, 70),
+                         middle=(5, 0, 85, 70) if two else (50, 0, 95, 60),
+                         ring=(40, 0, 90, 60) if two else (55, 0, 95, 60),
+                         little=(45, 0, 90, 60) if two else (60, 0, 95, 60))
+        hook = Contact("index_dp", np.array([xb + 0.004, -0.006, z_index]), tolerance=0.006) if two else \
+            Contact("index_ip", np.array([xb, -t, z_index]), tolerance=0.006)
+        contacts = [hook,
+                    Contact("thumb_dp", np.array([xb - 0.010, 0.006, zc + sz + t]), tolerance=0.008)]
+        if two:
+            contacts.append(Contact("middle_dp", np.array([xb + 0.004, -0.006, z_index - 2 * half]),
+                                    tolerance=0.006))
+        # ring and little stay curled below the handle (held, not optimised)
+        free = _free_dofs("thumb", "index", "middle")
+        return _author(cup.name, anatomy, cup, contacts, palm0, a0, free_joints=free)
+
+    return _cached(("cup", cup.name), anatomy, make)
+
+
+def _free_dofs(*fingers) -> np.ndarray:
+    """(15, 3) mask of the flexion and abduction DoFs of ``fingers``."""
+    from .handmodel import JOINT_HAS_DOF
+
+    mask = np.zeros((N_JOINTS, 3), bool)
+    for f in fingers:
+        for j in _FINGER_JOINTS[f]:
+            mask[j, :2] = JOINT_HAS_DOF[j, :2]
+    return mask
+
+
+def _straightened(angles: np.ndarray, fingers=("index", "middle"), keep_mcp=True) -> np.ndarray:
+    out = angles.copy()
+    for f in fingers:
+        m, p, d = _FINGER_JOINTS[f]
+        out[p, 0] = np.radians(5.0)
+        out[d, 0] = np.radians(5.0)
+        if not keep_mcp:
+            out[m, 0] = 0.0
+    return out
+
+
+def _translated(pose: np.ndarray, offset) -> np.ndarray:
+    out = pose.copy()
+    out[:3, 3] += np.asarray(offset, float)
+    return out
+
+
+def _camera_looking_at(target, direction, distance):
+    """(4, 4) world -> camera for a camera at target + distance * direction looking at
+    target, image up toward world +Z."""
+    from .transforms import invert_transform
+
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    position = np.asarray(target, float) + distance * d
+    cam_to_world = make_transform(look_rotation(-d, (0.0, 0.0, 1.0)), position)
+    return invert_transform(cam_to_world)
+
+
+def _cup_scenario(frames, anatomy, rng, cup="cup_big", color=None):
+    from .objects import CUP_SPECS, make_object
+
+    if cup not in CUP_SPECS:
+        raise InvalidInputError(f"unknown cup {cup!r}; choose one of {', '.join(CUP_SPECS)}")
+    model = make_object(cup, color)
+    grasp = cup_grasp(model, anatomy)
+    g_palm, g_angles = grasp.pose.palm, grasp.pose.angles
+    fingers = ("index", "middle")
+    straight = _straightened(g_angles, fingers)
+    relaxed = hand_angles(thumb=((10, -20, 0), (10, 0, 0), (10, 0, 0)), index=(15, 0, 15, 10),
+                          middle=(18, 0, 18, 10), ring=(20, 0, 20, 10), little=(22, 0, 22, 10))
+    back = -g_palm[:3, 1]          # palm -Y: out of the handle, the way the fingers came in
+    pre = _translated(g_palm, 0.10 * back)
+    far = _translated(g_palm, 0.16 * back + np.array([0.04, 0.0, 0.03]))
+    n0 = 180
+    k = (frames - 1) / (n0 - 1)
+    hand_keys = [(0, far, relaxed), (25, pre, straight), (45, g_palm, straight), (75, g_palm, g_angles),
+                 (134, g_palm, g_angles), (164, g_palm, straight), (179, pre, straight)]
+    lift = make_transform(_rot_y(np.radians(-6.0)), (0.0, 0.0, 0.08))
+    cup_keys = [(0, np.eye(4)), (80, np.eye(4)), (102, lift), (108, lift), (130, np.eye(4)), (179, np.eye(4))]
+    palm_obj = keyframe_poses(_scaled_keys([(f, p) for f, p, _ in hand_keys], k), frames)
+    angles = keyframe_values(_scaled_keys([(f, a) for f, _, a in hand_keys], k), frames)
+    table_obj = keyframe_poses(_scaled_keys(cup_keys, k), frames)
+    world_cam = _camera_looking_at((0.05, 0.0, 0.06), (0.45, -0.75, 0.5), 0.55)
+    object_pose = world_cam @ table_obj
+    palm = object_pose @ palm_obj
+    events = {"grasp": (int(np.ceil(75 * k)), int(np.floor(134 * k))),
+              "lifted": (int(np.ceil(80 * k)), int(np.floor(130 * k))),
+              "top": (int(np.ceil(102 * k)), int(np.floor(108 * k))),
+              "grasp_result": grasp}
+    return Scenario("cup", FPS, anatomy, anatomy.side, HandPose(palm, angles), object=model,
+                    object_pose=object_pose, articulation=None, events=events)
+
+
+def _thumb_ik(anatomy, obj, grip_palm, grip_angles, target, articulation=None, start=None,
+              on_surface=True, parts=None, nfev=20):
+    """Thumb angles that put the thumb tip keypoint at ``target`` (object frame), the rest
+    of the hand fixed; the thumb kept out of the object."""
+    from .grasping_tools import Contact, author_pose
+
+    start = grip_angles if start is None else start
+    contact = Contact("thumb_dp", np.asarray(target, float), tolerance=0.0008, on_surface=on_surface,
+                      point="keypoint")
+    result = author_pose(anatomy, obj, [contact], grip_palm, start, articulation=articulation,
+                         free_joints=_free_dofs("thumb"), move_palm=False, parts=parts,
+                         max_nfev=nfev, prior_angles=grip_angles, model="capsule")
+    return result
+
+
+def _finger_ik(anatomy, obj, palm, angles, finger, target, articulation=None, on_surface=True, nfev=20,
+               where="pad", point="skin", parts=None):
+    from .grasping_tools import Contact, author_pose
+
+    contact = Contact(f"{finger}_dp", np.asarray(target, float), tolerance=0.001, on_surface=on_surface,
+                      where=where, point=point)
+    free = _free_dofs(finger)
+    free[:, 1] = False          # flexion only: the finger lifts, it does not swing aside
+    return author_pose(anatomy, obj, [contact], palm, angles, articulation=articulation,
+                       free_joints=free, move_palm=False, parts=parts,
+                       max_nfev=nfev, prior_angles=angles, model="capsule")
+
+
+# -- the phone -------------------------------------------------------------------------
+PHONE_HOVER = 0.007   # thumb tip above a key between presses, metres
+
+
+def phone_grip(phone, anatomy: Anatomy):
+    """The phone lying in the palm, index to ring fingers' pads on its left (-X) side
+    face, the palm under its back, the thumb's tip on key 5 (object frame)."""
+    from .grasping_tools import Contact
+
+    def make():
+        wx = phone.info["size_closed"][0]
+        tb = phone.info["body_thickness"]
+        # fingers across the phone toward -X (and a little toward the hinge), palmar up
+        y_axis = np.array([-1.0, PHONE_GRIP_SLANT, 0.0])
+        x_axis = np.cross(y_axis, [0.0, 0.0, 1.0])
+        palm0 = _palm_from_axes(x_axis, y_axis, (-0.5 * wx + 0.004, -0.012, -0.016), 9, anatomy)
+        a0 = hand_angles(thumb=((20, -30, 0), (20, 0, 0), (20, 0, 0)),
+                         index=(50, 0, 60, 30), middle=(50, 0, 60, 30), ring=(50, 0, 60, 30),
+                         little=(60, 0, 70, 40))
+        side = -0.5 * wx
+        contacts = [Contact("index_dp", np.array([side, 0.004, 0.5 * tb]), tolerance=0.008),
+                    Contact("middle_dp", np.array([side, -0.014, 0.5 * tb]), tolerance=0.008),
+                    Contact("ring_dp", np.array([side, -0.031, 0.5 * tb]), tolerance=0.008),
+                    Contact("palm", PHONE_PALM_TARGET, tolerance=0.02),
+                    Contact("thumb_dp", phone.features["key_5"] + (0, 0, 0.0005), tolerance=0.001,
+                            on_surface=False, point="keypoint")]
+        return _author("phone", anatomy, phone, contacts, palm0, a0, articulation={"lid": PHONE_OPEN_STATE})
+
+    return _cached(("phone_grip",), anatomy, make)
+
+
+PHONE_GRIP_SLANT = 0.35
+PHONE_PALM_TARGET = np.array([0.004, -0.02, 0.0])
+PHONE_OPEN_STATE = 2.8
+PHONE_PUSH = 0.20      # radians of lid the thumb pushes; the lid then swings open alone (a flick)
+
+
+def _side_offset(lid: float) -> np.ndarray:
+    """Just outside the lid's right side face (the hinge turns about X, so +X stays +X)."""
+    return np.array([0.0012, 0.0, 0.0])
+
+
+def _lifted_thumb(anatomy, palm, pressed, height):
+    """The pressing pose with the thumb lifted off the key (its MCP and IP extended
+    in the ratio 1 : 2) until its tip is at ``height`` (object frame z)."""
+    from .kinematics import pose_keypoints
+
+    lift = np.zeros((N_JOINTS, 3))
+    _, m, i = _FINGER_JOINTS["thumb"]
+    lift[m, 0], lift[i, 0] = np.radians([-10.0, -20.0])
+
+    def tip_z(u):
+        return pose_keypoints(anatomy, HandPose(palm, pressed + u * lift))[4, 2]
+
+    lo, hi = 0.0, 3.0
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if tip_z(mid) < height else (lo, mid)
+    return pressed + 0.5 * (lo + hi) * lift
+
+
+def _phone_scenario(frames, anatomy, rng, digits=None):
+    from .objects import make_object
+
+    phone = make_object("phone")
+    if digits is None:
+        digits = "".join(str(d) for d in rng.integers(0, 10, size=6))
+    digits = str(digits)
+    if not digits or any(c not in "0123456789" for c in digits):
+        raise InvalidInputError(f"digits must be a string of 0-9, not {digits!r}")
+    grip = phone_grip(phone, anatomy)
+    palm_o = grip.pose.palm                 # palm in the phone's frame (constant: the phone is held)
+    base = grip.pose.angles
+
+    def thumb(target, lid, on_surface=True, key=None, start=None):
+        return _cached(("phone_thumb", key or tuple(np.round(target, 5)), round(lid, 4)), anatomy,
+                       lambda: _thumb_ik(anatomy, phone, palm_o, base, target, {"lid": lid},
+                                         on_surface=on_surface, start=start).pose.angles)
+
+    top_closed = phone.info["size_closed"][2]
+    # resting on the closed lid above key 5: the pressing pose, lifted to the lid's top
+    a_rest = _lifted_thumb(anatomy, palm_o, thumb(phone.features["key_5"] + (0, 0, 0.0005),
+                                                  PHONE_OPEN_STATE, key=("key_5", False)),
+                           top_closed + 0.001)
+    # the thumb's tip against the lid's right side face, low, pushing it up
+    edge = [phone.feature("lid_push", {"lid": v}) + _side_offset(v) for v in (0.0, PHONE_PUSH)]
+    a_edge0 = thumb(edge[0], 0.0, key="edge0")
+    a_edge1 = thumb(edge[1], PHONE_PUSH, key="edge1", start=a_edge0)   # following the lid up
+
+    def key_angles(name, hover):
+        c = phone.features[name]
+        press = thumb(c + np.array([0.0, 0.0, 0.0005]), PHONE_OPEN_STATE, key=(name, False))
+        if not hover:
+            return press
+        return _lifted_thumb(anatomy, palm_o, press, c[2] + PHONE_HOVER)
+
+    # timeline (at 300 frames): hold closed, push the lid's edge, flick open, dial, close
+    t = 0.0
+    keys = [(0.0, a_rest, 0.0), (20.0, a_rest, 0.0), (40.0, a_edge0, 0.0), (55.0, a_edge1, PHONE_PUSH)]
+    t = 55.0
+    lid_keys = [(0.0, 0.0), (40.0, 0.0), (55.0, PHONE_PUSH), (70.0, PHONE_OPEN_STATE)]
+    first_hover = key_angles(f"key_{digits[0]}", True)
+    keys.append((78.0, first_hover, None))
+    t = 78.0
+    dial = []
+    per_digit = max(16.0, min(30.0, 160.0 / len(digits)))
+    for d in digits:
+        name = f"key_{d}"
+        hover = key_angles(name, True)
+        press = key_angles(name, False)
+        keys.append((t + 0.3 * per_digit, hover, None))
+        keys.append((t + 0.65 * per_digit, press, None))
+        dial.append((t + 0.65 * per_digit, name))
+        keys.append((t + per_digit, hover, None))
+        t += per_digit
+    t_close = t + 12.0
+    keys.append((t_close, a_rest, None))
+    lid_keys += [(t_close, PHONE_OPEN_STATE), (t_close + 28.0, 0.0)]
+    t_end = t_close + 45.0
+    keys.append((t_end, a_rest, None))
+    k = (frames - 1) / t_end
+    angles = keyframe_values([(f * k, a) for f, a, _ in keys], frames)
+    lid = keyframe_values([(f * k, np.array([v])) for f, v in lid_keys], frames)[:, 0]
+    # the hand holds the phone in front of the camera, the keypad turned toward it, swaying
+    # (keypad normal toward the camera, the hinge up in the image, tilted back 40 degrees)
+    cam_obj = make_transform(_rot_x(np.radians(-40.0)) @ _rot_x(np.pi), (0.0, 0.03, 0.5))
+    object_pose = np.broadcast_to(cam_obj, (frames, 4, 4)).copy()
+    object_pose[:, :3, 3] += _sway(frames, rng, amplitude=(0.006, 0.004, 0.006))
+    palm = object_pose @ palm_o
+    events = {"dial": [(int(round(f * k)), name) for f, name in dial], "digits": digits,
+              "push": (int(round(40 * k)), int(round(55 * k))), "open": int(round(70 * k)),
+              "close": (int(round(t_close * k)), int(round((t_close + 28) * k))), "grip_result": grip}
+    return Scenario("phone", FPS, anatomy, anatomy.side, HandPose(palm, angles), object=phone,
+                    object_pose=object_pose, articulation={"lid": lid}, events=events)
+
+
+# -- the camera ------------------------------------------------------------------------
+CAMERA_DELAY_FRAMES = 8      # the lens starts moving this long after the button is pressed
+CAMERA_LENS_FRAMES = 14      # the lens's travel out (or in) takes this long
+CAMERA_RAISE = 0.010         # index fingertip above the button when not pressing
+
+
+def camera_grip(camera, anatomy: Anatomy):
+    """The right hand on the camera's right end (-X): middle to little fingers' pads on the
+    front face beside the lens, the thumb's pad on the back, the index's pad on the button."""
+    from .grasping_tools import Contact
+
+    def make():
+        sx, sy, sz = camera.info["size"]
+        # radial side (+X of the palm) up, fingers toward the front (-Y), palmar toward +X
+        palm0 = _palm_from_axes((0, 0, 1), (0, -1, 0), (-0.5 * sx - 0.010, 0.5 * sy + 0.01, sz - 0.012),
+                                5, anatomy)
+        a0 = hand_angles(thumb=((10, -20, 0), (10, 0, 0), (10, 0, 0)), index=(40, 0, 40, 20),
+                         middle=(20, 0, 80, 50), ring=(20, 0, 80, 50), little=(25, 0, 80, 50))
+        front = -0.5 * sy
+        contacts = [Contact("index_dp", camera.features["button"] + (0, 0, 0.0003), tolerance=0.002),
+                    Contact("middle_dp", np.array([-0.5 * sx + 0.016, front, 0.036]), tolerance=0.008),
+                    Contact("ring_dp", np.array([-0.5 * sx + 0.016, front, 0.019]), tolerance=0.008),
+                    Contact("thumb_dp", np.array([-0.5 * sx + 0.020, 0.5 * sy, 0.042]), tolerance=0.010)]
+        return _author("camera", anatomy, camera, contacts, palm0, a0)
+
+    return _cached(("camera_grip",), anatomy, make)
+
+
+def _raised_index(anatomy, palm, pressed, height):
+    """The pressing pose with the index lifted (its MCP, PIP and DIP extended in the ratio
+    12 : 10 : 5) until its tip is at ``height`` (object frame z)."""
+    from .kinematics import pose_keypoints
+
+    lift = np.zeros((N_JOINTS, 3))
+    m, p, d = _FINGER_JOINTS["index"]
+    lift[m, 0], lift[p, 0], lift[d, 0] = np.radians([-12.0, -10.0, -5.0])
+
+    def tip_z(u):
+        return pose_keypoints(anatomy, HandPose(palm, pressed + u * lift))[8, 2]
+
+    lo, hi = 0.0, 3.0
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if tip_z(mid) < height else (lo, mid)
+    return pressed + 0.5 * (lo + hi) * lift
+
+
+def _camera_scenario(frames, anatomy, rng):
+    from .objects import make_object
+
+    camera = make_object("camera")
+    grip = camera_grip(camera, anatomy)
+    palm_o, pressed = grip.pose.palm, grip.pose.angles
+    raised = _raised_index(anatomy, palm_o, pressed, camera.features["button"][2] + CAMERA_RAISE)
+    n0 = 150
+    k = (frames - 1) / (n0 - 1)
+    d = CAMERA_DELAY_FRAMES
+    presses = [25.0, 97.0]
+    keys = [(0, raised), (8, raised), (25, pressed), (31, pressed), (52, raised),
+            (80, raised), (97, pressed), (103, pressed), (124, raised), (149, raised)]
+    angles = keyframe_values(_scaled_keys(keys, k), frames)
+    travel = camera.articulations["lens"].limits[1]
+    lens_keys = [(0, 0.0)]
+    for p, (lo, hi) in zip(presses, ((0.0, travel), (travel, 0.0))):
+        start = (p + d) * k
+        lens_keys += [(start, lo), (start + CAMERA_LENS_FRAMES * k, hi)]
+    lens = keyframe_values([(f, np.array([v])) for f, v in lens_keys], frames)[:, 0]
+    # the camera in front of the sensor: lens to the right of the image, top up, turned a little
+    # (object x away from the sensor, so the hand's end faces it; y to the left; z up)
+    r = _rot_y(np.radians(-35.0)) @ _rot_x(np.radians(-20.0)) @ np.stack(
+        [[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]], axis=1)
+    base = make_transform(r, (0.02, 0.0, 0.5))
+    object_pose = np.broadcast_to(base, (frames, 4, 4)).copy()
+    object_pose[:, :3, 3] += _sway(frames, rng, amplitude=(0.004, 0.003, 0.004))
+    palm = object_pose @ palm_o
+    events = {"press": [int(round(p * k)) for p in presses], "delay_frames": d * k,
+              "lens_start": [int(round((p + d) * k)) for p in presses],
+              "lens_mid": [(p + d + 0.5 * CAMERA_LENS_FRAMES) * k for p in presses], "grip_result": grip}
+    return Scenario("camera", FPS, anatomy, anatomy.side, HandPose(palm, angles), object=camera,
+                    object_pose=object_pose, articulation={"lens": lens}, events=events)
+
+
+# -- pestle and mortar ------------------------------------------------------------------
+def pestle_grip(pestle, anatomy: Anatomy):
+    """A power grasp around the pestle's handle, thumb toward its top end."""
+    from .grasping_tools import Contact
+
+    def make():
+        r_h = 0.0115
+        # radial side (+X of the palm) toward the pestle's top, fingers around it (+Y), palm on +X
+        palm0 = _palm_from_axes((0, 0, 1), (0, 1, 0), (r_h + 0.010, -0.004, 0.128), 5, anatomy)
+        a0 = hand_angles(thumb=((30, -20, 0), (30, 0, 0), (30, 0, 0)), index=(50, 0, 80, 40),
+                         middle=(50, 0, 80, 40), ring=(50, 0, 80, 40), little=(50, 0, 80, 40))
+        q = r_h / np.sqrt(2.0)
+        contacts = [Contact(f"{f}_dp", np.array([-q, q, z]), tolerance=0.012)
+                    for f, z in (("index", 0.128), ("middle", 0.110), ("ring", 0.093), ("little", 0.078))]
+        contacts += [Contact("thumb_dp", np.array([-q, -q, 0.138]), tolerance=0.015)]
+        return _author("pestle", anatomy, pestle, contacts, palm0, a0)
+
+    return _cached(("pestle_grip",), anatomy, make)
+
+
+def _pestle_scenario(frames, anatomy, rng):
+    from .objects import make_object
+
+    pestle, mortar = make_object("pestle"), make_object("mortar")
+    grip = pestle_grip(pestle, anatomy)
+    floor = mortar.features["bowl_bottom"][2]
+    n0 = 120
+    k = (frames - 1) / (n0 - 1)
+    # crushing: three strokes down onto the bowl's floor, then two grinding circles
+    lift = 0.045
+    keys = [(0, lift), (14, 0.0), (24, lift), (38, 0.0), (48, lift), (62, 0.0), (68, 0.0)]
+    height = keyframe_values(_scaled_keys([(f, np.array([h])) for f, h in keys], k), frames)[:, 0]
+    grind = np.clip((np.arange(frames) - 68 * k) / (50 * k), 0.0, 1.0)
+    phase = 2.0 * np.pi * 2.0 * ease(grind)
+    tilt = np.radians(12.0) * np.minimum(1.0, 4.0 * grind) * (grind > 0)
+    mortar_table = np.eye(4)
+    pestle_table = np.empty((frames, 4, 4))
+    for f in range(frames):
+        rz = _rot_z(phase[f])
+        r = rz @ _rot_x(-tilt[f]) @ _rot_z(-phase[f]) @ _rot_z(np.radians(20.0))
+        pestle_table[f] = make_transform(r, (0.0, 0.0, floor + height[f]))
+    world_cam = _camera_looking_at((0.0, 0.0, 0.07), (0.35, -0.8, 0.6), 0.6)
+    object_pose = world_cam @ pestle_table
+    mortar_pose = np.broadcast_to(world_cam @ mortar_table, (frames, 4, 4)).copy()
+    palm = object_pose @ grip.pose.palm
+    angles = np.broadcast_to(grip.pose.angles, (frames, 15, 3)).copy()
+    events = {"strike": [int(round(f * k)) for f in (14, 38, 62)], "grind": (int(round(68 * k)), frames - 1),
+              "grip_result": grip}
+    return Scenario("pestle", FPS, anatomy, anatomy.side, HandPose(palm, angles), object=pestle,
+                    object_pose=object_pose, extra_objects=[(mortar, mortar_pose)], events=events)
+
+
+def _rot_z(angle):
+    from .transforms import rot_z
+
+    return rot_z(angle)
+
+
+def _rot_y(angle):
+    from .transforms import rot_y
+
+    return rot_y(angle)
+
+
+def _rot_x(angle):
+    from .transforms import rot_x
+
+    return rot_x(angle)
+
+
 def _not_yet(*args, **kwargs):
     raise InvalidInputError("this scenario is not scripted yet")
 
 
-_OBJECT_SCENARIOS = {"cup": _not_yet, "phone": _not_yet, "camera": _not_yet, "pestle": _not_yet}
+_OBJECT_SCENARIOS = {"cup": _cup_scenario, "phone": _phone_scenario, "camera": _camera_scenario, "pestle": _pestle_scenario}
+
+
+def author_defaults() -> dict:
+    """Author every grip for the default hand from scratch (slow: about a minute)."""
+    from .objects import CUP_SPECS, make_object
+
+    saved = dict(AUTHORED)
+    AUTHORED.clear()
+    _GRASP_CACHE.clear()
+    out = {}
+    try:
+        anatomy = default_anatomy()
+        for name in CUP_SPECS:
+            out[name] = cup_grasp(make_object(name), anatomy)
+        out["phone"] = phone_grip(make_object("phone"), anatomy)
+        out["camera"] = camera_grip(make_object("camera"), anatomy)
+        out["pestle"] = pestle_grip(make_object("pestle"), anatomy)
+    finally:
+        AUTHORED.update(saved)
+        _GRASP_CACHE.clear()
+    return out
+
+
+def _format_authored(results: dict) -> str:
+    lines = ["AUTHORED: dict = {"]
+    for name, r in results.items():
+        palm = ", ".join(f"{v:.6f}" for v in r.pose.palm[:3].ravel())
+        angles = ", ".join(f"{v:.3f}" for v in np.degrees(r.pose.angles).ravel())
+        lines.append(f'    "{name}": {{"palm": [{palm}],')
+        lines.append(f'               "angles": [{angles}]}},')
+    lines.append("}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m core.scenarios")
+    parser.add_argument("--author", action="store_true",
+                        help="author the default hand's grips and print them (for AUTHORED)")
+    args = parser.parse_args(argv)
+    if args.author:
+        results = author_defaults()
+        for name, r in results.items():
+            print(f"# {name}: contact mm " + ", ".join(f"{k} {v * 1000:.2f}" for k, v in r.contact_distance.items())
+                  + f"; penetration {r.penetration * 1000:.2f} mm; limit penalty {r.limit_penalty:.3f}")
+        print(_format_authored(results))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -128,3 +128,221 @@ def test_persons_vary():
     assert all(np.array_equal(a.rest_keypoints, b.rest_keypoints) for a, b in zip(hands, again))
     s = make_scenario("fist", anatomy=hands[2])
     check_motion(s, max_penalty=0.05)
+
+
+# -- object scenarios -------------------------------------------------------------------
+def object_frame_skin(scenario, frame):
+    """Skinned hand vertices of ``frame`` in the object's frame."""
+    from core.grasping_tools import cached_hand_mesh
+    from core.handmesh import skin_vertices
+
+    mesh = cached_hand_mesh(scenario.anatomy)
+    verts = skin_vertices(mesh, scenario.anatomy, forward_kinematics(scenario.anatomy, scenario.hand[frame]))
+    return mesh, transform_points(invert_transform(scenario.object_pose[frame]), verts)
+
+
+def mesh_signed_distance(model, points, articulation=None):
+    """Signed distance to the posed parts' triangle meshes (open3d), min over parts."""
+    import open3d as o3d
+
+    best = np.full(len(points), np.inf)
+    for part in model.parts:
+        t = model.part_transform(part, articulation)
+        v = part.vertices @ t[:3, :3].T + t[:3, 3]
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(part.faces.astype(np.uint32)))
+        d = scene.compute_signed_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
+        best = np.minimum(best, d)
+    return best
+
+
+def relative_hold(scenario, frames):
+    rel = invert_transform(scenario.object_pose[frames]) @ scenario.hand.palm[frames]
+    return np.abs(rel - rel[0]).max()
+
+
+@pytest.fixture(scope="module")
+def cup():
+    return make_scenario("cup")
+
+
+def test_cup_grasp_contact_and_penetration(cup):
+    from core.grasping_tools import segment_index
+
+    assert len(cup.hand) == DEFAULT_FRAMES["cup"] and cup.object.name == "cup_big"
+    check_motion(cup)
+    start, end = cup.events["grasp"]
+    contacts = [c.segment for c in cup.events["grasp_result"].info["contacts"]]
+    assert {"index_dp", "middle_dp", "thumb_dp"} <= set(contacts)
+    for f in (start, (start + end) // 2, end):
+        mesh, verts = object_frame_skin(cup, f)
+        d = mesh_signed_distance(cup.object, verts)
+        assert -d.min() <= 0.002, f"frame {f}: the hand enters the cup by {-d.min() * 1000:.1f} mm"
+        for seg in contacts:
+            own = mesh.weights[:, segment_index(seg)] >= 0.5
+            assert np.abs(d[own]).min() <= 0.002, f"frame {f}: {seg} is not on the cup"
+    # index and middle pass through the handle: where each finger's bones cross the
+    # handle's plane (y = 0) lies inside the opening; the ring finger's does not
+    kp = transform_points(invert_transform(cup.object_pose[start]), pose_keypoints(cup.anatomy, cup.hand[start]))
+    assert [finger_through_handle(cup.object, kp, chain) for chain in ((5, 6, 7, 8), (9, 10, 11, 12),
+                                                                       (13, 14, 15, 16))] == [True, True, False]
+
+
+def finger_through_handle(cup, kp, chain):
+    info = cup.info
+    for a, b in zip(chain[:-1], chain[1:]):
+        ya, yb = kp[a, 1], kp[b, 1]
+        if ya * yb < 0:
+            p = kp[a] + (kp[b] - kp[a]) * ya / (ya - yb)
+            inside_x = info["radius"] < p[0] < info["radius"] + info["handle_opening_width"]
+            inside_z = abs(p[2] - info["handle_centre_z"]) < 0.5 * info["handle_opening_height"]
+            return bool(inside_x and inside_z)
+    return False
+
+
+@pytest.mark.parametrize("name, fingers", [("cup_medium", 2), ("cup_tiny", 1)])
+def test_other_cups(name, fingers):
+    s = make_scenario("cup", cup=name, frames=90)
+    assert s.object.name == name and len(s.hand) == 90
+    start, end = s.events["grasp"]
+    kp = transform_points(invert_transform(s.object_pose[start]), pose_keypoints(s.anatomy, s.hand[start]))
+    through = [finger_through_handle(s.object, kp, c) for c in ((5, 6, 7, 8), (9, 10, 11, 12))]
+    assert sum(through) == fingers and through[0]
+    grasp = s.events["grasp_result"]
+    assert grasp.penetration <= 0.002 and max(grasp.contact_distance.values()) <= 0.002
+    assert grasp.limit_penalty < 1.0
+
+
+def test_cup_for_another_person():
+    person = persons(3, seed=1)[1]
+    s = make_scenario("cup", anatomy=person)
+    check_motion(s)
+    grasp = s.events["grasp_result"]
+    assert grasp.penetration <= 0.003
+    assert max(grasp.contact_distance.values()) <= 0.003
+
+
+def test_cup_moves_with_the_hand(cup):
+    start, end = cup.events["grasp"]
+    lo, hi = cup.events["lifted"]
+    assert relative_hold(cup, np.arange(start, end + 1)) < 1e-9
+    centre = cup.object_pose[:, :3, 3]
+    lift = np.linalg.norm(centre[(cup.events["top"][0])] - centre[0])
+    assert 0.06 < lift < 0.1
+    # the cup rests on the table before the grasp and after the release
+    assert np.allclose(cup.object_pose[:lo], cup.object_pose[0])
+    assert np.allclose(cup.object_pose[hi:], cup.object_pose[0])
+    # the hand comes from away and leaves again
+    palm = cup.hand.palm[:, :3, 3]
+    assert np.linalg.norm(palm[0] - palm[start]) > 0.08
+    assert np.linalg.norm(palm[-1] - palm[end]) > 0.05
+    # about half a metre from the camera
+    assert 0.4 < np.linalg.norm(centre[0]) < 0.7
+
+
+@pytest.fixture(scope="module")
+def phone():
+    return make_scenario("phone", digits="5214")
+
+
+def test_phone_opens_dials_and_closes(phone):
+    from core.objects import PHONE_OPEN
+
+    # the thumb leaves its soft ranges while it pushes the lid open (TM extension about
+    # 28 degrees beyond; a known limit of the phone grip, see core.scenarios)
+    check_motion(phone, max_penalty=5.0)
+    lid = phone.articulation["lid"]
+    assert lid.shape == (len(phone.hand),)
+    assert lid[0] == 0.0 and lid[-1] == 0.0
+    assert np.isclose(lid.max(), PHONE_OPEN)
+    a, b = phone.events["push"]
+    assert np.all(np.diff(lid[a:b + 1]) >= 0) and lid[b] > 0.15
+    kp = pose_keypoints(phone.anatomy, phone.hand)
+    local = transform_points(invert_transform(phone.object_pose), kp)
+    dial = phone.events["dial"]
+    assert [name for _, name in dial] == ["key_5", "key_2", "key_1", "key_4"]
+    for f, name in dial:
+        assert np.isclose(lid[f], PHONE_OPEN), "dialling happens with the phone open"
+        gap = np.linalg.norm(local[f, 4] - phone.object.features[name])
+        assert gap < 0.003, f"thumb tip {gap * 1000:.1f} mm from {name}"
+        # and away from the other keys
+        others = [np.linalg.norm(local[f, 4] - phone.object.features[k]) for _, k in dial if k != name]
+        assert min(others) > 0.006
+    # and for every key of the keypad
+    other = make_scenario("phone", digits="0123456789", frames=200)
+    kp = transform_points(invert_transform(other.object_pose), pose_keypoints(other.anatomy, other.hand))
+    for f, name in other.events["dial"]:
+        assert np.linalg.norm(kp[f, 4] - other.object.features[name]) < 0.004, name
+    # between presses the thumb lifts off the keys
+    f0, f1 = dial[0][0], dial[1][0]
+    assert local[(f0 + f1) // 2, 4, 2] > phone.object.features["key_5"][2] + 0.004
+    # the phone is held: it moves rigidly with the hand
+    assert relative_hold(phone, np.arange(len(phone.hand))) < 1e-9
+    # the thumb pushes the lid up at its side during the push
+    for f in (a, b):
+        push = phone.object.feature("lid_push", {"lid": lid[f]})
+        assert np.linalg.norm(local[f, 4] - push) < 0.004
+
+
+def test_phone_grip_holds(phone):
+    grip = phone.events["grip_result"]
+    assert grip.penetration <= 0.002
+    for seg in ("index_dp", "middle_dp", "ring_dp"):
+        assert grip.contact_distance[seg] <= 0.002
+    with pytest.raises(InvalidInputError, match="digits"):
+        make_scenario("phone", digits="12a")
+
+
+@pytest.fixture(scope="module")
+def camera():
+    return make_scenario("camera")
+
+
+def test_camera_lens_follows_the_press_with_a_delay(camera):
+    from core.grasping_tools import segment_index
+    from core.scenarios import CAMERA_DELAY_FRAMES
+
+    check_motion(camera)
+    lens = camera.articulation["lens"]
+    travel = camera.object.articulations["lens"].limits[1]
+    presses = camera.events["press"]
+    assert len(presses) == 2
+    assert np.all(lens >= 0) and np.all(lens <= travel + 1e-12)
+    p1, p2 = presses
+    d = CAMERA_DELAY_FRAMES
+    # the lens rests until `delay` frames after each press, then moves
+    assert np.all(lens[:p1 + d + 1] == 0.0)
+    assert lens[p1 + d + 2] > 0.0
+    assert np.isclose(lens[p2], travel) and np.isclose(lens[p2 + d], travel)
+    assert lens[p2 + d + 2] < travel
+    assert lens[-1] == 0.0
+    # the index finger presses the button at the press frames and is raised before
+    mesh, verts = object_frame_skin(camera, p1)
+    d_button = camera.object.signed_distance(verts, parts=["button"])
+    own = mesh.weights[:, segment_index("index_dp")] >= 0.5
+    assert np.abs(d_button[own]).min() <= 0.002
+    kp = transform_points(invert_transform(camera.object_pose), pose_keypoints(camera.anatomy, camera.hand))
+    button = camera.object.features["button"]
+    assert kp[0, 8, 2] > button[2] + 0.006
+    assert kp[p1, 8, 2] < kp[0, 8, 2] - 0.004
+    # the hand transition precedes the object transition (thesis figure 6.6)
+    flex = camera.hand.angles[:, 4, 0]
+    assert np.argmax(flex[:p1 + d] > flex[0] + np.radians(2)) < p1
+    assert relative_hold(camera, np.arange(len(camera.hand))) < 1e-9
+
+
+def test_pestle_crushes_in_the_mortar():
+    s = make_scenario("pestle")
+    check_motion(s)
+    assert s.object.name == "pestle" and s.extra_objects[0][0].name == "mortar"
+    mortar, mortar_pose = s.extra_objects[0]
+    assert relative_hold(s, np.arange(len(s.hand))) < 1e-9
+    floor = mortar.features["bowl_bottom"][2]
+    tip_in_mortar = (invert_transform(mortar_pose) @ s.object_pose)[:, :3, 3]   # the pestle's origin
+    for f in s.events["strike"]:
+        assert abs(tip_in_mortar[f, 2] - floor) < 0.002
+    assert tip_in_mortar[:, 2].max() > floor + 0.03
+    assert np.all(np.linalg.norm(tip_in_mortar[:, :2], axis=1) < 0.02)
+    grip = s.events["grip_result"]
+    assert grip.penetration <= 0.0025
+    assert sum(v <= 0.002 for v in grip.contact_distance.values()) >= 4
