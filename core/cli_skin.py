@@ -70,14 +70,49 @@ def recording_roc(paths, detector, max_fpr: float = 0.05):
     return curves, rows
 
 
-def plot_roc(curves, rows, path: str, max_fpr: float = 0.05) -> None:
-    """Write the ROC plot (PNG, matplotlib Agg) to ``path``."""
+def segmentation_example(detector, theta: float, seed: int = 0, subject: str = "red"):
+    """Figure 3.5's inset: a hand beside a ``subject`` candle segmented at ``theta``, skin drawn in blue.
+
+    Returns (H, W, 3) uint8."""
+    from .skin import SkinDetector, scene_frame
+
+    color, rendered, *_ = scene_frame(subject, seed=seed, monk=6)
+    at_theta = SkinDetector(theta=theta, table_size=detector.table_size, median=detector.median,
+                            dark=detector.dark)
+    skin = at_theta.segment(color, rendered.depth)
+    shown = color.copy()
+    shown[skin] = (40, 60, 255)
+    rows, cols = rendered.valid.any(axis=1).nonzero()[0], rendered.valid.any(axis=0).nonzero()[0]
+    if len(rows) == 0:
+        return shown
+    r0, r1 = max(rows[0] - 12, 0), min(rows[-1] + 13, shown.shape[0])
+    c0, c1 = max(cols[0] - 12, 0), min(cols[-1] + 13, shown.shape[1])
+    return shown[r0:r1, c0:c1]
+
+
+def _shrink_png(path) -> None:
+    """Re-save a plot as a palette PNG (a few hundred colours suffice for lines and a small render)."""
+    from PIL import Image
+
+    with Image.open(path) as image:
+        palette = image.convert("RGB").quantize(colors=255, method=Image.Quantize.MEDIANCUT)
+    palette.save(path, format="png", optimize=True)
+
+
+def plot_roc(curves, rows, path: str, max_fpr: float = 0.05, example=None, example_title: str = "") -> None:
+    """Write the ROC plot (PNG, matplotlib Agg) to ``path``; ``example`` an optional image beside it."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(4.6, 3.8), dpi=90)
+    if example is None:
+        fig, ax = plt.subplots(figsize=(4.6, 3.8), dpi=90)
+    else:
+        fig, (ax, right) = plt.subplots(1, 2, figsize=(8.2, 3.8), dpi=90, gridspec_kw={"width_ratios": [1.15, 1]})
+        right.imshow(example)
+        right.set_axis_off()
+        right.set_title(example_title, fontsize=8)
     for name, tpr, fpr, *_ in rows:
         curve_tpr, curve_fpr = curves[name]
         label = f"{name} (TPR {tpr:.1%} at FPR {fpr:.1%})"
@@ -102,6 +137,7 @@ def plot_roc(curves, rows, path: str, max_fpr: float = 0.05) -> None:
     temporary = target.with_name(f".{target.stem}.tmp.png")
     try:
         fig.savefig(temporary, format="png")
+        _shrink_png(temporary)
         temporary.replace(target)
     except OSError as exc:
         temporary.unlink(missing_ok=True)
@@ -128,7 +164,10 @@ def cmd_skin_roc(args) -> int:
         more_curves, more_rows = recording_roc(args.recording, detector)
         curves.update(more_curves)
         rows += more_rows
-    plot_roc(curves, rows, args.output)
+    red = next(row for row in rows if row[0] == "red")
+    example = segmentation_example(detector, red[3], seed=args.seed)
+    plot_roc(curves, rows, args.output, example=example,
+             example_title=f"hand and red candle: skin (blue) at theta_skin {red[3]:.2f}")
     print(f"skin vs object pixels, captured in isolation ({args.source} synthetic images, seed {args.seed}: "
           f"{args.hands} hands over the 10 Monk Skin Tones, {args.images} images per object); {detector!r}")
     median = f"{args.median}x{args.median} median"

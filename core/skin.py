@@ -41,8 +41,9 @@ ray ends where it leaves the 8-bit cube), and the change of variables
 evaluated by the midpoint rule in ``RAY_SAMPLES`` steps (for a Gaussian
 wider than the step the rule is accurate to many digits; the narrowest
 component, non-skin white with RGB variances 2.8/2.8/5.5, is about one step
-wide along the neutral ray), in log space (log-sum-exp) so that neither
-model underflows far from its data. p(skin|r, g) then follows from Bayes
+wide along the neutral ray), in log space (a log-sum-exp, each ray's terms
+scaled by an analytic upper bound) so that neither model underflows far
+from its data. p(skin|r, g) then follows from Bayes
 without the prior. :func:`skin_probability_rg` evaluates this directly at
 any chromaticity; :func:`skin_table` tabulates it at the centres of a
 ``size`` x ``size`` grid over r, g in [0, 1] (cells whose centre lies beyond
@@ -50,6 +51,23 @@ r + g = 1 use the nearest point on that edge); a pixel is looked up in the
 cell floor(r size), floor(g size). Pixels darker than ``dark`` (R + G + B)
 carry no usable chromaticity (sensor noise dominates) and get p = 0, like
 the "almost black" skin pixels the thesis's figure 3.5 never detects.
+
+Evaluation (figure 3.5)
+-----------------------
+:func:`roc` gives the true- and false-positive rates of the per-pixel rule
+over thresholds for skin pixels against one object's pixels, each "captured
+in isolation": :func:`rendered_isolation_image` renders the skinned
+synthetic hand or a candle / pot with the captures' renderer and colour
+noise, :func:`isolation_image` is a simpler shaded-ellipsoid stand-in, and
+:func:`capture_pixels` takes both from a recording with ground truth (e.g.
+a synthetic capture of a hand and a cup). Skin colours come from
+``core.appearance`` (Monk Skin Tone swatches), a source unrelated to the
+mixtures, which are never fitted to any of these images. ``hoi skin-roc``
+prints the table and plots the curves (docs/images/skin_roc.png): against
+blue and green objects the skin TPR is about 100 % at 0 % FPR; against red
+and brown ones it is low (about 40 % and 25 % at FPR <= 5 %), the weakness the
+thesis reports ("colours between red and brown are typically detected as
+skin").
 """
 
 from __future__ import annotations
@@ -271,7 +289,8 @@ class SkinDetector:
         self.theta = _check_theta(theta)
         if isinstance(median, bool) or not isinstance(median, (int, np.integer)) or median < 1 or median % 2 == 0:
             raise InvalidInputError(f"median: the median filter's size must be an odd integer >= 1, got {median!r}")
-        if not 0 <= dark <= 765:
+        if isinstance(dark, bool) or not isinstance(dark, (int, float, np.integer, np.floating)) \
+                or not 0 <= dark <= 765:
             raise InvalidInputError(f"dark: expected a sum R + G + B in 0..765, got {dark!r}")
         self.table_size = int(table_size)
         self.table = skin_table(table_size)
@@ -593,6 +612,34 @@ def rendered_isolation_image(subject: str, seed: int = 0, resolution: tuple[int,
     sensor = SensorModel(seed=int(rng.integers(1 << 30)), color_noise=color_noise)
     noisy = sensor.apply_color(rendered.color, 0)     # noise on the subject only, as the captures do
     return np.where(mask[..., None], noisy, rendered.color), mask
+
+
+def scene_frame(subject: str, seed: int = 0, resolution: tuple[int, int] = (320, 240), monk: int | None = None,
+                color_noise: float = 1.5):
+    """A hand beside (and partly in front of) a candle or pot, rendered together, as in a capture.
+
+    Returns (color (H, W, 3) uint8, rendered ``core.render.RenderedFrame``
+    (depth, label: 1 hand, 2 object), hand keypoints (21, 3) and object pose
+    (4, 4), both in the camera frame, the object mesh (vertices, faces) in its
+    own frame).
+    """
+    from .appearance import OBJECT_COLORS
+    from .render import Renderer
+    from .sensor import SensorModel
+
+    if subject not in OBJECT_COLORS:
+        raise InvalidInputError(f"subject: expected one of {', '.join(OBJECT_COLORS)}, got {subject!r}")
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 404])
+    renderer = Renderer(_kinect_camera(resolution), ambient=rng.uniform(0.25, 0.4))
+    hand_v, hand_f, hand_albedo, keypoints = _placed_hand(rng, monk, distance=(0.45, 0.5))
+    object_v, object_f, object_albedo, pose = _placed_object(subject, rng, distance=(0.5, 0.55))
+    hand_shift, object_shift = np.array([-0.05, 0.0, 0.0]), np.array([0.06, 0.0, 0.0])
+    pose[:3, 3] += object_shift
+    rendered = renderer.render(hand_v + hand_shift, hand_f, hand_albedo,
+                               objects=[(object_v + object_shift, object_f, object_albedo)])
+    noisy = SensorModel(seed=int(rng.integers(1 << 30)), color_noise=color_noise).apply_color(rendered.color, 0)
+    color = np.where(rendered.valid[..., None], noisy, rendered.color)
+    return color, rendered, keypoints + hand_shift, pose, _isolation_object_mesh(subject)
 
 
 # --- evaluation on recorded captures with ground truth (e.g. the synthetic sample recordings) ---

@@ -226,6 +226,8 @@ def test_hoi_skin_roc_refuses_a_bad_output_in_one_line(tmp_path):
     (lambda d: SkinDetector(theta="high"), "theta: expected a number in 0..1, got 'high'"),
     (lambda d: SkinDetector(median=4), "median filter's size must be an odd integer >= 1, got 4"),
     (lambda d: SkinDetector(table_size=8), "table_size: expected an integer 16..1024, got 8"),
+    (lambda d: SkinDetector(dark="dim"), "dark: expected a sum R + G + B in 0..765, got 'dim'"),
+    (lambda d: SkinDetector(theta=float("nan")), "theta: theta_skin must lie in 0..1, got nan"),
     (lambda d: roc(d, np.zeros((5, 3), np.uint8), np.zeros((5, 3), np.uint8), [0.5, 1.2]),
      "thresholds: theta_skin must lie in 0..1"),
     (lambda d: roc(d, np.zeros((5, 3)), np.zeros((5, 3), np.uint8)), "skin_pixels: expected uint8 colours"),
@@ -240,29 +242,16 @@ def test_bad_input_gives_a_clear_message(detector, call, message):
 def write_scene_recording(path, subject, frames=3, seed=0):
     """A small ground-truth recording of a hand beside a candle, rendered together; returns the labels."""
     from core.recording import CameraCalibration, RecordingWriter
-    from core.render import Renderer
-    from core.sensor import SensorModel
-    from core.skin import _isolation_object_mesh, _kinect_camera, _placed_hand, _placed_object
+    from core.skin import scene_frame
 
-    rng = np.random.default_rng(seed)
-    camera = _kinect_camera((320, 240))
-    calibration = CameraCalibration(camera.K, camera.width, camera.height)
-    renderer = Renderer(calibration)
-    sensor = SensorModel(seed=seed)
-    labels = []
-    with RecordingWriter(path, calibration, ground_truth=True, source="test_skin") as writer:
-        writer.attach_object_mesh(*_isolation_object_mesh(subject))
-        for i in range(frames):
-            hv, hf, ha, keypoints = _placed_hand(rng, monk=i % 10 + 1, distance=(0.45, 0.5))
-            shift = np.array([-0.05, 0.0, 0.0])
-            ov, of, oa, pose = _placed_object(subject, rng, distance=(0.5, 0.55))
-            pose[:3, 3] += [0.06, 0.0, 0.0]
-            rendered = renderer.render(hv + shift, hf, ha, objects=[(ov + [0.06, 0, 0], of, oa)])
-            color = np.where(rendered.valid[..., None], sensor.apply_color(rendered.color, i), rendered.color)
-            writer.write_frame(i * 33_000_000, rendered.depth, color, object_pose=pose,
-                               hand_keypoints=keypoints + shift)
-            labels.append(rendered.label)
-    return labels
+    scenes = [scene_frame(subject, seed=seed * 100 + i, monk=i % 10 + 1) for i in range(frames)]
+    h, w = scenes[0][1].depth.shape
+    K = np.array([[262.5, 0, (w - 1) / 2], [0, 262.5, (h - 1) / 2], [0, 0, 1]])
+    with RecordingWriter(path, CameraCalibration(K, w, h), ground_truth=True, source="test_skin") as writer:
+        writer.attach_object_mesh(*scenes[0][4])
+        for i, (color, rendered, keypoints, pose, _) in enumerate(scenes):
+            writer.write_frame(i * 33_000_000, rendered.depth, color, object_pose=pose, hand_keypoints=keypoints)
+    return [rendered.label for _, rendered, *_ in scenes]
 
 
 @pytest.mark.parametrize("name", ["blue", "green"])
