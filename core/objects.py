@@ -23,7 +23,9 @@ at the base centre, where the object stands on a table, +Z up):
   ``"key_9"``, ``"key_star"``, ``"key_hash"`` at the centres of the key
   tops) and a lid (with a screen on its inner face) joined by the hinge
   articulation ``lid`` (radians, 0 closed, 2.8 open) about an axis along X
-  at the far end (+Y) of the body.
+  at the far end (+Y) of the body. ``features["lid_edge"]`` is the middle of
+  the lid's free edge, ``"lid_push"`` a point low on its right side face
+  where the thumb pushes it open; both move with the lid.
 * ``camera``: a compact camera with its lens toward -Y: a fixed lens ring
   and a lens cylinder that travels out along -Y (prismatic articulation
   ``lens``, metres, 0 .. 0.02), a shutter button on the top face
