@@ -197,18 +197,6 @@ def hoi(*args):
     return subprocess.run(command + [str(a) for a in args], cwd=ROOT, capture_output=True, text=True)
 
 
-def test_hoi_skin_roc_writes_the_png_and_prints_the_table(tmp_path):
-    out = tmp_path / "roc.png"
-    result = hoi("skin-roc", "-o", out, "--seed", 3, "--hands", 10, "--images", 1,
-                 "--table-size", 128)
-    assert result.returncode == 0, result.stderr
-    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    lines = {line.split()[0]: line.split() for line in result.stdout.splitlines() if line.strip()}
-    for name in ("red", "green", "blue", "brown"):
-        assert name in lines
-    assert float(lines["blue"][1].rstrip("%")) >= 95 and float(lines["green"][1].rstrip("%")) >= 95
-
-
 def test_hoi_skin_roc_refuses_a_bad_output_in_one_line(tmp_path):
     result = hoi("skin-roc", "-o", tmp_path / "missing" / "roc.png", "--hands", 1, "--images", 1)
     assert result.returncode == 2 and "does not exist" in result.stderr and "Traceback" not in result.stderr
@@ -287,14 +275,18 @@ def test_capture_pixels_needs_ground_truth(tmp_path):
         capture_pixels(path)
 
 
-def test_hoi_skin_roc_adds_rows_for_recordings(tmp_path):
+def test_hoi_skin_roc_writes_the_png_and_prints_the_table_with_a_recording_row(tmp_path):
     path = tmp_path / "hand_and_blue_candle.mcap"
     write_scene_recording(path, "blue", frames=2, seed=8)
     out = tmp_path / "roc.png"
-    result = hoi("skin-roc", "-o", out, "--hands", 2, "--images", 1, "--table-size", 64, "--source", "simple",
-                 "--recording", path)
+    result = hoi("skin-roc", "-o", out, "--seed", 3, "--hands", 10, "--images", 1, "--table-size", 64,
+                 "--source", "simple", "--recording", path)
     assert result.returncode == 0, result.stderr
-    row = [line.split() for line in result.stdout.splitlines() if line.startswith("hand_and_blue_candle")]
-    assert row and float(row[0][1].rstrip("%")) >= 95
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rows = {line.split()[0]: line.split() for line in result.stdout.splitlines() if line.strip()}
+    for name in ("red", "green", "blue", "brown", "hand_and_blue_candle"):
+        assert name in rows
+    for name in ("green", "blue", "hand_and_blue_candle"):
+        assert float(rows[name][1].rstrip("%")) >= 95
     result = hoi("skin-roc", "-o", out, "--recording", tmp_path / "none.mcap")
     assert result.returncode == 2 and "no such recording" in result.stderr
