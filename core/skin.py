@@ -660,30 +660,37 @@ def _distance_to_bones(points: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
 
 
 def frame_masks(renderer, calibration, mesh, frame, hand_margin: float = 0.025, object_tolerance: float = 0.008,
-                clearance: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
+                clearance: float = 0.04, in_front: float = 0.025) -> tuple[np.ndarray, np.ndarray]:
     """(skin, object) masks (H, W) bool of one frame from its ground truth (see :func:`capture_pixels`)."""
     depth = np.asarray(frame.depth, dtype=float)
     valid = np.isfinite(depth) & (depth > 0)
     vertices = mesh[0] @ frame.object_pose[:3, :3].T + frame.object_pose[:3, 3]
     rendered = renderer.render(None, None, None, objects=[(vertices, mesh[1], np.full(3, 0.5))])
-    on_object = valid & (np.abs(depth - np.nan_to_num(rendered.depth, nan=-1.0)) < object_tolerance)
+    object_depth = np.asarray(rendered.depth, dtype=float)
+    behind = np.isfinite(object_depth)
+    on_object = valid & behind & (np.abs(depth - np.where(behind, object_depth, 0.0)) < object_tolerance)
+    # skin: where no object is behind the pixel, or the surface seen is clearly in front of it
+    clear = ~behind | (depth < np.where(behind, object_depth, np.inf) - in_front)
     points = calibration.backproject(np.where(valid, depth, np.nan))
     near = np.full(depth.shape, np.inf)
     near[valid] = _distance_to_bones(points[valid], np.asarray(frame.hand_keypoints, float))
-    return valid & ~on_object & (near < hand_margin), on_object & (near > clearance)
+    return valid & clear & (near < hand_margin), on_object & (near > clearance)
 
 
 def capture_pixels(path, frames: int = 12, hand_margin: float = 0.025, object_tolerance: float = 0.008,
-                   clearance: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
+                   clearance: float = 0.04, in_front: float = 0.025) -> tuple[np.ndarray, np.ndarray]:
     """Skin and object pixels of a recording with ground truth: (skin (N, 3), object (M, 3)) uint8.
 
     Labels come from the ground truth, not from colour: a pixel is the
     object's where its depth lies within ``object_tolerance`` of the attached
     object mesh rendered at the frame's /object/pose (the rest mesh: moved
     articulated parts do not count) and it is over ``clearance`` from the
-    hand; it is skin where it is not the object's and its point lies within
-    ``hand_margin`` of the hand's bones (segments between the ground-truth
-    keypoints, with a fan over the palm). Pixels in between are left out.
+    hand; it is skin where its point lies within ``hand_margin`` of the
+    hand's bones (segments between the ground-truth keypoints, with a fan
+    over the palm) and either no object surface is behind it or the surface
+    seen is more than ``in_front`` in front of the object's. Pixels in
+    between (fingers touching the object, depth corrupted by the sensor
+    model near moving edges) are left out of both.
     ``frames`` frames spread evenly over the recording are used.
     """
     from .recording import open_recording
@@ -702,7 +709,7 @@ def capture_pixels(path, frames: int = 12, hand_margin: float = 0.025, object_to
             if frame.color is None or frame.hand_keypoints is None or frame.object_pose is None:
                 continue
             skin_mask, object_mask = frame_masks(renderer, rec.calibration, mesh, frame, hand_margin,
-                                                 object_tolerance, clearance)
+                                                 object_tolerance, clearance, in_front)
             skin.append(frame.color[skin_mask])
             objects.append(frame.color[object_mask])
     if not skin or sum(len(s) for s in skin) == 0 or sum(len(o) for o in objects) == 0:
