@@ -282,3 +282,38 @@ def test_the_recorded_keypoints_project_onto_the_recorded_hand(tmp_path):
         z = frame.depth[r, c]
         assert np.isfinite(z), k
         assert 0 < frame.hand_keypoints[k, 2] - z < 0.03, k
+
+
+# -- the committed sample recordings ----------------------------------------------------
+def sample_commands():
+    return sorted(SAMPLES.glob("*.cmd")) if SAMPLES.is_dir() else []
+
+
+def test_the_samples_fit_in_ten_megabytes_and_each_has_its_command_line():
+    commands = sample_commands()
+    names = {p.stem for p in commands}
+    assert {"fist", "cup", "phone", "camera"} <= names
+    total = 0
+    for cmd in commands:
+        recording = cmd.with_suffix(".mcap")
+        assert recording.exists(), recording
+        total += recording.stat().st_size
+        line = cmd.read_text().strip().splitlines()[-1]
+        assert line.startswith("hoi synth-capture ") and "--resolution 320x240" in line
+    assert total <= 10_000_000
+
+
+def test_a_sample_is_reproduced_by_its_command_line(tmp_path):
+    """Regenerate the first frames of the first sample from its recorded command; compare decoded frames."""
+    from core.cli import build_parser
+    from core.cli_synth import synth_job
+
+    commands = sample_commands()
+    assert commands
+    cmd = commands[0]
+    words = shlex.split(cmd.read_text().strip().splitlines()[-1])
+    args = build_parser().parse_args(words[1:])
+    args.output = str(tmp_path / "again.mcap")
+    stop = 4
+    run(synth_job(args, stop=stop))
+    assert_same_frames(decoded(args.output), decoded(cmd.with_suffix(".mcap"), 0, stop))
