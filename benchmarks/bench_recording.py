@@ -5,8 +5,8 @@ Issue 3 asks that reading streams: the peak memory of ``hoi info`` on a
 written here, in a temporary folder, with plausible content: depth of a tilted
 table plane with a moving bump (a hand-sized sphere) and 1.5 mm noise, holes
 at the border, and a smooth color image with sensor noise. Each reading
-figure is a fresh Python process, whose ``ru_maxrss`` is its peak resident
-memory: ``hoi info`` (which decodes every frame as a check), ``hoi info
+figure is a fresh Python process, whose ``VmHWM`` (Linux's high-water mark of
+its resident memory) is its peak: ``hoi info`` (which decodes every frame as a check), ``hoi info
 --quick`` (index and frame 0), and iterating every frame with
 ``Recording.iter_frames``. Also measured: write and read throughput, and the
 time of one random ``Recording.frame(i)``.
@@ -33,11 +33,17 @@ CHILD = r"""
 import contextlib, io, json, resource, sys, time
 sys.path.insert(0, {root!r})
 mode, path = {mode!r}, {path!r}
-rss = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-if mode.startswith("info"):
-    from core import cli
-else:
-    from core.recording import open_recording
+def rss():
+    # the peak resident memory of this process's own address space (VmHWM): ru_maxrss would
+    # also count the parent's memory that a forked child held until its exec
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+from core import cli
+from core.recording import _pb, open_recording
+import mcap.records, zstandard  # noqa: E401  (what reading imports: measured apart from reading)
+_pb()
 imported = rss()
 t0 = time.perf_counter()
 frames = 0
@@ -148,10 +154,11 @@ def run():
     notes.append(
         f"Recordings of {WIDTH}x{HEIGHT} depth (16UC1) and color (rgb8), an object pose and hand "
         f"keypoints per frame, written by `RecordingWriter` (zstd chunks of about 1 MiB that end at frame "
-        f"ends). Peak memory is `ru_maxrss` of a fresh Python process per figure, after one warm-up run; "
-        f"\"above the imports\" subtracts the peak reached by the process's imports alone (`core.cli` with "
-        f"every subcommand module for `hoi info`: {large['info']['imported_mb']:.0f} MB; `core.recording`: "
-        f"{large['iterate']['imported_mb']:.0f} MB). Reading keeps at most {CHUNK_CACHE} decompressed "
+        f"ends). Peak memory is the high-water mark of resident memory (`VmHWM`) of a fresh Python "
+        f"process per figure, after one warm-up run; "
+        f"\"above the imports\" subtracts the peak the process reached by importing what reading needs "
+        f"(`core.cli` and its subcommand modules, `core.recording`, numpy, mcap, zstandard, the protobuf "
+        f"schemas: {large['iterate']['imported_mb']:.0f} MB). Reading keeps at most {CHUNK_CACHE} decompressed "
         f"chunks of about one frame each, so the peak does not grow with the recording's length.")
     return {"title": "Recordings: streaming memory and throughput", "rows": rows, "notes": notes, "ok": ok}
 

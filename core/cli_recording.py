@@ -36,7 +36,7 @@ def _text(info: dict) -> str:
     rows = [info["file"]]
 
     def row(name, value):
-        rows.append(f"  {name:<13}{value}")
+        rows.append(f"  {name:<13}{value}".rstrip())
 
     row("frames", info["frames"])
     row("duration", f"{info['duration_s']:.3f} s" + (f" at {info['fps']:.2f} fps" if info["fps"] else ""))

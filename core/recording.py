@@ -731,9 +731,8 @@ class Recording:
         return RecordingError(f"{self.path}: {message}", path=self.path, topic=topic, frame=frame)
 
     def _warn(self, message):
-        text = f"{self.path}: {message}"
-        self.warnings.append(text)
-        warnings.warn(text, RecordingWarning, stacklevel=4)
+        """Note a problem that leaves the complete frames usable (issued by open_recording)."""
+        self.warnings.append(f"{self.path}: {message}")
 
     def _open(self):
         p = Path(self.path)
@@ -864,8 +863,11 @@ class Recording:
         chunk = _Chunk(ci.chunk_start_offset, ci.message_start_time, ci.message_end_time)
         self._chunks.append(chunk)
         if not ci.message_index_offsets:   # a writer that wrote no message index: read the chunk
-            for cid, log_time, offset in self._chunk_messages(self._decompress(slot)):
-                self._add_message(cid, log_time, slot, offset)
+            try:
+                for cid, log_time, offset in self._chunk_messages(self._decompress(slot), slot):
+                    self._add_message(cid, log_time, slot, offset)
+            except _Corrupt as exc:
+                raise self._error(f"corrupt record: {exc}") from None
             return
         start = ci.chunk_start_offset + ci.chunk_length
         region = self._read_at(start, ci.message_index_length)
@@ -1484,7 +1486,10 @@ def open_recording(path) -> Recording:
     Raises RecordingError naming the file (and topic, frame); warnings (e.g. a
     cut file) are RecordingWarnings, also kept in ``Recording.warnings``.
     """
-    return Recording(path)
+    recording = Recording(path)
+    for text in recording.warnings:
+        warnings.warn(text, RecordingWarning, stacklevel=2)
+    return recording
 
 
 __all__ = ["CameraCalibration", "Frame", "Recording", "RecordingWriter", "open_recording",

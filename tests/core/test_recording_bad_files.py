@@ -45,7 +45,7 @@ def good_recording(path, frames=8, chunk_size=12_000, seed=1):
 
 def raw_recording(path, frames=3, calibration_message=True, depth=True, depth_encoding="16UC1",
                   depth_values=None, color=False, color_size=(W, H), color_shift_ns=0, duplicate=None,
-                  own_stamp_shift=None, metadata=None, depth_schema=None):
+                  own_stamp_shift=None, metadata=None, depth_schema=None, depth_size=(W, H)):
     """A recording written message by message (bypassing RecordingWriter's checks).
 
     depth_encoding : str, or a function of the frame index
@@ -87,9 +87,10 @@ def raw_recording(path, frames=3, calibration_message=True, depth=True, depth_en
                                    data=values.astype("<f4").tobytes())
                 else:
                     bpp = {"16UC1": 2, "mono8": 1, "8UC1": 1}.get(enc, 2)
+                    dw, dh = depth_size
                     msg = RawImage(timestamp=stamp(shifted("/camera/depth", i, t)), frame_id="camera",
-                                   width=W, height=H, encoding=enc, step=bpp * W,
-                                   data=np.full((H, W * bpp), 3, np.uint8).tobytes())
+                                   width=dw, height=dh, encoding=enc, step=bpp * dw,
+                                   data=np.full((dh, dw * bpp), 3, np.uint8).tobytes())
                 for _ in range(2 if duplicate == "/camera/depth" and i == 1 else 1):
                     w.write_message("/camera/depth", msg, log_time=t, publish_time=t)
             if color:
@@ -308,6 +309,12 @@ def test_color_size_differs_from_depth(tmp_path):
                        f"(color must be registered to depth)", topic="/camera/color", frame=0)
 
 
+def test_depth_size_differs_from_calibration(tmp_path):
+    path = raw_recording(tmp_path / "depth.mcap", depth_size=(32, 24))
+    assert_error(path, f"{path}: /camera/depth image of frame 0 is 32x24, not the calibration's 64x48",
+                 topic="/camera/depth", frame=0)
+
+
 def test_color_without_depth_at_its_timestamp(tmp_path):
     path = raw_recording(tmp_path / "async.mcap", color=True, color_shift_ns=1_000_000)
     assert_error(path, f"{path}: timestamps do not pair: /camera/color has a message at {T0 + 1_000_000} ns "
@@ -349,7 +356,6 @@ def test_metadata_problems(tmp_path):
 
 def test_unknown_topics_are_reported_not_skipped_silently(tmp_path, good):
     from foxglove_schemas_protobuf.Log_pb2 import Log
-    from mcap_protobuf.writer import Writer
 
     path = tmp_path / "extra.mcap"
     with warnings.catch_warnings():
@@ -363,7 +369,6 @@ def test_unknown_topics_are_reported_not_skipped_silently(tmp_path, good):
     with pytest.warns(RecordingWarning, match=r"topic /debug/log is not part of the HOI recording format; "
                                               r"its 1 messages are not read"):
         open_recording(path).close()
-    del Writer
 
 
 def test_no_traceback_for_any_bad_file(tmp_path, good):
