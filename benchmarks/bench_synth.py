@@ -62,6 +62,9 @@ def run():
             per_frame = {s: statistics.median(r.timings[s] / r.frames * 1000 for r in results) for s in STAGES}
             split = ", ".join(f"{s} {per_frame[s]:.1f}" for s in STAGES)
             rows.append((f"`{scenario}` at {w}x{h}: ms per frame by stage", "-", split))
+            end_to_end = [r.frames / r.seconds for r in results]
+            rows.append((f"`{scenario}` at {w}x{h}: end to end, set-up included", "-",
+                         summary(end_to_end, "frames/s", 1)))
             setup = [r.seconds - sum(r.timings.values()) for r in results]
             rows.append((f"`{scenario}` at {w}x{h}: set-up (scenario, meshes, albedo)", "-",
                          summary(setup, "s", 2)))
