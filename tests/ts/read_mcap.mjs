@@ -144,8 +144,9 @@ async function readStreamed(handle, size) {
 }
 
 async function check(file) {
-  const handle = await open(file, "r");
+  let handle;
   try {
+    handle = await open(file, "r");
     const { size } = await handle.stat();
     const result = await readIndexed(handle, size);
     const streamed = await readStreamed(handle, size);
@@ -161,7 +162,7 @@ async function check(file) {
   } catch (error) {
     return { file, ok: false, error: String(error?.message ?? error) };
   } finally {
-    await handle.close();
+    await handle?.close();
   }
 }
 
