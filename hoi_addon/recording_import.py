@@ -50,8 +50,6 @@ from __future__ import annotations
 
 import math
 import os
-import re
-import struct
 from dataclasses import dataclass, field
 
 import bpy
@@ -460,11 +458,11 @@ def _id_collections():
         yield prop.identifier, getattr(bpy.data, prop.identifier)
 
 
-def _is_id_type(struct) -> bool:
-    while struct is not None:
-        if struct.identifier == "ID":
+def _is_id_type(rna) -> bool:
+    while rna is not None:
+        if rna.identifier == "ID":
             return True
-        struct = struct.base
+        rna = rna.base
     return False
 
 
@@ -858,7 +856,7 @@ def import_scan(context, path, unit: str = "METRES", name: str | None = None):
 
     The object goes into the active collection and becomes active and selected.
     unit : what one unit of the file is ("METRES", "CENTIMETRES", "MILLIMETRES")
-    Returns the object. Raises FileFormatError (nothing created) for a bad file.
+    Returns (object, largest extent in metres). Raises FileFormatError (nothing created) for a bad file.
     """
     if unit not in UNIT_SCALE:
         raise InvalidInputError(f"unknown unit {unit!r}; choose one of {', '.join(UNIT_SCALE)}")
