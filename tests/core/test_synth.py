@@ -162,7 +162,6 @@ def test_the_sensor_model_is_used_motion_artefacts_included(tmp_path):
     missing_clean = sum(np.isnan(d).sum() for _, d, _ in decoded(clean))
     missing_noisy = sum(np.isnan(d).sum() for _, d, _ in decoded(noisy))
     assert missing_noisy > missing_clean
-    # the first frame has no motion: only grazing dropout and noise there
     assert set(summary.timings) == {"skinning", "scene build + ray casting", "motion", "sensor", "writing"}
 
 
