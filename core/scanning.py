@@ -231,26 +231,38 @@ def _pcd(points, normals=None):
 
 
 class Target:
-    """A registration target: a Cloud with its k-d tree and open3d point cloud, built once."""
+    """A registration target: a Cloud with its k-d tree and open3d point cloud, built once.
+
+    The interface :func:`icp` uses: ``points``, ``normals`` (M, 3) (what pair indices refer to),
+    ``pcd``, ``augmented(weight)``, ``match(moved, max_distance, normal_angle_deg)`` and
+    ``empty``; ``core.objecttracking.ImageTarget`` offers the same with projective matching."""
 
     def __init__(self, cloud: Cloud):
         from scipy.spatial import cKDTree
         self.cloud = cloud
+        self.points, self.normals = cloud.points, cloud.normals
         self.tree = cKDTree(cloud.points) if len(cloud) else None
         self.pcd = _pcd(cloud.points, cloud.normals)
         self._augmented = {}
+
+    @property
+    def empty(self) -> bool:
+        return self.tree is None
+
+    def match(self, moved: Cloud, max_distance: float, normal_angle_deg: float):
+        return correspondences(moved, self, max_distance, normal_angle_deg)
 
     def augmented(self, weight: float):
         """The target three times: with its normals, and with its two tangent directions scaled
         by sqrt(weight) (see :func:`icp`)."""
         if weight not in self._augmented:
-            n = self.cloud.normals
+            n = self.normals
             helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
             t1 = np.cross(n, helper)
             t1 /= np.linalg.norm(t1, axis=1, keepdims=True) + 1e-12
             t2 = np.cross(n, t1)
             root = math.sqrt(weight)
-            points = np.concatenate([self.cloud.points] * 3)
+            points = np.concatenate([self.points] * 3)
             normals = np.concatenate([n, root * t1, root * t2])
             self._augmented[weight] = _pcd(points, normals)
         return self._augmented[weight]
@@ -273,7 +285,8 @@ def correspondences(source: Cloud, target: Target, max_distance: float, normal_a
 
 def icp(source: Cloud, target: Target | Cloud, init: np.ndarray | None = None,
         settings: ScanSettings | None = None, distances=None, iterations=None,
-        point_weight: float | None = None) -> IcpResult:
+        point_weight: float | None = None, prior_weight: float = 0.0,
+        prior_pose: np.ndarray | None = None) -> IcpResult:
     """Point-to-plane ICP of ``source`` onto ``target`` with rejection by distance and normal.
 
     Each iteration finds closest points (k-d tree), rejects pairs beyond the stage's distance or
@@ -283,29 +296,47 @@ def icp(source: Cloud, target: Target | Cloud, init: np.ndarray | None = None,
     weight times the point-to-point error: the target is given twice more with its two tangent
     directions (scaled by the weight's root) as "normals", so open3d's point-to-plane estimation
     minimises the plane term plus the weighted tangential term. That keeps flat, face-on surfaces
-    (a phone) from sliding along themselves, where the plane term alone is blind. Returns the
-    source -> target transform."""
+    (a phone) from sliding along themselves, where the plane term alone is blind.
+    ``prior_weight`` > 0 also pulls every source point towards where ``init`` put it (the same
+    construction with the three axes; ``prior_pose`` instead of ``init`` when given): a weak prior that holds the directions the data do
+    not constrain (a cup's turn about its axis while its handle is hidden) and barely moves the
+    others. Returns the source -> target transform."""
     o3d = _o3d()
     settings = settings or ScanSettings()
-    target = target if isinstance(target, Target) else Target(target)
+    target = Target(target) if isinstance(target, Cloud) else target
     distances = settings.icp_distances if distances is None else distances
     iterations = settings.icp_iterations if iterations is None else iterations
     transform = np.eye(4) if init is None else np.array(init, dtype=np.float64)
     estimation = o3d.pipelines.registration.TransformationEstimationPointToPlane()
-    if len(source) < 6 or target.tree is None:
+    if len(source) < 6 or target.empty:
         return IcpResult(transform, 0.0, float("inf"), 0)
     weight = settings.point_weight if point_weight is None else point_weight
     solve_target = target.pcd if weight <= 0 else target.augmented(weight)
-    m = len(target.cloud)
+    m = len(target.points)
+    anchor_pairs = None
+    if prior_weight > 0:
+        anchors = source.transformed(transform if prior_pose is None else prior_pose).points
+        root = math.sqrt(prior_weight)
+        offset = 3 * m if weight > 0 else m
+        solve_target = _pcd(np.concatenate([np.asarray(solve_target.points)] + [anchors] * 3),
+                            np.concatenate([np.asarray(solve_target.normals)] +
+                                           [np.broadcast_to(root * axis, anchors.shape)
+                                            for axis in np.eye(3)]))
+        n = len(anchors)
+        own = np.arange(n, dtype=np.int32)
+        anchor_pairs = np.concatenate([np.stack([own, offset + k * n + own], axis=1)
+                                       for k in range(3)]).astype(np.int32)
     for distance in distances:
         for _ in range(iterations):
             moved = source.transformed(transform)
-            pairs, _ = correspondences(moved, target, distance, settings.normal_angle_deg)
+            pairs, _ = target.match(moved, distance, settings.normal_angle_deg)
             if len(pairs) < 6:
                 break
             if weight > 0:
                 shift = np.array([0, m], dtype=np.int32)
                 pairs = np.concatenate([pairs, pairs + shift, pairs + 2 * shift])
+            if anchor_pairs is not None:
+                pairs = np.concatenate([pairs, anchor_pairs])
             step = estimation.compute_transformation(
                 _pcd(moved.points), solve_target,
                 o3d.utility.Vector2iVector(np.ascontiguousarray(pairs, dtype=np.int32)))
@@ -315,11 +346,11 @@ def icp(source: Cloud, target: Target | Cloud, init: np.ndarray | None = None,
             if moved_by < 1e-5 and turned < 1e-5:
                 break
     moved = source.transformed(transform)
-    pairs, _ = correspondences(moved, target, distances[-1], settings.normal_angle_deg)
+    pairs, _ = target.match(moved, distances[-1], settings.normal_angle_deg)
     if len(pairs) == 0:
         return IcpResult(transform, 0.0, float("inf"), 0)
-    diff = moved.points[pairs[:, 0]] - target.cloud.points[pairs[:, 1]]
-    residual = np.sum(diff * target.cloud.normals[pairs[:, 1]], axis=1)
+    diff = moved.points[pairs[:, 0]] - target.points[pairs[:, 1]]
+    residual = np.sum(diff * target.normals[pairs[:, 1]], axis=1)
     return IcpResult(transform, len(pairs) / len(source), float(np.sqrt(np.mean(residual ** 2))),
                      len(pairs))
 

@@ -107,3 +107,54 @@ def test_bad_meshes_and_frames_are_refused():
         run(track_frames([SimpleNamespace(depth=None)], cal, {"mug": (mug.vertices, mug.faces)}))
     with pytest.raises(HoiError, match="the object was found in no frame"):
         run(track_frames([empty, empty], cal, {"mug": (mug.vertices, mug.faces)}))
+
+
+def test_hoi_track_object_writes_poses_with_depth_and_calibration(tmp_path):
+    from core.recording import open_recording
+
+    mug = mug_mesh()
+    poses = turning_poses(5, degrees_per_frame=4.0)
+    frames, cal = capture(poses, [(mug, BLUE)])
+    recording = _h.write_recording(tmp_path / "turn.mcap", frames, cal)
+    mesh = tmp_path / "mug.ply"
+    mug.export(mesh)
+    out = tmp_path / "tracked.mcap"
+    result = _h.hoi("track-object", recording, "--mesh", mesh, "-o", out, "-q")
+    assert result.returncode == 0, result.stderr
+    assert "object pose in 5 of 5 frames" in result.stdout
+    with open_recording(out) as tracked:
+        assert tracked.frame_count == 5 and not tracked.ground_truth
+        assert tracked.channels["/object/pose"] == 5 and tracked.channels["/camera/depth"] == 5
+        found = np.array([f.object_pose for f in tracked.iter_frames()])
+        assert tracked.object_mesh() is not None
+    rot, trans = pose_errors(found, np.array(poses))
+    assert np.median(rot) <= 1.0 and np.median(trans) <= 0.002
+
+
+def test_hoi_track_object_bad_input(tmp_path):
+    mug = mug_mesh()
+    frames, cal = capture(turning_poses(2), [(mug, BLUE)])
+    recording = _h.write_recording(tmp_path / "turn.mcap", frames, cal)
+    out = tmp_path / "o.mcap"
+    cases = [
+        (("--mesh", tmp_path / "missing.ply"), "missing.ply: mesh file not found"),
+        (("--mesh-state", "open.ply"), "--mesh-state 'open.ply': expected NAME=MESH.ply"),
+    ]
+    (tmp_path / "empty.ply").write_bytes(b"")
+    cases.append((("--mesh", tmp_path / "empty.ply"), "empty.ply: the mesh file is empty"))
+    for extra, message in cases:
+        result = _h.hoi("track-object", recording, *extra, "-o", out, "-q")
+        assert result.returncode == 2, result.stdout
+        assert message in result.stderr and "Traceback" not in result.stderr
+    # no mesh given and none attached
+    result = _h.hoi("track-object", recording, "-o", out, "-q")
+    assert result.returncode == 2 and "carries no 'object.ply' attachment" in result.stderr
+    # nothing to find: depth without data
+    for frame in frames:
+        frame.depth[:] = np.nan
+    empty = _h.write_recording(tmp_path / "nodata.mcap", frames, cal)
+    mesh = tmp_path / "mug.ply"
+    mug.export(mesh)
+    result = _h.hoi("track-object", empty, "--mesh", mesh, "-o", out, "-q")
+    assert result.returncode == 2 and "the object was found in no frame" in result.stderr
+    assert not out.exists()

@@ -228,3 +228,55 @@ def test_mesh_files_round_trip_and_bad_files_are_named(tmp_path):
         read_mesh(tmp_path / "points.ply")
     with pytest.raises(ExportError, match="does not exist"):
         write_mesh_ply(tmp_path / "nowhere" / "a.ply", mug.vertices, mug.faces)
+
+
+def write_recording(path, frames, cal, poses_in=("all",), mesh=None):
+    """Frames -> an MCAP recording (core.recording.RecordingWriter); /object/pose per frame."""
+    from core.recording import CameraCalibration, RecordingWriter
+
+    calibration = CameraCalibration(cal.K, cal.width, cal.height)
+    with RecordingWriter(str(path), calibration, source="test_scanning", ground_truth=True) as writer:
+        if mesh is not None:
+            writer.attach_object_mesh(mesh.vertices, mesh.faces)
+        for i, frame in enumerate(frames):
+            writer.write_frame(i * 33_333_333, frame.depth, color=frame.color,
+                               object_pose=frame.object_pose if "all" in poses_in else None)
+    return path
+
+
+def hoi(*args):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    return subprocess.run([sys.executable, "-m", "core.cli"] + [str(a) for a in args], cwd=root,
+                          capture_output=True, text=True)
+
+
+def test_hoi_scan_writes_a_ply_in_the_object_frame(tmp_path):
+    mug = mug_mesh()
+    frames, cal = capture(turning_poses(8), [(mug, BLUE)])
+    recording = write_recording(tmp_path / "turn.mcap", frames, cal)
+    out = tmp_path / "mug.ply"
+    result = hoi("scan", recording, "-o", out, "-q")
+    assert result.returncode == 0, result.stderr
+    assert "object frame" in result.stdout
+    vertices, _ = read_mesh(out)
+    assert mesh_distance(mug, vertices).mean() <= 0.001
+
+
+def test_hoi_scan_bad_input_gives_one_clear_line(tmp_path):
+    result = hoi("scan", tmp_path / "none.mcap", "-o", tmp_path / "a.ply")
+    assert result.returncode == 2
+    assert "none.mcap: recording not found" in result.stderr and "Traceback" not in result.stderr
+    mug = mug_mesh()
+    frames, cal = capture(turning_poses(2), [(mug, BLUE)])
+    for frame in frames:
+        frame.depth[:] = np.nan                     # depth without any data
+    recording = write_recording(tmp_path / "nodata.mcap", frames, cal)
+    result = hoi("scan", recording, "-o", tmp_path / "a.ply", "-q")
+    assert result.returncode == 2
+    assert "no frame had enough object points" in result.stderr and "Traceback" not in result.stderr
+    result = hoi("scan", recording, "-o", tmp_path / "a.obj")
+    assert result.returncode == 2 and "choose a .ply file name" in result.stderr
