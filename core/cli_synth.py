@@ -91,7 +91,9 @@ def synth_job(args, **extra):
         raise InvalidInputError("give --anatomy or --person, not both")
     if args.cup and args.scenario != "cup":
         raise InvalidInputError(f"--cup applies to the cup scenario, not {args.scenario!r}")
-    options = {"cup": args.cup} if args.cup else None
+    if args.color and args.scenario not in ("cup", "phone", "camera"):
+        raise InvalidInputError(f"--color applies to the cup, phone and camera scenarios, not {args.scenario!r}")
+    options = {key: value for key, value in (("cup", args.cup), ("color", args.color)) if value} or None
     return synth_capture(args.scenario, args.output, frames=frames, seed=seed, resolution=resolution,
                          noise=args.noise, occlusion_level=level, anatomy=_anatomy(args), person=person,
                          options=options, **extra)
@@ -144,5 +146,7 @@ def add_commands(sub) -> None:
     p.add_argument("--person", type=str, default=None, metavar="K",
                    help="person K's hand (core.scenarios.persons; 0 the average hand)")
     p.add_argument("--cup", choices=CUP_CHOICES, help="which cup the cup scenario uses (default cup_big)")
+    p.add_argument("--color", metavar="NAME", help="colour of the object (core.objects palette: red, green, "
+                                                  "blue, brown, ...), e.g. for skin segmentation tests")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=cmd_synth_capture)

@@ -347,8 +347,9 @@ def make_scenario(name: str, frames: int | None = None, anatomy: Anatomy | None 
 
     frames : number of frames (the timeline scales), default DEFAULT_FRAMES[name]
     anatomy : the hand (default: ``default_anatomy()``, a right hand)
-    options : ``cup="cup_big" | "cup_medium" | "cup_tiny"`` and ``color=`` for the
-        cup scenario; ``digits="0123"`` for the phone
+    options : ``cup="cup_big" | "cup_medium" | "cup_tiny"`` for the cup scenario,
+        ``digits="0123"`` for the phone, ``color=`` (a palette name or rgb) of the
+        cup, the phone's body and lid or the camera's body
     """
     if name not in SCENARIO_NAMES:
         raise InvalidInputError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIO_NAMES)}")
@@ -687,10 +688,10 @@ def _lifted_thumb(anatomy, palm, pressed, height):
     return pressed + 0.5 * (lo + hi) * lift
 
 
-def _phone_scenario(frames, anatomy, rng, digits=None):
+def _phone_scenario(frames, anatomy, rng, digits=None, color=None):
     from .objects import make_object
 
-    phone = make_object("phone")
+    phone = make_object("phone", color)
     if digits is None:
         digits = "".join(str(d) for d in rng.integers(0, 10, size=6))
     digits = str(digits)
@@ -809,10 +810,10 @@ def _raised_index(anatomy, palm, pressed, height):
     return pressed + 0.5 * (lo + hi) * lift
 
 
-def _camera_scenario(frames, anatomy, rng):
+def _camera_scenario(frames, anatomy, rng, color=None):
     from .objects import make_object
 
-    camera = make_object("camera")
+    camera = make_object("camera", color)
     grip = camera_grip(camera, anatomy)
     palm_o, pressed = grip.pose.palm, grip.pose.angles
     raised = _raised_index(anatomy, palm_o, pressed, camera.features["button"][2] + CAMERA_RAISE)

@@ -29,10 +29,10 @@ LIMIT_BYTES = 10_000_000
 SAMPLES = {
     "fist": ("fist --frames 160 --seed 0 --resolution 320x240 --noise default",
              "the whole 160-frame fist sequence (thesis figure 4.9)"),
-    "cup": ("cup --frames 180 --seed 0 --resolution 320x240 --noise default --cup cup_big",
-            "approach, grasp the big cup's handle, lift, put back, release (figure 4.15)"),
-    "phone": ("phone --frames 240 --seed 0 --resolution 320x240 --noise default",
-              "the clamshell phone: open with the thumb, dial, close (figure 6.13); "
+    "cup": ("cup --frames 180 --seed 0 --resolution 320x240 --noise default --cup cup_big --color blue",
+            "approach, grasp the big (blue) cup's handle, lift, put back, release (figure 4.15)"),
+    "phone": ("phone --frames 240 --seed 0 --resolution 320x240 --noise default --color green",
+              "the (green) clamshell phone: open with the thumb, dial, close (figure 6.13); "
               "240 frames instead of the scenario's 300 (the same script, a little faster) "
               "to keep the samples under 10 MB"),
     "camera": ("camera --frames 150 --seed 0 --resolution 320x240 --noise default",

@@ -290,3 +290,15 @@ def test_hoi_skin_roc_writes_the_png_and_prints_the_table_with_a_recording_row(t
         assert float(rows[name][1].rstrip("%")) >= 95
     result = hoi("skin-roc", "-o", out, "--recording", tmp_path / "none.mcap")
     assert result.returncode == 2 and "no such recording" in result.stderr
+
+
+@pytest.mark.parametrize("sample", ["cup", "phone"])  # the blue cup and the green phone
+def test_on_the_bundled_samples_skin_reaches_95_percent_at_5_percent_false_positives(detector, sample):
+    from core.skin import capture_pixels
+
+    path = Path(__file__).resolve().parents[2] / "sample_scenes" / "recordings" / f"{sample}.mcap"
+    skin, objects = capture_pixels(path)
+    thresholds = default_thresholds()
+    tpr, fpr = roc(detector, skin, objects, thresholds)
+    best_tpr, best_fpr, _ = operating_point(tpr, fpr, thresholds, 0.05)
+    assert best_fpr <= 0.05 and best_tpr >= 0.95
