@@ -26,7 +26,8 @@ sensor of about 1 mm noise at 0.4-1 m):
 - ICP: distances 20 -> 10 -> 5 -> 3 mm (coarse to fine, 8 iterations each at
   most), normal angle at most 45 degrees; a fitness (inlier share of the
   scan's points at the last distance) under 0.5 triggers global registration;
-- TSDF: voxel 1.5 mm, truncation 6 mm, voxels seen at least twice; depth 0.1-2.0 m; pixels at depth jumps
+- TSDF: voxel 1.5 mm, truncation 6 mm, voxels seen in at least 5 frames (at most half
+  the fused frames): the hand, moving over the object, stays out; depth 0.1-2.0 m; pixels at depth jumps
   over 8 mm and at view angles over 75 degrees are not used.
 """
 
@@ -60,7 +61,7 @@ class ScanSettings:
     min_fitness: float = 0.5          # below: global registration
     tsdf_voxel: float = 0.0015
     tsdf_trunc: float = 0.006
-    min_weight: float = 1.5           # voxels observed fewer times are not meshed
+    min_weight: float = 5.0           # voxels observed fewer times are not meshed (at most half the fused frames)
     min_points: int = 200             # a scan with fewer object points is skipped
     min_component_share: float = 0.02 # mesh pieces smaller than this share of the faces are removed
     seed: int = 0
@@ -494,8 +495,9 @@ class _Fusion:
         else:
             self.grid.integrate(blocks, image, self.K, extrinsic, 1.0, depth_max, self.multiplier)
 
-    def mesh(self):
-        tmesh = self.grid.extract_triangle_mesh(weight_threshold=self.settings.min_weight)
+    def mesh(self, frames: int):
+        threshold = max(1.0, min(self.settings.min_weight, 0.5 * frames))
+        tmesh = self.grid.extract_triangle_mesh(weight_threshold=threshold)
         mesh = tmesh.to_legacy()
         mesh.remove_duplicated_vertices()
         mesh.remove_degenerate_triangles()
@@ -509,6 +511,19 @@ class _Fusion:
             mesh.remove_unreferenced_vertices()
         colors = np.asarray(mesh.vertex_colors) if self.with_color and mesh.has_vertex_colors() else None
         return np.asarray(mesh.vertices).copy(), np.asarray(mesh.triangles).copy(), colors
+
+
+def _largest_cluster_sphere(cloud: Cloud, settings: ScanSettings):
+    """(centre (3,), radius) of the largest connected cluster of a scan (open3d DBSCAN, 3 voxels),
+    the radius grown by a fifth and 1 cm."""
+    labels = np.asarray(_pcd(cloud.points).cluster_dbscan(eps=3 * settings.reg_voxel, min_points=5))
+    if labels.max(initial=-1) < 0:
+        points = cloud.points
+    else:
+        largest = np.bincount(labels[labels >= 0]).argmax()
+        points = cloud.points[labels == largest]
+    centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
+    return centre, 1.2 * float(np.linalg.norm(points - centre, axis=1).max()) + 0.01
 
 
 def scan_frames(frames, calibration, settings: ScanSettings | None = None, use_skin: bool = True,
@@ -529,6 +544,7 @@ def scan_frames(frames, calibration, settings: ScanSettings | None = None, use_s
     previous = None          # (Target of the previous scan in its camera frame, its pose)
     before = None            # the pose before the previous one (constant-velocity prediction)
     count = 0
+    roi = None               # (centre in the first scan's camera frame / mesh frame, radius)
     for index, frame in enumerate(frames):
         count += 1
         yield index, total, f"scanning frame {index}"
@@ -541,6 +557,19 @@ def scan_frames(frames, calibration, settings: ScanSettings | None = None, use_s
                                     f"the calibration says {width}x{height}")
         color = getattr(frame, "color", None)
         cloud, mask = frame_cloud(depth, K, settings, color, use_skin)
+        if len(cloud) >= settings.min_points:
+            # region of interest: the object is the largest connected cluster of the first scan;
+            # later scans keep what lies within its extent around its predicted place (hand
+            # points the skin detector missed, and anything else in view, stay out)
+            if roi is None or previous is None:
+                roi = _largest_cluster_sphere(cloud, settings)
+                centre_cam = roi[0]
+            else:
+                last_pose = previous[1]
+                guess = last_pose if before is None else last_pose @ _invert(before) @ last_pose
+                centre_cam = guess[:3, :3] @ roi[0] + guess[:3, 3]
+            keep = np.linalg.norm(cloud.points - centre_cam, axis=1) <= roi[1]
+            cloud = Cloud(cloud.points[keep], cloud.normals[keep])
         if fusion is None:
             fusion = _Fusion(K, width, height, settings, color is not None)
         if len(cloud) < settings.min_points:
@@ -573,6 +602,14 @@ def scan_frames(frames, calibration, settings: ScanSettings | None = None, use_s
                 warnings.append(f"{source}: frame {index} could not be registered (fitness {fit:.2f}); "
                                 f"it is left out of the mesh")
                 continue
+        if frame_kind is not None and roi is not None and len(roi) == 2:
+            roi = (_invert(pose)[:3, :3] @ roi[0] + _invert(pose)[:3, 3], roi[1], "mesh")
+        centre = pose[:3, :3] @ roi[0] + pose[:3, 3]
+        v_, u_ = np.nonzero(mask)
+        pixels = backproject(depth, K, mask)
+        far = np.linalg.norm(pixels - centre, axis=1) > roi[1]
+        mask = mask.copy()
+        mask[v_[far], u_[far]] = False
         fusion.integrate(depth, mask, color, pose)
         model.add(cloud.transformed(_invert(pose)))
         before = previous[1] if previous is not None else None
@@ -585,7 +622,7 @@ def scan_frames(frames, calibration, settings: ScanSettings | None = None, use_s
                        f"(at least {settings.min_points} non-skin depth points between "
                        f"{settings.depth_min} and {settings.depth_max} m)")
     yield count, total, "extracting the mesh"
-    vertices, faces, colors = fusion.mesh()
+    vertices, faces, colors = fusion.mesh(int(sum(used)))
     if len(faces) == 0:
         raise HoiError(f"{source}: the fused volume holds no surface; nothing to write")
     return ScanResult(vertices, faces, frame_kind, np.array(poses), np.array(fitness),
