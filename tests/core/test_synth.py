@@ -229,6 +229,7 @@ def test_cli_writes_a_capture_and_prints_a_summary(tmp_path):
     (["fist", "--noise", "default,volume=2"], "unknown sensor option 'volume'"),
     (["fist", "--person", "1", "--anatomy", "a.json"], "give --anatomy or --person, not both"),
     (["fist", "--cup", "cup_tiny"], "--cup applies to the cup scenario, not 'fist'"),
+    (["fist", "--color", "blue"], "--color applies to the cup, phone and camera scenarios, not 'fist'"),
     (["fist", "--anatomy", "missing.json"], "missing.json: cannot be read"),
 ])
 def test_cli_bad_arguments_give_one_clear_line(tmp_path, args, message):
