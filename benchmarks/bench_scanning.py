@@ -53,7 +53,8 @@ def run():
     import numpy as np
     from core.objects import make_object
     from core.objecttracking import pose_errors, track_recording
-    from core.scanning import run as run_job, scan_recording
+    from core.jobs import run as run_job
+    from core.scanning import scan_recording
     from core.synth import synth_capture
 
     rows, notes = [], []

@@ -33,7 +33,8 @@ STAGES = ("skinning", "scene build + ray casting", "motion", "sensor", "writing"
 
 
 def one(scenario, frames, resolution, out):
-    from core.synth import run, synth_capture
+    from core.jobs import run
+    from core.synth import synth_capture
 
     return run(synth_capture(scenario, out, frames=frames, resolution=resolution, seed=0))
 

@@ -6,24 +6,7 @@ import sys
 from pathlib import Path
 
 from .errors import InvalidInputError
-
-
-def _progress(job, quiet: bool):
-    """Step a core job, printing a progress line now and then; its result."""
-    last = -1
-    while True:
-        try:
-            step, total, label = next(job)
-        except StopIteration as stop:
-            if not quiet and last >= 0:
-                print(file=sys.stderr)
-            return stop.value
-        if quiet or not total:
-            continue
-        percent = int(100 * step / total)
-        if percent // 10 != last // 10:
-            print(f"\r{label} ({percent}%)", end="", file=sys.stderr, flush=True)
-            last = percent
+from .jobs import Progress, drive
 
 
 def _check_recording(path: str) -> None:
@@ -40,8 +23,9 @@ def cmd_scan(args) -> int:
     if not args.output.lower().endswith(".ply"):
         raise InvalidInputError(f"{args.output}: choose a .ply file name for the mesh")
     settings = ScanSettings(tsdf_voxel=args.voxel / 1000.0)
-    result = _progress(scan_recording(args.recording, settings, use_skin=not args.no_skin,
-                                      start=args.start, stop=args.stop, step=args.step), args.quiet)
+    result = drive(scan_recording(args.recording, settings, use_skin=not args.no_skin,
+                                      start=args.start, stop=args.stop, step=args.step),
+                   None if args.quiet else Progress("scan"))
     write_mesh_ply(args.output, result.vertices, result.faces, result.colors)
     used = int(result.used.sum())
     frame = ("the object frame of the first frame's /object/pose" if result.frame == "object"
@@ -91,10 +75,11 @@ def cmd_track_object(args) -> int:
             raise InvalidInputError(f"--object {args.object}: it has the states {', '.join(known)}; "
                                     f"not {', '.join(unknown)}")
     source = (f"hoi track-object {args.recording} (states: {', '.join(paths) or 'object.ply attachment'})")
-    result = _progress(track_recording(args.recording, meshes, args.output,
+    result = drive(track_recording(args.recording, meshes, args.output,
                                        state_articulation=state_articulation,
                                        use_skin=not args.no_skin, keep_color=not args.no_color,
-                                       source=source), args.quiet)
+                                       source=source),
+                   None if args.quiet else Progress("track-object"))
     tracked = sum(m != "lost" for m in result.methods)
     print(f"object pose in {tracked} of {len(result.methods)} frames -> {args.output}")
     if len(paths) > 1:

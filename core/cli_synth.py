@@ -2,67 +2,11 @@
 
 from __future__ import annotations
 
-import sys
-import time
-
 from .errors import InvalidInputError
+from .jobs import Progress, drive
 
 SCENARIO_CHOICES = ("fist", "occlusion", "cup", "phone", "camera", "pestle")
 CUP_CHOICES = ("cup_big", "cup_medium", "cup_tiny")
-
-
-class Progress:
-    """Terminal progress of a job: one rewritten line on a terminal, a line every few seconds otherwise."""
-
-    def __init__(self, name: str, stream=None, interval: float = 2.0):
-        self.name, self.stream = name, stream or sys.stderr
-        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
-        self.interval = 0.1 if self.tty else interval
-        self.start = time.monotonic()
-        self.last = None
-        self.width = 0
-
-    def update(self, step, total, label) -> None:
-        now = time.monotonic()
-        final = bool(total) and step == total
-        if self.last is not None and now - self.last < self.interval and not final:
-            return
-        self.last = now
-        if total:
-            elapsed = now - self.start
-            rate = step / elapsed if elapsed > 0 and step else 0.0
-            text = f"{self.name}: [{step:>{len(str(total))}}/{total}] {100 * step / total:3.0f}% {label}"
-            if rate:
-                text += f", {rate:.1f} frames/s"
-        else:
-            text = f"{self.name}: {label}"
-        if self.tty:
-            self.stream.write("\r" + text.ljust(self.width))
-            self.width = len(text)
-        else:
-            self.stream.write(text + "\n")
-        self.stream.flush()
-
-    def done(self) -> None:
-        if self.tty and self.width:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
-def drive(job, progress: Progress | None):
-    """Step a job generator to its end, reporting progress; return its result."""
-    try:
-        while True:
-            try:
-                step, total, label = next(job)
-            except StopIteration as stop:
-                return stop.value
-            if progress is not None:
-                progress.update(step, total, label)
-    finally:
-        job.close()
-        if progress is not None:
-            progress.done()
 
 
 def _anatomy(args):

@@ -646,13 +646,6 @@ def scan_recording(path, settings: ScanSettings | None = None, use_skin: bool = 
         return result
 
 
-def run(job):
-    """Exhaust a core job generator; its return value."""
-    while True:
-        try:
-            next(job)
-        except StopIteration as stop:
-            return stop.value
 
 
 def write_mesh_ply(path, vertices, faces, colors=None) -> None:

@@ -337,10 +337,3 @@ def _make_scenario(name, frames, anatomy, person, seed, level, options):
                                    **(options or {}))
 
 
-def run(job):
-    """Step a job generator to its end and return its result (no progress shown)."""
-    while True:
-        try:
-            next(job)
-        except StopIteration as stop:
-            return stop.value

@@ -13,7 +13,7 @@ import trimesh
 
 from core.errors import HoiError, InvalidInputError
 from core.objecttracking import pose_errors, track_frames
-from core.scanning import run
+from core.jobs import run
 
 
 def _helpers():

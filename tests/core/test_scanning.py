@@ -14,7 +14,8 @@ import pytest
 import trimesh
 
 from core.errors import ExportError, FileFormatError, HoiError, InvalidInputError
-from core.scanning import (Cloud, ScanSettings, Target, correspondences, icp, read_mesh, run,
+from core.jobs import run
+from core.scanning import (Cloud, ScanSettings, Target, correspondences, icp, read_mesh,
                            scan_frames, write_mesh_ply)
 
 BLUE, SKIN = (30, 60, 200), (200, 140, 110)

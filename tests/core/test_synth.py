@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from core.errors import ExportError, InvalidInputError
-from core.synth import kinect_calibration, parse_resolution, run, synth_capture
+from core.jobs import run
+from core.synth import kinect_calibration, parse_resolution, synth_capture
 
 ROOT = Path(__file__).resolve().parents[2]
 LAUNCHER = ROOT / ".venv" / "bin" / "hoi"
