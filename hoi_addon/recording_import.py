@@ -59,6 +59,7 @@ from mathutils import Matrix
 from ..core.errors import FileFormatError, HoiError, InvalidInputError, RecordingError
 from ..core.handmodel import N_SEGMENTS
 from .actions import continuous_quaternions, matrix_to_quaternion, uses_layered_actions
+from .materials import principled_material
 # custom properties of the point cloud object: path, scene frame of frame 0, pixel stride
 from .pointcloud import COLOR_ATTRIBUTE as POINT_COLOR_ATTRIBUTE
 from .pointcloud import PROP_FRAME_START, PROP_POINT_STRIDE, PROP_RECORDING, suspended, update_point_cloud
@@ -572,22 +573,12 @@ def _mesh_from_arrays(name, vertices, faces, colors=None):
 
 
 def _point_material():
-    material = bpy.data.materials.get(POINT_MATERIAL)
-    if material is not None:
-        return material
-    material = bpy.data.materials.new(POINT_MATERIAL)
-    material.diffuse_color = (0.8, 0.8, 0.8, 1.0)
-    if bpy.app.version < (5, 0, 0) and not material.use_nodes:
-        material.use_nodes = True
-    tree = material.node_tree
-    if tree is not None:
-        bsdf = next((n for n in tree.nodes if n.type == 'BSDF_PRINCIPLED'), None)
-        if bsdf is not None:
-            attribute = tree.nodes.new("ShaderNodeAttribute")
-            attribute.attribute_name = POINT_COLOR_ATTRIBUTE
-            attribute.location = (bsdf.location.x - 300, bsdf.location.y)
-            tree.links.new(attribute.outputs["Color"], bsdf.inputs["Base Color"])
-            bsdf.inputs["Roughness"].default_value = 0.9
+    material, bsdf = principled_material(POINT_MATERIAL, (0.8, 0.8, 0.8, 1.0), 0.9)
+    if bsdf is not None:  # a new material: its colour comes from the points' attribute
+        attribute = material.node_tree.nodes.new("ShaderNodeAttribute")
+        attribute.attribute_name = POINT_COLOR_ATTRIBUTE
+        attribute.location = (bsdf.location.x - 300, bsdf.location.y)
+        material.node_tree.links.new(attribute.outputs["Color"], bsdf.inputs["Base Color"])
     return material
 
 

@@ -26,6 +26,7 @@ from ..core.handmodel import (
     ABD, JOINT_HAS_DOF, N_SEGMENTS, ROOT_SEGMENTS, SEGMENT_KEYPOINTS, SEGMENT_PARENT, SIDES,
 )
 from ..core.naming import bone_names
+from .materials import principled_material
 
 #: custom property names on the rig object (shared/spec/scene.md)
 PROP_HAND = "hoi_hand"
@@ -241,22 +242,9 @@ def _build_mesh(rig, collection, mesh_data, names, name, created):
 
 
 def _skin_material():
-    material = bpy.data.materials.get(SKIN_MATERIAL)
-    if material is not None:
-        return material
-    material = bpy.data.materials.new(SKIN_MATERIAL)
-    material.diffuse_color = SKIN_COLOR
-    material.roughness = 0.6
-    if bpy.app.version < (5, 0, 0) and not material.use_nodes:
-        material.use_nodes = True
-    tree = material.node_tree
-    if tree is not None:
-        bsdf = next((n for n in tree.nodes if n.type == 'BSDF_PRINCIPLED'), None)
-        if bsdf is not None:
-            bsdf.inputs["Base Color"].default_value = SKIN_COLOR
-            bsdf.inputs["Roughness"].default_value = 0.6
-            if "Subsurface Weight" in bsdf.inputs:
-                bsdf.inputs["Subsurface Weight"].default_value = 0.1
+    material, bsdf = principled_material(SKIN_MATERIAL, SKIN_COLOR, 0.6)
+    if bsdf is not None and "Subsurface Weight" in bsdf.inputs:
+        bsdf.inputs["Subsurface Weight"].default_value = 0.1
     return material
 
 

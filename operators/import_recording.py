@@ -14,6 +14,7 @@ from bpy_extras.io_utils import ImportHelper
 
 from ..hoi_addon.recording_import import build_import, read_recording_job
 from ..hoi_addon.runner import ModalJobMixin
+from .polls import object_mode_scene
 
 
 class HOI_OT_import_recording(ModalJobMixin, bpy.types.Operator, ImportHelper):
@@ -40,13 +41,7 @@ class HOI_OT_import_recording(ModalJobMixin, bpy.types.Operator, ImportHelper):
 
     @classmethod
     def poll(cls, context):
-        if context.scene is None or context.view_layer is None:
-            cls.poll_message_set("no scene to import into")
-            return False
-        if context.mode != 'OBJECT':
-            cls.poll_message_set("switch to Object Mode to import a recording")
-            return False
-        return True
+        return object_mode_scene(cls, context, "import a recording")
 
     def invoke(self, context, event):
         return ImportHelper.invoke(self, context, event)

@@ -6,6 +6,7 @@ from bpy_extras.io_utils import ImportHelper
 
 from ..core.errors import HoiError
 from ..hoi_addon.recording_import import import_scan
+from .polls import object_mode_scene
 
 UNIT_ITEMS = (
     ('METRES', "Metres", "One unit of the file is a metre (HOI scans, core.scanning)"),
@@ -28,13 +29,7 @@ class HOI_OT_import_scan(bpy.types.Operator, ImportHelper):
 
     @classmethod
     def poll(cls, context):
-        if context.scene is None or context.view_layer is None:
-            cls.poll_message_set("no scene to import into")
-            return False
-        if context.mode != 'OBJECT':
-            cls.poll_message_set("switch to Object Mode to import a mesh")
-            return False
-        return True
+        return object_mode_scene(cls, context, "import a mesh")
 
     def execute(self, context):
         try:
