@@ -151,6 +151,10 @@ class ModalJobMixin:
         if context.window is None or getattr(context.window_manager, "windows", None) is None \
                 or len(context.window_manager.windows) == 0:
             return self.execute(context)
+        return self.start_modal(context)
+
+    def start_modal(self, context):
+        """Start the job and step it on a timer in this window; {'RUNNING_MODAL'} or {'CANCELLED'}."""
         state = self.start_job(context)
         if state != {'RUNNING_MODAL'}:
             return state

@@ -50,13 +50,7 @@ class HOI_OT_import_recording(ModalJobMixin, bpy.types.Operator, ImportHelper):
         if bpy.app.background or context.window is None:
             return ModalJobMixin.execute(self, context)
         # after the file browser: read modally with a progress bar (Esc cancels)
-        state = self.start_job(context)
-        if state != {'RUNNING_MODAL'}:
-            return state
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(self.timer_interval, window=context.window)
-        wm.modal_handler_add(self)
-        return {'RUNNING_MODAL'}
+        return self.start_modal(context)
 
     def make_job(self, context):
         return read_recording_job(self.filepath, object_mesh_path=self.object_mesh or None,
