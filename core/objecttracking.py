@@ -23,9 +23,34 @@ ties go to the lower RMSE. When the states' articulation values are known
 (``state_articulation``), the chosen state's values are reported as the
 frame's articulation.
 
-A frame whose best fitness is under ``lost_fitness`` (0.3) is re-initialised
-by global registration; if that fails too, the frame has no pose and the next
-frame starts again from global registration.
+Our additions beyond the thesis (issue #3):
+
+* Motion prior. Each frame's ICP is initialised by the constant-velocity
+  prediction from the last two poses, and also pulled towards it: every model
+  point is tied to where the prediction puts it with weight ``motion_prior``
+  (0.01 against 1 for a data pair; ``core.scanning.icp``'s ``prior_weight``).
+  In directions the data constrain, that weight is negligible; in directions
+  they leave free (a rotationally symmetric cup turning about its axis while
+  the fingers hide the handle) the prior alone decides and holds the
+  prediction. The prior is isotropic, not shaped by the ICP normal matrix's
+  eigenvalues; a 0.05 weight was measured to hold back real motion (10 mm).
+* Plausible velocity only. A step between the last two poses of more than
+  ``max_step_deg`` / ``max_step`` is not extrapolated (the last pose is the
+  prediction): extrapolating a corrected jump (the open phone's near-symmetric
+  180-degree flip) flipped every other frame back, which was the phone
+  capture's failure.
+* Hold instead of guess. While tracking, a best fitness under ``hold_ratio``
+  of the recent fitness (a running mean) first retries ICP from the
+  prediction with coarser stages (30 and 15 mm); if that fails too, the frame
+  keeps the prediction (method "held") rather than accept a global
+  registration (which, mid-transition with neither state mesh fitting, chose
+  a 120-degree wrong pose on the phone). After ``max_hold`` held frames, and
+  whenever tracking has not started, a fit under ``lost_fitness`` (0.3) is
+  re-initialised by global registration; if that fails too, the frame has no
+  pose and the next frame starts again from global registration.
+* ``common_part`` (off by default, experimental): fit first the model points
+  common to all state meshes. Off because the closed phone seen from the
+  front shows little of its common part (4 to 7 degree errors).
 """
 
 from __future__ import annotations
@@ -49,6 +74,16 @@ class TrackSettings(ScanSettings):
     icp_iterations: int = 10
     lost_fitness: float = 0.3         # below: re-initialise by global registration
     state_hysteresis: float = 0.02    # another state must score this much better to switch
+    max_step_deg: float = 15.0        # a frame-to-frame turn beyond this is no velocity to extrapolate
+    max_step: float = 0.02            # nor a move beyond this (m)
+    motion_prior: float = 0.01        # weight of the constant-velocity prior per model point
+    hold_ratio: float = 0.7           # while tracking, a best fitness under this share of the
+                                      # recent fitness (a running mean) holds the last pose
+    max_hold: int = 30                # ... for at most this many frames, then global registration
+    common_part: bool = False
+    common_tolerance: float = 0.001   # model points this near every state's mesh: the common part
+    transition_deg: float = 2.0       # the chosen state's pose this far from the common part's:
+    transition_shift: float = 0.003   # a transition (no state mesh fits), the common part's pose is kept
 
 
 @dataclass
@@ -162,12 +197,17 @@ class _Fit:
 
 
 def _fit_state(model: StateModel, scan: Target, init, settings: TrackSettings, radius, method,
-               camera=None):
+               camera=None, prior=None, distances=None):
+    """ICP from ``init``; with ``prior`` (the constant-velocity prediction), the motion prior
+    of ``settings.motion_prior`` holds the directions the data leave free."""
+    weight = settings.motion_prior if prior is not None else 0.0
     source = model.visible(init, camera)
-    result = icp(source, scan, init, settings)
+    result = icp(source, scan, init, settings, distances=distances, prior_weight=weight,
+                 prior_pose=prior)
     # refine with the visibility of the fitted pose
     source = model.visible(result.transform, camera)
-    result = icp(source, scan, result.transform, settings, distances=settings.icp_distances[-2:])
+    result = icp(source, scan, result.transform, settings, distances=settings.icp_distances[-2:],
+                 prior_weight=weight, prior_pose=prior)
     share = _scan_share(model, result.transform, scan, settings.icp_distances[-1], radius)
     return _Fit(result.transform, result.fitness, result.rmse, share, method)
 
@@ -198,6 +238,44 @@ def _global_fit(model: StateModel, scan: Target, settings: TrackSettings, radius
     fits = [_fit_state(model, scan, transform, settings, radius, "global", camera)
             for _, transform in quick[:4]]
     return max(fits, key=lambda fit: (fit.score, -fit.rmse))
+
+
+def _step_angle(transform) -> float:
+    return math.degrees(math.acos(min(1.0, max(-1.0, (np.trace(transform[:3, :3]) - 1) / 2))))
+
+
+def _predict(pose, previous_pose, settings: TrackSettings):
+    """The constant-velocity prediction from the last two poses; the last pose when their
+    difference is no plausible motion (a jump, e.g. a symmetric flip corrected: extrapolating it
+    would flip the next frame back)."""
+    if previous_pose is None:
+        return pose
+    step = pose @ _invert(previous_pose)
+    if _step_angle(step) > settings.max_step_deg or np.linalg.norm(step[:3, 3]) > settings.max_step:
+        return pose
+    return step @ pose
+
+
+def _common_model(models: dict, settings: TrackSettings):
+    """For several states: the first state's model restricted to the points within
+    ``common_tolerance`` of every other state's mesh (the parts the articulation does not move),
+    or None."""
+    import copy
+
+    if len(models) < 2 or not settings.common_part:
+        return None
+    first, *others = models.values()
+    points = first.cloud.points.astype(np.float32)
+    keep = np.ones(len(points), dtype=bool)
+    for other in others:
+        d = other.scene.compute_distance(other.o3d.core.Tensor(points)).numpy()
+        keep &= d <= settings.common_tolerance
+    if keep.sum() < 100 or keep.all():
+        return None
+    common = copy.copy(first)
+    common.name = "common"
+    common.cloud = Cloud(first.cloud.points[keep], first.cloud.normals[keep])
+    return common
 
 
 def _orient_normals(models, scan: Target, pose, settings):
@@ -233,12 +311,14 @@ def track_frames(frames, calibration, meshes: dict, settings: TrackSettings | No
     camera = (K, width, height)
     models = {name: StateModel(name, v, f, settings) for name, (v, f) in meshes.items()}
     radius = 1.3 * max(m.radius for m in models.values())
+    common = None
     names = list(models)
     poses, states, fitness, rmse, arts, methods, warnings = [], [], [], [], [], [], []
     scores = {name: [] for name in names}
     pose, state, previous_pose = None, None, None
     count = 0
     oriented = False
+    held, reference = 0, None
     for index, frame in enumerate(frames):
         count += 1
         yield index, total, f"tracking frame {index}"
@@ -250,7 +330,7 @@ def track_frames(frames, calibration, meshes: dict, settings: TrackSettings | No
             raise InvalidInputError(f"{source}: frame {index}: depth is {depth.shape[1]}x{depth.shape[0]}, "
                                     f"the calibration says {width}x{height}")
         cloud, _ = frame_cloud(depth, K, settings, getattr(frame, "color", None), use_skin)
-        fits = {}
+        fits, common_fit = {}, None
         if len(cloud) >= settings.min_points:
             scan = Target(cloud)
             if pose is None:
@@ -260,18 +340,32 @@ def track_frames(frames, calibration, meshes: dict, settings: TrackSettings | No
                 else:
                     init, method = None, "global"
             else:
-                # constant-velocity prediction from the last two poses
-                init = pose if previous_pose is None else pose @ _invert(previous_pose) @ pose
-                method = "icp"
+                init, method = _predict(pose, previous_pose, settings), "icp"
             if init is not None and not oriented:
                 _orient_normals(models, scan, init, settings)
                 oriented = True
+                common = _common_model(models, settings)
+            prior = init if method == "icp" and held == 0 and settings.motion_prior > 0 else None
+            if common is not None and init is not None:
+                common_fit = _fit_state(common, scan, init, settings, radius, method, camera, prior)
+                if common_fit.fitness >= settings.lost_fitness:
+                    init = common_fit.pose
+                else:
+                    common_fit = None
             for name, model in models.items():
                 if init is None:
                     fits[name] = _global_fit(model, scan, settings, radius, camera)
                 else:
-                    fits[name] = _fit_state(model, scan, init, settings, radius, method, camera)
-                    if fits[name].fitness < settings.lost_fitness:
+                    fits[name] = _fit_state(model, scan, init, settings, radius, method, camera,
+                                            prior)
+                    if method == "icp" and fits[name].fitness < settings.hold_ratio * (reference or 1.0):
+                        # far from the prediction (after a transition): coarser stages first
+                        wide = _fit_state(model, scan, init, settings, radius, method, camera,
+                                          None, distances=(0.03, 0.015) + tuple(settings.icp_distances))
+                        if wide.score > fits[name].score:
+                            fits[name] = wide
+                    if fits[name].fitness < settings.lost_fitness and common_fit is None and \
+                            (pose is None or held >= settings.max_hold):
                         again = _global_fit(model, scan, settings, radius, camera)
                         if again.score > fits[name].score:
                             fits[name] = again
@@ -286,6 +380,21 @@ def track_frames(frames, calibration, meshes: dict, settings: TrackSettings | No
             if state in fits and best != state and \
                     fits[best].score < fits[state].score + settings.state_hysteresis:
                 best = state
+        if pose is not None and held < settings.max_hold and \
+                (best is None or reference is not None and
+                 fits[best].fitness < settings.hold_ratio * reference):
+            # a poor fit while tracking (a transition between states, a heavy occlusion, motion
+            # dropout): keep the constant-velocity prediction rather than jump to a global
+            # registration's guess
+            held += 1
+            previous_pose, pose = pose, _predict(pose, previous_pose, settings)
+            poses.append(pose.copy()), states.append(state)
+            fitness.append(fits[best].fitness if best else 0.0)
+            rmse.append(fits[best].rmse if best else float("inf")), methods.append("held")
+            arts.append(dict(state_articulation[state]) if state_articulation and state in
+                        state_articulation else None)
+            continue
+        held = 0
         if best is None or fits[best].fitness < settings.lost_fitness:
             poses.append(np.full((4, 4), np.nan)), states.append(None), fitness.append(
                 fits[best].fitness if best else 0.0)
@@ -296,6 +405,13 @@ def track_frames(frames, calibration, meshes: dict, settings: TrackSettings | No
             pose, previous_pose = None, None
             continue
         chosen = fits[best]
+        reference = chosen.fitness if reference is None else 0.8 * reference + 0.2 * chosen.fitness
+        if common_fit is not None and chosen.method == "icp":
+            apart = common_fit.pose @ _invert(chosen.pose)
+            if _step_angle(apart) > settings.transition_deg or \
+                    np.linalg.norm(common_fit.pose[:3, 3] - chosen.pose[:3, 3]) > \
+                    settings.transition_shift:
+                chosen = _Fit(common_fit.pose, chosen.fitness, chosen.rmse, chosen.share, "icp")
         previous_pose, pose, state = pose, chosen.pose, best
         poses.append(chosen.pose), states.append(best), fitness.append(chosen.fitness)
         rmse.append(chosen.rmse), methods.append(chosen.method)

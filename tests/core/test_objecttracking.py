@@ -158,3 +158,47 @@ def test_hoi_track_object_bad_input(tmp_path):
     result = _h.hoi("track-object", empty, "--mesh", mesh, "-o", out, "-q")
     assert result.returncode == 2 and "the object was found in no frame" in result.stderr
     assert not out.exists()
+
+
+def _synthetic(tmp_path, scenario, frames, stop, options=None):
+    """A small core.synth capture (160x120, the default sensor model) and its ground truth."""
+    from core.recording import open_recording
+    from core.synth import synth_capture
+
+    path = tmp_path / f"{scenario}.mcap"
+    run(synth_capture(scenario, path, frames=frames, resolution=(160, 120), options=options,
+                      stop=stop))
+    with open_recording(path) as recording:
+        shots = list(recording.iter_frames())
+        mesh = recording.object_mesh()
+    return path, np.array([f.object_pose for f in shots]), [f.articulation for f in shots], mesh
+
+
+def test_synthetic_cup_while_the_fingers_cover_the_handle(tmp_path):
+    from core.objecttracking import track_recording
+
+    path, truth, _, mesh = _synthetic(tmp_path, "cup", 60, 28, {"cup": "cup_medium"})
+    result = run(track_recording(path, {"cup": mesh}))
+    rot, trans = pose_errors(result.poses, truth)
+    assert np.median(rot) <= 1.0 and np.median(trans) <= 0.002
+    assert np.nanmax(rot) <= 3.0 and np.nanmax(trans) <= 0.004
+
+
+def test_synthetic_phone_opened_is_not_flipped(tmp_path):
+    from core.objects import make_object
+    from core.objecttracking import track_recording
+
+    phone = make_object("phone")
+    states = phone.states()
+    path, truth, arts, _ = _synthetic(tmp_path, "phone", 120, 60)
+    result = run(track_recording(path, phone.state_meshes(), state_articulation=states))
+    rot, trans = pose_errors(result.poses, truth)
+    assert np.median(rot) <= 1.0 and np.median(trans) <= 0.002
+    expected = [next((n for n, v in states.items() if abs(a["lid"] - v["lid"]) < 1e-3), None)
+                for a in arts]
+    assert expected[0] == "closed" and expected[-1] == "open"
+    for k, (want, found) in enumerate(zip(expected, result.states)):
+        if want is not None:
+            assert found == want, f"frame {k}: {found} instead of {want}"
+    steady = np.array([e is not None for e in expected])
+    assert rot[steady].max() <= 3.0      # never the open phone's 180-degree flip
