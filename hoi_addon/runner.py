@@ -123,7 +123,8 @@ class ModalJobMixin:
 
     # -- to override --------------------------------------------------------------------
     def make_job(self, context):
-        raise NotImplementedError
+        """The job generator to run; every operator using this mixin defines it."""
+        raise TypeError(f"{type(self).__name__} uses ModalJobMixin but defines no make_job(context)")
 
     def finish(self, context, result):
         return {'FINISHED'}
