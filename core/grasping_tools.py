@@ -215,6 +215,14 @@ def author_pose(anatomy: Anatomy, obj, contacts: list, palm0: np.ndarray, angles
 
     contact_idx = np.array([v for v in c_vertices if v is not None], dtype=int)
 
+    def prior_terms(pose, x):
+        """Residuals shared by both stages: soft limits, closeness to the start pose and palm."""
+        terms = [limit_excess(pose.angles, anatomy.side)[mask] / limits_sigma,
+                 (pose.angles[mask] - prior[mask]) / np.radians(PRIOR_ANGLE_DEG)]
+        if move_palm:
+            terms += [x[:3] / np.radians(PRIOR_PALM[1]), x[3:6] / PRIOR_PALM[0]]
+        return terms
+
     def capsule_residuals(x):
         pose = unpack(x)
         seg_poses = forward_kinematics(anatomy, pose)
@@ -249,11 +257,7 @@ def author_pose(anatomy: Anatomy, obj, contacts: list, palm0: np.ndarray, angles
             pts, radii, _ = capsule_points(anatomy, seg_poses)
             d = sdf(pts) - radii
             res.append(np.maximum(0.0, PENETRATION_MARGIN - d) / PENETRATION_SIGMA)
-        res.append((limit_excess(pose.angles, anatomy.side)[mask]) / limits_sigma)
-        res.append((pose.angles[mask] - prior[mask]) / np.radians(PRIOR_ANGLE_DEG))
-        if move_palm:
-            res.append(x[:3] / np.radians(PRIOR_PALM[1]))
-            res.append(x[3:6] / PRIOR_PALM[0])
+        res.extend(prior_terms(pose, x))
         return np.concatenate(res)
 
     def residuals(x, pen_idx):
@@ -277,11 +281,7 @@ def author_pose(anatomy: Anatomy, obj, contacts: list, palm0: np.ndarray, angles
         if avoid and len(ppts):
             d = sdf(ppts)
             res.append(np.maximum(0.0, PENETRATION_MARGIN - d) / PENETRATION_SIGMA)
-        res.append((limit_excess(pose.angles, anatomy.side)[mask]) / limits_sigma)
-        res.append((pose.angles[mask] - prior[mask]) / np.radians(PRIOR_ANGLE_DEG))
-        if move_palm:
-            res.append(x[:3] / np.radians(PRIOR_PALM[1]))
-            res.append(x[3:6] / PRIOR_PALM[0])
+        res.extend(prior_terms(pose, x))
         return np.concatenate(res)
 
     x = np.zeros(n_palm + n_ang)

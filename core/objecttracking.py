@@ -62,7 +62,7 @@ import numpy as np
 
 from .errors import HoiError, InvalidInputError
 from .scanning import (Cloud, ScanSettings, Target, _calibration_K, _invert, frame_cloud,
-                       global_registration, icp)
+                       frame_depth, global_registration, icp)
 
 
 @dataclass
@@ -322,13 +322,7 @@ def track_frames(frames, calibration, meshes: dict, settings: TrackSettings | No
     for index, frame in enumerate(frames):
         count += 1
         yield index, total, f"tracking frame {index}"
-        depth = getattr(frame, "depth", None)
-        if depth is None:
-            raise InvalidInputError(f"{source}: frame {index} has no depth image; tracking needs depth")
-        depth = np.asarray(depth)
-        if depth.shape != (height, width):
-            raise InvalidInputError(f"{source}: frame {index}: depth is {depth.shape[1]}x{depth.shape[0]}, "
-                                    f"the calibration says {width}x{height}")
+        depth = frame_depth(frame, index, source, (height, width), "tracking")
         cloud, _ = frame_cloud(depth, K, settings, getattr(frame, "color", None), use_skin)
         fits, common_fit = {}, None
         if len(cloud) >= settings.min_points:

@@ -548,13 +548,7 @@ def scan_frames(frames, calibration, settings: ScanSettings | None = None, use_s
     for index, frame in enumerate(frames):
         count += 1
         yield index, total, f"scanning frame {index}"
-        depth = getattr(frame, "depth", None)
-        if depth is None:
-            raise InvalidInputError(f"{source}: frame {index} has no depth image; scanning needs depth")
-        depth = np.asarray(depth)
-        if depth.shape != (height, width):
-            raise InvalidInputError(f"{source}: frame {index}: depth is {depth.shape[1]}x{depth.shape[0]}, "
-                                    f"the calibration says {width}x{height}")
+        depth = frame_depth(frame, index, source, (height, width), "scanning")
         color = getattr(frame, "color", None)
         cloud, mask = frame_cloud(depth, K, settings, color, use_skin)
         if len(cloud) >= settings.min_points:
@@ -646,6 +640,19 @@ def scan_recording(path, settings: ScanSettings | None = None, use_skin: bool = 
         return result
 
 
+
+
+def frame_depth(frame, index: int, source: str, shape: tuple[int, int], job: str) -> np.ndarray:
+    """The (H, W) depth of ``frame``; InvalidInputError naming the frame if it is missing or
+    not of the calibration's ``shape`` (``job`` names what needs it, e.g. "scanning")."""
+    depth = getattr(frame, "depth", None)
+    if depth is None:
+        raise InvalidInputError(f"{source}: frame {index} has no depth image; {job} needs depth")
+    depth = np.asarray(depth)
+    if depth.shape != shape:
+        raise InvalidInputError(f"{source}: frame {index}: depth is {depth.shape[1]}x{depth.shape[0]}, "
+                                f"the calibration says {shape[1]}x{shape[0]}")
+    return depth
 
 
 def write_mesh_ply(path, vertices, faces, colors=None) -> None:
