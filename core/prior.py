@@ -1,0 +1,796 @@
+"""The object-dependent hand pose prior (thesis 5.2-5.4.1 and 5.3, equations 5.1, 5.2, 5.7).
+
+Training (5.3): a hand is tracked while it manipulates an object whose mesh
+and per-frame pose are known. ``sequence_from_scenario`` (ground truth of
+``core.scenarios``) and ``sequence_from_recording`` (tracked recordings with
+``/hand/segments`` and ``/object/pose``) map every segment pose into the
+object's frame, select the frames in which the hand firmly holds the object
+(``firm_grasp_frames``, the velocity criterion of figure 5.8) and collect the
+contact points of every segment. ``build_prior`` pools several sequences into
+a :class:`HandPrior`: per segment a Parzen-Rosenblatt estimate with a 6D
+Gaussian kernel (eq. 5.2), the segments independent (eq. 5.1), and a 3D
+kernel estimate over the contact points (the sum inside eq. 5.7).
+``HandPrior.retargeted`` carries the samples over to another hand (5.4.1,
+``core.retarget``), ``HandPrior.warped`` onto another object (5.4.2 through a
+``core.warp.MeshWarp``).
+
+Choices the thesis leaves open (and why):
+
+* **6D distance.** Position in metres plus orientation as the *chordal*
+  rotation distance scaled by ``rotation_scale`` metres per radian:
+  ``d^2 = |t - t_i|^2 + s^2 * |R - R_i|_F^2 / 2 = |t - t_i|^2 + s^2 (2 sin(theta/2))^2``
+  with theta the angle of the relative rotation. For small angles
+  ``2 sin(theta/2) = theta`` (1 % off at 28 degrees, 10 % at 90 degrees); it is an
+  exact Euclidean embedding (``[t, s * vec(R) / sqrt(2)]``, 12 numbers), so
+  the nearest-neighbour heuristic runs on a ``scipy.spatial.cKDTree`` and the
+  Parzen sum of N queries against M samples is two matrix products (BLAS)
+  and one ``logsumexp``. The kernel's normalisation is eq. 5.2's 6D constant
+  ``(2 pi sigma^2)^-3`` (the rotation manifold is three-dimensional).
+* **rotation_scale = 0.02 m per radian** (ROTATION_SCALE): turning a phalanx
+  by one radian about its proximal joint moves its far end by its length,
+  20-45 mm; 20 mm, the distal phalanges' length, makes a degree of
+  orientation count like a third of a millimetre, so a sample's position
+  dominates and the fingertips' orientation still matters.
+* **sigma** per segment: the maximum over samples of the distance to the
+  nearest *other* sample (the maximum nearest-neighbour heuristic), times
+  ``sigma_factor`` (thesis: 10), never below ``min_sigma`` = 5 mm
+  (MIN_SIGMA). Ground-truth sequences hold the same pose in every firmly held
+  frame, so a single sequence has nearest-neighbour distance 0; 5 mm is
+  below the tracker's error on the cup sample (7.4 mm, docs/benchmarks.md),
+  the accuracy training data has.
+* **Sample weights** (5.5): every sequence carries the same total weight
+  1/K, shared equally by its frames.
+* **Contacts.** A segment's surface is the tracker's primitive
+  (``core.handpatches.tracker_shapes``): the distance of a point to it is
+  approximated by its distance to the capsule axis ``[y0, y1]`` on the
+  segment's Y axis minus the mean of the two radii (exact for a round
+  capsule, within half the radii's difference, about 0.5 mm, for the
+  elliptic one). The palm has no primitive there and collects no contacts
+  (its contacts are not used by the synthesis, eq. 5.7 is for the distal
+  phalanges). The object's points: its mesh vertices when the mesh is finer
+  than CONTACT_SPACING (1.5 mm mean edge), else the vertices plus
+  ``trimesh.sample.sample_surface`` points, one per CONTACT_SPACING^2 of area
+  (fixed seed, so the same mesh gives the same points). A point is a contact
+  of segment s if it is within ``contact_threshold`` (3 mm) of s's surface in
+  any selected frame; the pooled points are the segment's contacts.
+* **contact_sigma**: the maximum nearest-neighbour distance among a
+  segment's pooled contact points times ``contact_sigma_factor`` = 2
+  (CONTACT_SIGMA_FACTOR; the thesis names the heuristic for sigma_c without
+  a factor): the points are about CONTACT_SPACING apart, so sigma_c is a few
+  millimetres, the size of the warp's residual error the term exists to fix.
+  Contact points are weighted like the samples: each sequence the same total.
+* **contact_anchor**: the mean observed contact point of a segment in its
+  own frame (over every selected frame and every contact point of that
+  frame). Retargeting scales it with the new hand: its Y coordinate keeps its
+  distance from the segment's distal end for distal phalanges (the fingertip
+  positions are what retargeting keeps) and scales with the length for the
+  others; X and Z scale with the radii. Warping keeps it (it lives in the
+  segment's frame).
+* **Retargeting** keeps sigma and the contacts: mapping all samples to one
+  hand removes the between-hands spread, and a sigma recomputed on that
+  would make the transferred prior narrower, the opposite of the thesis's
+  remark that the heuristic was already too restrictive.
+* **Temporal segmentation** (figure 5.8): see :func:`firm_grasp_frames`.
+
+File format: a versioned ``.npz`` (PRIOR_FORMAT, PRIOR_VERSION) written
+atomically, with the samples, weights, sequence names, the source anatomies
+(as anatomy JSON), the object mesh and the kernel widths.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+from scipy.spatial import cKDTree
+from scipy.special import logsumexp
+
+from .anatomy import Anatomy
+from .errors import FileFormatError, InvalidInputError
+from .handmodel import FINGER_SEGMENTS, N_SEGMENTS, SEGMENT_NAMES
+from .transforms import invert_transform
+
+PRIOR_FORMAT = "hoi.prior"
+PRIOR_VERSION = 1
+
+ROTATION_SCALE = 0.02          # metres per radian in the 6D distance
+SIGMA_FACTOR = 10.0            # thesis 5.2.2
+MIN_SIGMA = 0.005              # metres
+CONTACT_THRESHOLD = 0.003      # metres
+CONTACT_SPACING = 0.0015       # metres between the object's contact candidate points
+CONTACT_SIGMA_FACTOR = 2.0
+MIN_CONTACT_SIGMA = 0.001      # metres
+
+#: temporal segmentation thresholds (firm_grasp_frames)
+SMOOTH_S = 0.1                 # Gaussian smoothing of the trajectories, seconds (sigma)
+HAND_STILL_SPEED = 0.02        # m/s: a hand segment moving slower in object coordinates is "with the object"
+HAND_STILL_TURN = 0.3          # rad/s: likewise for its turning
+OBJECT_MOVING_SPEED = 0.03     # m/s: the object moves (camera frame)
+OBJECT_MOVING_TURN = 0.3       # rad/s
+MIN_FIRM_FRAMES = 3
+
+_DISTAL = FINGER_SEGMENTS[:, 2]
+_EMPTY3 = np.zeros((0, 3))
+
+
+# =====================================================================================
+# small helpers
+# =====================================================================================
+def _poses(poses, what: str, lead: int | None = None) -> np.ndarray:
+    a = np.asarray(poses, dtype=float)
+    if a.ndim < 2 or a.shape[-2:] != (4, 4):
+        raise InvalidInputError(f"{what} must be 4x4 transforms (..., 4, 4), not shape {a.shape}")
+    if lead is not None and a.ndim != lead + 2:
+        raise InvalidInputError(f"{what} must have shape {'(N, ' * lead}4, 4), not {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InvalidInputError(f"{what} contain NaN or infinite values")
+    return a
+
+
+def _embed(poses: np.ndarray, rotation_scale: float) -> np.ndarray:
+    """(N, 4, 4) -> (N, 12) Euclidean embedding [t, s * vec(R) / sqrt(2)] of the 6D distance."""
+    n = len(poses)
+    return np.concatenate([poses[:, :3, 3], poses[:, :3, :3].reshape(n, 9) * (rotation_scale / np.sqrt(2.0))],
+                          axis=1)
+
+
+def _max_nn(points: np.ndarray) -> float:
+    """Largest distance of a point to its nearest other point (0 for fewer than 2 points)."""
+    if len(points) < 2:
+        return 0.0
+    d, _ = cKDTree(points).query(points, k=2)
+    return float(np.max(d[:, 1]))
+
+
+def _check_anatomy(anatomy, what="anatomy") -> Anatomy:
+    if not isinstance(anatomy, Anatomy):
+        raise InvalidInputError(f"{what} must be an Anatomy, not {type(anatomy).__name__}")
+    return anatomy
+
+
+def _same_anatomy(a: Anatomy, b: Anatomy) -> bool:
+    return (a.side == b.side and np.array_equal(a.rest_keypoints, b.rest_keypoints)
+            and np.array_equal(a.thickness, b.thickness))
+
+
+def _capsules(anatomy: Anatomy):
+    """Per segment (y0, y1, mean radius) of the tracker's primitive, (16,) each, metres."""
+    from .handpatches import tracker_shapes
+
+    shapes = tracker_shapes(anatomy)
+    return np.array(shapes.y0), np.array(shapes.y1), 0.5 * (np.array(shapes.radius_x) + np.array(shapes.radius_z))
+
+
+def contact_candidates(vertices: np.ndarray, faces: np.ndarray, spacing: float = CONTACT_SPACING) -> np.ndarray:
+    """The object's points tested for contact: (P, 3) object frame, metres.
+
+    The vertices, plus ``trimesh.sample.sample_surface`` points (one per
+    spacing^2 of area, seed 0) when the mesh's mean edge is longer than ``spacing``.
+    """
+    import trimesh
+
+    v = np.asarray(vertices, dtype=float)
+    f = np.asarray(faces, dtype=np.int64)
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
+        raise InvalidInputError(f"object mesh vertices must be a non-empty (V, 3) array, not shape {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+        raise InvalidInputError(f"object mesh faces must be a non-empty (T, 3) array, not shape {f.shape}")
+    mesh = trimesh.Trimesh(v, f, process=False)
+    if len(mesh.edges_unique) and float(np.mean(mesh.edges_unique_length)) <= spacing:
+        return v.copy()
+    count = int(np.ceil(mesh.area / spacing ** 2))
+    samples, _ = trimesh.sample.sample_surface(mesh, count, seed=0)
+    return np.concatenate([v, np.asarray(samples, dtype=float)])
+
+
+def segment_contacts(anatomy: Anatomy, segment_poses: np.ndarray, points: np.ndarray,
+                     threshold: float = CONTACT_THRESHOLD):
+    """Contacts of every segment with ``points`` in every frame.
+
+    segment_poses : (F, 16, 4, 4) segment -> object, metres
+    points : (P, 3) object frame, metres
+    Returns a list of 16 lists (one per segment) of (frame, point indices (k,) int)
+    pairs for the frames with contacts (the palm's list is empty), and
+    ``local``: the same structure's points in the segment's frame (k, 3).
+    """
+    poses = _poses(segment_poses, "segment poses", 2)
+    pts = np.asarray(points, dtype=float)
+    y0, y1, radius = _capsules(anatomy)
+    tree = cKDTree(pts)
+    out = [[] for _ in range(N_SEGMENTS)]
+    local_out = [[] for _ in range(N_SEGMENTS)]
+    if len(pts) == 0:
+        return out, local_out
+    segs = np.arange(1, N_SEGMENTS)
+    # a ball around each capsule's centre that holds every candidate
+    mid = 0.5 * (y0 + y1)
+    centres = poses[:, 1:, :3, 3] + poses[:, 1:, :3, 1] * mid[1:, None]   # (F, 15, 3)
+    reach = 0.5 * (y1 - y0)[segs] + radius[segs] + threshold
+    for fi in range(len(poses)):
+        lists = tree.query_ball_point(centres[fi], reach)
+        for j, s in enumerate(segs):
+            idx = np.asarray(lists[j], dtype=np.int64)
+            if len(idx) == 0:
+                continue
+            T = poses[fi, s]
+            local = (pts[idx] - T[:3, 3]) @ T[:3, :3]
+            y = np.clip(local[:, 1], y0[s], y1[s])
+            d = np.sqrt(local[:, 0] ** 2 + (local[:, 1] - y) ** 2 + local[:, 2] ** 2) - radius[s]
+            keep = d <= threshold
+            if np.any(keep):
+                out[s].append((fi, idx[keep]))
+                local_out[s].append(local[keep])
+    return out, local_out
+
+
+# =====================================================================================
+# training sequences
+# =====================================================================================
+@dataclass
+class TrainingSequence:
+    """One observed manipulation, in the object's frame.
+
+    name : the sequence's name (file stem or scenario description)
+    anatomy : the hand that was observed
+    segments : (F, 16, 4, 4) float, segment -> object, metres (only the selected, firmly held frames)
+    frames : (F,) int, the source frame index of each
+    contacts : tuple of 16 arrays (n_s, 3), object frame, metres: object points within the
+        contact threshold of the segment's surface, pooled over the frames (palm: empty)
+    contact_anchor : (16, 3) metres, segment frame: the mean observed contact point of each
+        segment in its own frame (NaN rows where it never touched)
+    mesh_vertices : (V, 3), mesh_faces : (T, 3) the object's mesh (object frame), or None
+    """
+
+    name: str
+    anatomy: Anatomy
+    segments: np.ndarray
+    frames: np.ndarray
+    contacts: tuple
+    contact_anchor: np.ndarray | None = None
+    mesh_vertices: np.ndarray | None = None
+    mesh_faces: np.ndarray | None = None
+    contact_threshold: float = CONTACT_THRESHOLD
+
+    def __post_init__(self):
+        self.segments = _poses(self.segments, f"sequence {self.name!r}: segment poses", 2)
+        if self.segments.shape[1:] != (N_SEGMENTS, 4, 4):
+            raise InvalidInputError(f"sequence {self.name!r}: segments must be (F, 16, 4, 4), "
+                                    f"not {self.segments.shape}")
+        self.frames = np.asarray(self.frames, dtype=np.int64).reshape(-1)
+        if len(self.frames) != len(self.segments):
+            raise InvalidInputError(f"sequence {self.name!r}: {len(self.frames)} frame indices for "
+                                    f"{len(self.segments)} frames of segment poses")
+        if len(self.contacts) != N_SEGMENTS:
+            raise InvalidInputError(f"sequence {self.name!r}: contacts must hold 16 arrays, one per segment")
+        self.contacts = tuple(np.asarray(c, dtype=float).reshape(-1, 3) for c in self.contacts)
+        if self.contact_anchor is None:
+            self.contact_anchor = np.full((N_SEGMENTS, 3), np.nan)
+
+
+def _observe(name, anatomy, segments_obj, frames, vertices, faces, threshold, in_contact_frames=None):
+    """TrainingSequence of the frames ``frames`` of (F, 16, 4, 4) object-frame poses."""
+    points = contact_candidates(vertices, faces)
+    sel = segments_obj[frames]
+    lists, local = segment_contacts(anatomy, sel, points, threshold)
+    contacts, anchor = [], np.full((N_SEGMENTS, 3), np.nan)
+    for s in range(N_SEGMENTS):
+        if lists[s]:
+            idx = np.unique(np.concatenate([i for _, i in lists[s]]))
+            contacts.append(points[idx])
+            anchor[s] = np.concatenate(local[s]).mean(axis=0)
+        else:
+            contacts.append(_EMPTY3)
+    return TrainingSequence(name, anatomy, sel, np.asarray(frames), tuple(contacts), anchor,
+                            np.asarray(vertices, float), np.asarray(faces, np.int64), float(threshold))
+
+
+def _in_contact(anatomy, segments_obj, vertices, faces, threshold) -> np.ndarray:
+    """(F,) bool: some finger segment is within ``threshold`` of the object in that frame."""
+    points = contact_candidates(vertices, faces)
+    lists, _ = segment_contacts(anatomy, segments_obj, points, threshold)
+    touched = np.zeros(len(segments_obj), bool)
+    for s in range(1, N_SEGMENTS):
+        for fi, _ in lists[s]:
+            touched[fi] = True
+    return touched
+
+
+def _frame_selection(frames, count: int, what: str) -> np.ndarray:
+    """A manual selection: (start, stop) pair, slice, or index/bool array -> sorted indices."""
+    if isinstance(frames, slice):
+        idx = np.arange(count)[frames]
+    elif isinstance(frames, tuple) and len(frames) == 2 and all(
+            v is None or isinstance(v, (int, np.integer)) for v in frames):
+        idx = np.arange(count)[slice(frames[0], frames[1])]
+    else:
+        a = np.asarray(frames)
+        if a.dtype == bool:
+            if a.shape != (count,):
+                raise InvalidInputError(f"{what}: a frame mask needs {count} values, not {a.shape}")
+            idx = np.flatnonzero(a)
+        else:
+            idx = a.astype(np.int64).reshape(-1)
+            if len(idx) and (idx.min() < 0 or idx.max() >= count):
+                raise InvalidInputError(f"{what}: frames must lie in 0..{count - 1}, "
+                                        f"not {idx.min()}..{idx.max()}")
+            idx = np.unique(idx)
+    if len(idx) == 0:
+        raise InvalidInputError(f"{what}: the frame selection {frames!r} holds no frame "
+                                f"(the sequence has {count} frames)")
+    return idx
+
+
+def sequence_from_scenario(scenario, frames=None, contact_threshold: float = CONTACT_THRESHOLD,
+                           name: str | None = None) -> TrainingSequence:
+    """A training sequence from a ``core.scenarios`` ground truth (no rendering).
+
+    frames : None (firm_grasp_frames selects), a (start, stop) pair, a slice, or frame indices
+    contact_threshold : metres
+    """
+    from .kinematics import forward_kinematics
+
+    if scenario.object is None or scenario.object_pose is None:
+        raise InvalidInputError(f"scenario {scenario.name!r} has no object; use an object scenario (cup)")
+    cam = forward_kinematics(scenario.anatomy, scenario.hand)              # (F, 16, 4, 4) camera
+    obj_pose = np.asarray(scenario.object_pose, float)
+    seg_obj = invert_transform(obj_pose)[:, None] @ cam
+    vertices, faces = scenario.object.mesh()[:2]
+    name = name or f"{scenario.name}:{scenario.object.name}"
+    if frames is None:
+        near = _in_contact(scenario.anatomy, seg_obj, vertices, faces, contact_threshold)
+        mask = firm_grasp_frames(cam, obj_pose, scenario.fps, in_contact=near)
+        if not mask.any():
+            raise InvalidInputError(f"sequence {name!r}: no firmly held frame found; give frames=(A, B)")
+        idx = np.flatnonzero(mask)
+    else:
+        idx = _frame_selection(frames, len(cam), f"sequence {name!r}")
+    return _observe(name, scenario.anatomy, seg_obj, idx, vertices, faces, contact_threshold)
+
+
+# =====================================================================================
+# temporal segmentation (5.3, figure 5.8)
+# =====================================================================================
+def _axis_speeds(rotations: np.ndarray, fps: float) -> np.ndarray:
+    """(F, ..., 3, 3) smoothed rotations -> (F, ...) turning speed, rad/s (of the X and Y axes)."""
+    axes = rotations[..., :, :2]                             # X and Y axis columns
+    d = np.gradient(axes, axis=0) * fps
+    return np.max(np.linalg.norm(d, axis=-2), axis=-1)
+
+
+def _intervals(mask: np.ndarray):
+    """Runs of True in a (F,) bool mask as (start, stop) pairs, stop exclusive."""
+    m = np.concatenate([[False], mask, [False]]).astype(np.int8)
+    edges = np.flatnonzero(np.diff(m))
+    return list(zip(edges[0::2], edges[1::2]))
+
+
+def firm_grasp_frames(hand_segments, object_pose, fps: float, in_contact=None,
+                      smooth_s: float = SMOOTH_S, hand_speed: float = HAND_STILL_SPEED,
+                      hand_turn: float = HAND_STILL_TURN, object_speed: float = OBJECT_MOVING_SPEED,
+                      object_turn: float = OBJECT_MOVING_TURN, min_frames: int = MIN_FIRM_FRAMES) -> np.ndarray:
+    """The frames in which the hand firmly holds the object (thesis 5.3, figure 5.8).
+
+    hand_segments : (F, 16, 4, 4) segment -> camera, metres
+    object_pose : (F, 4, 4) object -> camera, metres
+    fps : frames per second
+    in_contact : optional (F,) bool, some segment within the contact threshold of the object
+    Returns (F,) bool.
+
+    The hand's velocity relative to the object's (figure 5.8): every segment's
+    pose in object coordinates is smoothed over time (Gaussian, sigma
+    ``smooth_s`` seconds, against tracking noise), then differentiated; the hand
+    is *with the object* where every segment moves slower than ``hand_speed``
+    (m/s) and turns slower than ``hand_turn`` (rad/s) in object coordinates (the
+    fingers too: closing fingers around a still palm are not yet a firm grasp).
+    The object *moves* where its origin moves faster than ``object_speed`` or
+    it turns faster than ``object_turn`` (camera frame, smoothed alike). The
+    firm frames are the runs of "with the object" (and in contact, if given)
+    that contain at least one frame where the object moves with the hand: a
+    held interval is taken whole, with the still frames before the lift and
+    after the put-down. Runs shorter than ``min_frames`` are dropped.
+    """
+    cam = _poses(hand_segments, "hand segment poses", 2)
+    obj = _poses(object_pose, "object poses", 1)
+    if cam.shape[1:] != (N_SEGMENTS, 4, 4):
+        raise InvalidInputError(f"hand segment poses must be (F, 16, 4, 4), not {cam.shape}")
+    if len(obj) != len(cam):
+        raise InvalidInputError(f"{len(cam)} frames of hand poses but {len(obj)} object poses")
+    if not (np.isfinite(fps) and fps > 0):
+        raise InvalidInputError(f"fps must be a positive number, not {fps!r}")
+    n = len(cam)
+    if n < 3:
+        return np.zeros(n, bool)
+    sigma = max(smooth_s * fps, 1e-6)
+    rel = invert_transform(obj)[:, None] @ cam                         # (F, 16, 4, 4) object frame
+    rel_s = gaussian_filter1d(rel, sigma, axis=0, mode="nearest")
+    obj_s = gaussian_filter1d(obj, sigma, axis=0, mode="nearest")
+    v_rel = np.linalg.norm(np.gradient(rel_s[:, :, :3, 3], axis=0), axis=-1) * fps        # (F, 16)
+    w_rel = _axis_speeds(rel_s[:, :, :3, :3], fps)                                           # (F, 16)
+    with_object = (v_rel.max(axis=1) < hand_speed) & (w_rel.max(axis=1) < hand_turn)
+    if in_contact is not None:
+        near = np.asarray(in_contact, bool).reshape(-1)
+        if near.shape != (n,):
+            raise InvalidInputError(f"in_contact needs {n} values, not {near.shape}")
+        with_object &= near
+    v_obj = np.linalg.norm(np.gradient(obj_s[:, :3, 3], axis=0), axis=-1) * fps
+    w_obj = _axis_speeds(obj_s[:, :3, :3], fps)
+    moving = (v_obj > object_speed) | (w_obj > object_turn)
+    out = np.zeros(n, bool)
+    for a, b in _intervals(with_object):
+        if b - a >= min_frames and moving[a:b].any():
+            out[a:b] = True
+    return out
+
+
+# =====================================================================================
+# the prior
+# =====================================================================================
+@dataclass
+class HandPrior:
+    """Object-dependent hand pose prior (eq. 5.1, 5.2) with its contact points (eq. 5.7).
+
+    samples : (M, 16, 4, 4) segment -> object, metres
+    weights : (M,) float, sums to 1, every sequence the same total
+    sequence_index : (M,) int; sequence_names : list[str]
+    anatomies : list[Anatomy] (one per sequence, the hand each sample was observed with)
+    anatomy : Anatomy | None (the one hand all samples are for after retargeted(); else None)
+    contacts : tuple of 16 arrays (Nc_s, 3) object frame, metres
+    contact_weights : tuple of 16 (Nc_s,) float, each sums to 1 (or is empty)
+    contact_anchor : (16, 3) metres, segment frame (NaN rows where the segment never touched)
+    mesh_vertices : (V, 3) metres; mesh_faces : (T, 3) int, the object mesh of the samples
+    sigma : (16,) 6D kernel width per segment (metres, rotation scaled by rotation_scale)
+    contact_sigma : (16,) metres (NaN where no contacts)
+    rotation_scale : float, metres per radian in the 6D distance
+    """
+
+    samples: np.ndarray
+    weights: np.ndarray
+    sequence_index: np.ndarray
+    sequence_names: list
+    anatomies: list
+    anatomy: Anatomy | None
+    contacts: tuple
+    contact_weights: tuple
+    contact_anchor: np.ndarray
+    mesh_vertices: np.ndarray
+    mesh_faces: np.ndarray
+    sigma: np.ndarray
+    contact_sigma: np.ndarray
+    rotation_scale: float = ROTATION_SCALE
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        self.samples = _poses(self.samples, "prior samples", 2)
+        if self.samples.shape[1:] != (N_SEGMENTS, 4, 4) or len(self.samples) == 0:
+            raise InvalidInputError(f"prior samples must be (M, 16, 4, 4) with M >= 1, not {self.samples.shape}")
+        m = len(self.samples)
+        self.weights = np.asarray(self.weights, float).reshape(-1)
+        self.sequence_index = np.asarray(self.sequence_index, np.int64).reshape(-1)
+        if self.weights.shape != (m,) or self.sequence_index.shape != (m,):
+            raise InvalidInputError(f"prior: weights and sequence_index need {m} values each")
+        self.sequence_names = list(self.sequence_names)
+        self.anatomies = list(self.anatomies)
+        if len(self.anatomies) != len(self.sequence_names):
+            raise InvalidInputError("prior: one anatomy per sequence name is needed")
+        if self.sequence_index.min() < 0 or self.sequence_index.max() >= len(self.sequence_names):
+            raise InvalidInputError("prior: sequence_index points past the sequence names")
+        self.contacts = tuple(np.asarray(c, float).reshape(-1, 3) for c in self.contacts)
+        self.contact_weights = tuple(np.asarray(w, float).reshape(-1) for w in self.contact_weights)
+        if len(self.contacts) != N_SEGMENTS or len(self.contact_weights) != N_SEGMENTS:
+            raise InvalidInputError("prior: contacts and contact_weights need 16 arrays each")
+        self.contact_anchor = np.asarray(self.contact_anchor, float).reshape(N_SEGMENTS, 3)
+        self.mesh_vertices = np.asarray(self.mesh_vertices, float).reshape(-1, 3)
+        self.mesh_faces = np.asarray(self.mesh_faces, np.int64).reshape(-1, 3)
+        self.sigma = np.asarray(self.sigma, float).reshape(N_SEGMENTS)
+        self.contact_sigma = np.asarray(self.contact_sigma, float).reshape(N_SEGMENTS)
+        self.rotation_scale = float(self.rotation_scale)
+
+    # -- densities --------------------------------------------------------------
+    def _segment(self, segment) -> int:
+        if isinstance(segment, str):
+            if segment not in SEGMENT_NAMES:
+                raise InvalidInputError(f"unknown segment {segment!r}; choose one of {', '.join(SEGMENT_NAMES)}")
+            return SEGMENT_NAMES.index(segment)
+        s = int(segment)
+        if not 0 <= s < N_SEGMENTS:
+            raise InvalidInputError(f"segment index must lie in 0..15, not {segment!r}")
+        return s
+
+    def _embedding(self, s: int):
+        key = ("embed", s)
+        if key not in self._cache:
+            e = _embed(self.samples[:, s], self.rotation_scale)
+            self._cache[key] = (e, np.einsum("ij,ij->i", e, e), np.log(np.maximum(self.weights, 1e-300)))
+        return self._cache[key]
+
+    def log_density(self, segment, poses) -> np.ndarray:
+        """log p_prior(x_s) of eq. 5.2 for N poses of one segment.
+
+        segment : index (0..15) or name; poses : (N, 4, 4) segment -> object, metres
+        Returns (N,) float (natural log; -inf never, very far poses get large negative values).
+        """
+        s = self._segment(segment)
+        q = _poses(poses, "query poses", 1)
+        e, e2, logw = self._embedding(s)
+        sigma = self.sigma[s]
+        eq = _embed(q, self.rotation_scale)
+        q2 = np.einsum("ij,ij->i", eq, eq)
+        out = np.empty(len(q))
+        chunk = max(1, 4_000_000 // max(len(e), 1))
+        for a in range(0, len(q), chunk):
+            d2 = q2[a:a + chunk, None] + e2[None, :] - 2.0 * eq[a:a + chunk] @ e.T
+            np.maximum(d2, 0.0, out=d2)
+            out[a:a + chunk] = logsumexp(logw[None, :] - d2 / (2.0 * sigma ** 2), axis=1)
+        return out - 3.0 * np.log(2.0 * np.pi * sigma ** 2)
+
+    def contact_log_density(self, segment, points) -> np.ndarray:
+        """log of eq. 5.7's kernel sum over segment ``segment``'s contact points.
+
+        points : (N, 3) object frame, metres. Returns (N,) float; -inf for a segment without contacts.
+        """
+        s = self._segment(segment)
+        p = np.asarray(points, float)
+        if p.ndim != 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
+            raise InvalidInputError(f"contact query points must be a finite (N, 3) array, not shape {p.shape}")
+        c, w = self.contacts[s], self.contact_weights[s]
+        if len(c) == 0:
+            return np.full(len(p), -np.inf)
+        sc = self.contact_sigma[s]
+        key = ("contact", s)
+        if key not in self._cache:
+            self._cache[key] = (np.einsum("ij,ij->i", c, c), np.log(np.maximum(w, 1e-300)))
+        c2, logw = self._cache[key]
+        out = np.empty(len(p))
+        chunk = max(1, 4_000_000 // len(c))
+        p2 = np.einsum("ij,ij->i", p, p)
+        for a in range(0, len(p), chunk):
+            d2 = np.maximum(p2[a:a + chunk, None] + c2[None, :] - 2.0 * p[a:a + chunk] @ c.T, 0.0)
+            out[a:a + chunk] = logsumexp(logw[None, :] - d2 / (2.0 * sc ** 2), axis=1)
+        return out - 1.5 * np.log(2.0 * np.pi * sc ** 2)
+
+    # -- info -----------------------------------------------------------------------
+    @property
+    def sample_lengths(self) -> np.ndarray:
+        """(M, 16) metres: each sample's segment lengths (its own hand's, or ``anatomy``'s)."""
+        if self.anatomy is not None:
+            return np.broadcast_to(self.anatomy.segment_lengths, (len(self.samples), N_SEGMENTS)).copy()
+        per_seq = np.stack([a.segment_lengths for a in self.anatomies])
+        return per_seq[self.sequence_index]
+
+    def samples_per_sequence(self) -> np.ndarray:
+        """(K,) int number of samples of every sequence."""
+        return np.bincount(self.sequence_index, minlength=len(self.sequence_names))
+
+    def _replace(self, **changes) -> "HandPrior":
+        fields = {k: getattr(self, k) for k in (
+            "samples", "weights", "sequence_index", "sequence_names", "anatomies", "anatomy", "contacts",
+            "contact_weights", "contact_anchor", "mesh_vertices", "mesh_faces", "sigma", "contact_sigma",
+            "rotation_scale")}
+        fields.update(changes)
+        return HandPrior(**fields)
+
+    # -- transfer ---------------------------------------------------------------------
+    def retargeted(self, anatomy: Anatomy) -> "HandPrior":
+        """The prior for another hand (thesis 5.4.1): every sample's hand through
+        inverse kinematics (its own anatomy), ``core.retarget.retarget_pose`` (fingertips
+        kept) and forward kinematics of ``anatomy``. Samples already of ``anatomy`` stay
+        as they are. sigma and the contacts are kept, the contact anchors scaled (see the
+        module docstring)."""
+        from .kinematics import forward_kinematics, inverse_kinematics
+        from .retarget import retarget_pose
+
+        target = _check_anatomy(anatomy)
+        samples = self.samples.copy()
+        current = [self.anatomy] * len(self.anatomies) if self.anatomy is not None else list(self.anatomies)
+        for k, source in enumerate(current):
+            rows = np.flatnonzero(self.sequence_index == k)
+            if len(rows) == 0 or _same_anatomy(source, target):
+                continue
+            pose = inverse_kinematics(source, self.samples[rows])
+            samples[rows] = forward_kinematics(target, retarget_pose(pose, source, target))
+        # contact anchors: the weighted mean source hand -> the target hand
+        w_seq = np.bincount(self.sequence_index, self.weights, minlength=len(current))
+        src_len = np.einsum("k,ks->s", w_seq, np.stack([a.segment_lengths for a in current]))
+        src_rad = np.einsum("k,ks->s", w_seq, np.stack([_capsules(a)[2] for a in current]))
+        tgt_len, tgt_rad = target.segment_lengths, _capsules(target)[2]
+        anchor = self.contact_anchor.copy()
+        scale_r = np.where(src_rad > 0, tgt_rad / np.where(src_rad > 0, src_rad, 1.0), 1.0)
+        anchor[:, 0] *= scale_r
+        anchor[:, 2] *= scale_r
+        y = anchor[:, 1]
+        distal = np.zeros(N_SEGMENTS, bool)
+        distal[_DISTAL] = True
+        anchor[:, 1] = np.where(distal, y - src_len + tgt_len, y * tgt_len / src_len)
+        anchor[0] = self.contact_anchor[0]
+        return self._replace(samples=samples, anatomy=target, contact_anchor=anchor)
+
+    def warped(self, warp) -> "HandPrior":
+        """The prior on another object (thesis 5.4.2): samples through
+        ``warp.warp_poses`` (three points per pose, the segment's length given),
+        contacts through ``warp.warp_points``, the mesh := the warp's target mesh."""
+        m = len(self.samples)
+        flat = self.samples.reshape(m * N_SEGMENTS, 4, 4)
+        lengths = self.sample_lengths.reshape(m * N_SEGMENTS)
+        poses = np.asarray(warp.warp_poses(flat, lengths), float)
+        if poses.shape != flat.shape:
+            raise InvalidInputError(f"warp_poses returned shape {poses.shape}, expected {flat.shape}")
+        contacts = tuple(np.asarray(warp.warp_points(c), float).reshape(-1, 3) if len(c) else _EMPTY3
+                         for c in self.contacts)
+        return self._replace(samples=poses.reshape(self.samples.shape), contacts=contacts,
+                             mesh_vertices=np.asarray(warp.target_vertices, float),
+                             mesh_faces=np.asarray(warp.target_faces, np.int64))
+
+    # -- files --------------------------------------------------------------------------
+    def save(self, path) -> None:
+        """Write the prior as a versioned .npz, atomically (temporary file, then os.replace)."""
+        path = Path(path)
+        counts = np.array([len(c) for c in self.contacts], np.int64)
+        arrays = {
+            "format": np.array(PRIOR_FORMAT), "format_version": np.array(PRIOR_VERSION),
+            "samples": self.samples, "weights": self.weights, "sequence_index": self.sequence_index,
+            "sequence_names": np.array(json.dumps(self.sequence_names)),
+            "anatomies": np.array(json.dumps([a.to_dict() for a in self.anatomies])),
+            "anatomy": np.array("" if self.anatomy is None else self.anatomy.to_json()),
+            "contact_counts": counts,
+            "contacts": np.concatenate([_EMPTY3, *self.contacts]),
+            "contact_weights": np.concatenate([np.zeros(0), *self.contact_weights]),
+            "contact_anchor": self.contact_anchor, "mesh_vertices": self.mesh_vertices,
+            "mesh_faces": self.mesh_faces, "sigma": self.sigma, "contact_sigma": self.contact_sigma,
+            "rotation_scale": np.array(self.rotation_scale),
+        }
+        folder = path.parent if str(path.parent) else Path(".")
+        if not folder.is_dir():
+            raise InvalidInputError(f"{path}: folder {folder} does not exist")
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez(fh, **arrays)
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+    @classmethod
+    def load(cls, path) -> "HandPrior":
+        """Read a prior written by :meth:`save`; another format or version -> FileFormatError."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileFormatError(f"{path}: prior file not found")
+        try:
+            data = np.load(path, allow_pickle=False)
+            files = set(data.files)
+        except Exception as exc:  # noqa: BLE001 - numpy raises many kinds for a non-npz file
+            raise FileFormatError(f"{path}: not a prior file (.npz from 'hoi prior build'): {exc}") from None
+        with data:
+            fmt = str(data["format"]) if "format" in files else None
+            version = int(data["format_version"]) if "format_version" in files else None
+            if fmt != PRIOR_FORMAT or version != PRIOR_VERSION:
+                raise FileFormatError(f"{path}: format {fmt!r} version {version!r}, expected {PRIOR_FORMAT!r} "
+                                      f"version {PRIOR_VERSION}; rebuild it with 'hoi prior build'")
+            try:
+                counts = data["contact_counts"]
+                cuts = np.cumsum(counts)[:-1]
+                anatomy_json = str(data["anatomy"])
+                prior = cls(
+                    samples=data["samples"], weights=data["weights"], sequence_index=data["sequence_index"],
+                    sequence_names=json.loads(str(data["sequence_names"])),
+                    anatomies=[Anatomy.from_dict(d, f"{path} (anatomy of sequence {i})")
+                               for i, d in enumerate(json.loads(str(data["anatomies"])))],
+                    anatomy=Anatomy.from_json(anatomy_json, f"{path} (anatomy)") if anatomy_json else None,
+                    contacts=tuple(np.split(data["contacts"], cuts)),
+                    contact_weights=tuple(np.split(data["contact_weights"], cuts)),
+                    contact_anchor=data["contact_anchor"], mesh_vertices=data["mesh_vertices"],
+                    mesh_faces=data["mesh_faces"], sigma=data["sigma"], contact_sigma=data["contact_sigma"],
+                    rotation_scale=float(data["rotation_scale"]))
+            except (KeyError, ValueError, TypeError) as exc:
+                raise FileFormatError(f"{path}: corrupt prior file ({exc}); rebuild it with 'hoi prior build'") \
+                    from None
+        return prior
+
+
+def build_prior(sequences, sigma_factor: float = SIGMA_FACTOR, rotation_scale: float = ROTATION_SCALE,
+                min_sigma: float = MIN_SIGMA, contact_sigma_factor: float = CONTACT_SIGMA_FACTOR,
+                mesh=None) -> HandPrior:
+    """Pool training sequences into a HandPrior (eq. 5.2 with equal sequence weights).
+
+    sequences : list[TrainingSequence], all on the same object (the first one's mesh is the
+        prior's unless ``mesh=(vertices, faces)`` is given)
+    sigma_factor : factor on the maximum nearest-neighbour distance (thesis: 10)
+    rotation_scale : metres per radian in the 6D distance
+    min_sigma : metres, the smallest kernel width
+    contact_sigma_factor : factor on the contacts' maximum nearest-neighbour distance
+    """
+    sequences = list(sequences)
+    if not sequences:
+        raise InvalidInputError("build_prior needs at least one training sequence")
+    for name, value in (("sigma_factor", sigma_factor), ("rotation_scale", rotation_scale),
+                        ("min_sigma", min_sigma), ("contact_sigma_factor", contact_sigma_factor)):
+        if not (np.isfinite(value) and value > 0):
+            raise InvalidInputError(f"{name} must be a positive number, not {value!r}")
+    for seq in sequences:
+        if not isinstance(seq, TrainingSequence):
+            raise InvalidInputError(f"build_prior takes TrainingSequence objects, not {type(seq).__name__}")
+        if len(seq.segments) == 0:
+            raise InvalidInputError(f"sequence {seq.name!r} has no frames")
+        if seq.anatomy.side != sequences[0].anatomy.side:
+            raise InvalidInputError(f"sequence {seq.name!r} is a {seq.anatomy.side} hand, "
+                                    f"{sequences[0].name!r} a {sequences[0].anatomy.side} one; mirror one first")
+    k = len(sequences)
+    samples = np.concatenate([s.segments for s in sequences])
+    index = np.concatenate([np.full(len(s.segments), i) for i, s in enumerate(sequences)])
+    weights = np.concatenate([np.full(len(s.segments), 1.0 / (k * len(s.segments))) for s in sequences])
+    sigma = np.empty(N_SEGMENTS)
+    for s in range(N_SEGMENTS):
+        sigma[s] = max(sigma_factor * _max_nn(_embed(samples[:, s], rotation_scale)), min_sigma)
+    contacts, cweights = [], []
+    csigma = np.full(N_SEGMENTS, np.nan)
+    anchor = np.full((N_SEGMENTS, 3), np.nan)
+    for s in range(N_SEGMENTS):
+        parts = [(i, q.contacts[s]) for i, q in enumerate(sequences) if len(q.contacts[s])]
+        if not parts:
+            contacts.append(_EMPTY3)
+            cweights.append(np.zeros(0))
+            continue
+        pts = np.concatenate([p for _, p in parts])
+        w = np.concatenate([np.full(len(p), 1.0 / len(p)) for _, p in parts])
+        contacts.append(pts)
+        cweights.append(w / w.sum())
+        csigma[s] = max(contact_sigma_factor * _max_nn(pts), MIN_CONTACT_SIGMA)
+        anchors = [(seq.contact_anchor[s], 1.0) for seq in sequences if np.all(np.isfinite(seq.contact_anchor[s]))]
+        if anchors:
+            anchor[s] = np.mean([a for a, _ in anchors], axis=0)
+    if mesh is None:
+        mesh = (sequences[0].mesh_vertices, sequences[0].mesh_faces)
+    vertices = np.zeros((0, 3)) if mesh[0] is None else np.asarray(mesh[0], float)
+    faces = np.zeros((0, 3), np.int64) if mesh[1] is None else np.asarray(mesh[1], np.int64)
+    return HandPrior(samples, weights, index, [s.name for s in sequences], [s.anatomy for s in sequences],
+                     None, tuple(contacts), tuple(cweights), anchor, vertices, faces, sigma, csigma,
+                     rotation_scale)
+
+
+# =====================================================================================
+# synthetic training data (core.scenarios ground truth)
+# =====================================================================================
+def training_sequences(cup: str, persons: list, seeds=(0,), handle_fingers=None,
+                       contact_threshold: float = CONTACT_THRESHOLD) -> list:
+    """Training sequences of the cup scenario's ground truth (no rendering).
+
+    cup : "cup_big" | "cup_medium" | "cup_tiny"
+    persons : list of Anatomy (e.g. ``core.scenarios.persons(7)``) or of ints (indices into
+        ``persons(max + 1)``)
+    seeds : one seed per person (its grasp variation), or a single seed for all; default 0
+    handle_fingers : None (the cup's default), 1 or 2 fingers through the handle
+    Returns one TrainingSequence per person, frames selected by firm_grasp_frames.
+    """
+    from .scenarios import make_scenario, persons as make_persons
+
+    people = list(persons)
+    if not people:
+        raise InvalidInputError("training_sequences needs at least one person")
+    if all(isinstance(p, (int, np.integer)) for p in people):
+        pool = make_persons(int(max(people)) + 1)
+        hands = [pool[int(p)] for p in people]
+        labels = [f"person{int(p)}" for p in people]
+    else:
+        hands = [_check_anatomy(p, "person") for p in people]
+        labels = [f"person{i}" for i in range(len(hands))]
+    seeds = [seeds] * len(hands) if np.isscalar(seeds) else list(seeds)
+    if len(seeds) == 1 and len(hands) > 1:
+        seeds = seeds * len(hands)
+    if len(seeds) != len(hands):
+        raise InvalidInputError(f"training_sequences: {len(seeds)} seeds for {len(hands)} persons")
+    out = []
+    for hand, label, seed in zip(hands, labels, seeds):
+        options = {"cup": cup}
+        if handle_fingers is not None:
+            options["handle_fingers"] = handle_fingers
+        scenario = make_scenario("cup", anatomy=hand, seed=int(seed), **options)
+        out.append(sequence_from_scenario(scenario, contact_threshold=contact_threshold,
+                                          name=f"{cup}:{label}:seed{int(seed)}"))
+    return out
