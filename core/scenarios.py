@@ -16,7 +16,11 @@ scenarios below script those motions for our synthetic captures:
   tips down by ``occlusion_level`` / 6 (0 none .. 6 all).
 * ``cup`` (``cup=`` "cup_big" by default, or "cup_medium", "cup_tiny"):
   approach, grasp the handle (two fingers through it; one for the tiny
-  handle), lift, put back, release.
+  handle; ``handle_fingers=1`` or ``2`` chooses, e.g. the one-finger grasp of
+  the medium handle of thesis figure 5.17), lift, put back, release.
+  ``grip_variation=True`` varies the held grip per ``seed`` (a slide along the
+  handle by up to 3 mm, a swivel about its outer bar by up to 5 degrees;
+  ``cup_grip_variation``), so that several sequences of one person differ.
 * ``phone`` (``digits=`` the number to dial, default 6 random digits from
   ``seed``): hold the closed phone, push the lid up at its side with the
   thumb and flick it open, dial (the thumb tip on each key's centre, lifted
@@ -347,7 +351,8 @@ def make_scenario(name: str, frames: int | None = None, anatomy: Anatomy | None 
 
     frames : number of frames (the timeline scales), default DEFAULT_FRAMES[name]
     anatomy : the hand (default: ``default_anatomy()``, a right hand)
-    options : ``cup="cup_big" | "cup_medium" | "cup_tiny"`` for the cup scenario,
+    options : ``cup="cup_big" | "cup_medium" | "cup_tiny"``, ``handle_fingers=1 | 2`` and
+        ``grip_variation=True`` for the cup scenario,
         ``digits="0123"`` for the phone, ``color=`` (a palette name or rgb) of the
         cup, the phone's body and lid or the camera's body
     """
@@ -491,18 +496,34 @@ def _palm_from_axes(x_axis, y_axis, anchor_point, anchor_keypoint, anatomy):
     return make_transform(r, np.asarray(anchor_point, float) - r @ anatomy.rest_keypoints[anchor_keypoint])
 
 
-def cup_grasp(cup, anatomy: Anatomy):
+def cup_handle_fingers(cup) -> int:
+    """The default number of fingers through a cup's handle: 2, 1 for the tiny handle."""
+    return 2 if cup.info["handle_opening_height"] > 0.03 else 1
+
+
+def cup_grasp(cup, anatomy: Anatomy, handle_fingers: int | None = None):
     """The handle grasp of a cup (object frame): index and middle through the handle
     (index only for the tiny handle), hooked around its outer bar, the thumb's pad on
-    top of the handle. Returns a GraspResult."""
+    top of the handle. Returns a GraspResult.
+
+    handle_fingers : None (the cup's default, :func:`cup_handle_fingers`), 1 or 2. A
+        grasp other than the default has no stored pose and is optimised from the
+        designed start (thesis figure 5.17: a large hand holds the medium handle with
+        one finger)."""
     from .grasping_tools import Contact
+
+    default = cup_handle_fingers(cup)
+    fingers = default if handle_fingers is None else int(handle_fingers)
+    if fingers not in (1, 2):
+        raise InvalidInputError(f"handle_fingers must be 1 or 2, not {handle_fingers!r}")
+    name = cup.name if fingers == default else f"{cup.name}:{fingers}_fingers"
 
     def make():
         r, t = cup.info["radius"], cup.info["handle_tube_radius"]
         sx, sz = cup.info["handle_semi_axes"]
         zc = cup.info["handle_centre_z"]
         xb = r + sx
-        two = cup.info["handle_opening_height"] > 0.03
+        two = fingers == 2
         half = 0.5 * anatomy.thickness[4]
         z_index = zc + sz - t - half if two else zc
         # palm: radial side (+X) up, fingers along -Y through the handle, palmar toward +X
@@ -520,9 +541,9 @@ def cup_grasp(cup, anatomy: Anatomy):
                                     tolerance=0.006))
         # ring and little stay curled below the handle (held, not optimised)
         free = _free_dofs("thumb", "index", "middle")
-        return _author(cup.name, anatomy, cup, contacts, palm0, a0, free_joints=free)
+        return _author(name, anatomy, cup, contacts, palm0, a0, free_joints=free)
 
-    return _cached(("cup", cup.name), anatomy, make)
+    return _cached(("cup", name), anatomy, make)
 
 
 def _free_dofs(*fingers) -> np.ndarray:
@@ -564,14 +585,40 @@ def _camera_looking_at(target, direction, distance):
     return invert_transform(cam_to_world)
 
 
-def _cup_scenario(frames, anatomy, rng, cup="cup_big", color=None):
+#: grip_variation of the cup scenario: the largest slide of the grip along the handle
+#: (metres, at the outer bar) and swivel of the hand about the bar (radians)
+CUP_GRIP_SLIDE = 0.003
+CUP_GRIP_SWIVEL = np.radians(5.0)
+
+
+def cup_grip_variation(cup, rng) -> np.ndarray:
+    """(4, 4) object-frame rigid motion of a varied cup grip, drawn from ``rng``: the hand
+    slides along the handle (a turn about the handle ring's centre, Y axis, by up to
+    CUP_GRIP_SLIDE at the outer bar) and swivels about the outer bar (a vertical axis
+    through it, up to CUP_GRIP_SWIVEL). Both keep the fingers' hook on the bar: the
+    ring's curvature there differs from the turn's by less than 0.1 mm over the slide."""
+    r, zc = cup.info["radius"], cup.info["handle_centre_z"]
+    sx = cup.info["handle_semi_axes"][0]
+    slide = rng.uniform(-1.0, 1.0) * CUP_GRIP_SLIDE / sx
+    swivel = rng.uniform(-1.0, 1.0) * CUP_GRIP_SWIVEL
+    centre = np.array([r, 0.0, zc])
+    bar = np.array([r + sx, 0.0, zc])
+    turn = make_transform(_rot_y(slide), centre - _rot_y(slide) @ centre)
+    spin = make_transform(_rot_z(swivel), bar - _rot_z(swivel) @ bar)
+    return turn @ spin
+
+
+def _cup_scenario(frames, anatomy, rng, cup="cup_big", color=None, handle_fingers=None,
+                  grip_variation=False):
     from .objects import CUP_SPECS, make_object
 
     if cup not in CUP_SPECS:
         raise InvalidInputError(f"unknown cup {cup!r}; choose one of {', '.join(CUP_SPECS)}")
     model = make_object(cup, color)
-    grasp = cup_grasp(model, anatomy)
+    grasp = cup_grasp(model, anatomy, handle_fingers)
     g_palm, g_angles = grasp.pose.palm, grasp.pose.angles
+    variation = cup_grip_variation(model, rng) if grip_variation else np.eye(4)
+    g_palm = variation @ g_palm
     fingers = ("index", "middle")
     straight = _straightened(g_angles, fingers)
     relaxed = hand_angles(thumb=((10, -20, 0), (10, 0, 0), (10, 0, 0)), index=(15, 0, 15, 10),
@@ -595,6 +642,8 @@ def _cup_scenario(frames, anatomy, rng, cup="cup_big", color=None):
               "lifted": (int(np.ceil(80 * k)), int(np.floor(130 * k))),
               "top": (int(np.ceil(102 * k)), int(np.floor(108 * k))),
               "grasp_result": grasp}
+    if grip_variation:
+        events["grip_variation"] = variation     # object frame: held palm = variation @ grasp palm
     return Scenario("cup", FPS, anatomy, anatomy.side, HandPose(palm, angles), object=model,
                     object_pose=object_pose, articulation=None, events=events)
 

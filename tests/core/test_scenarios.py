@@ -213,6 +213,40 @@ def test_other_cups(name, fingers):
     assert grasp.limit_penalty < 1.0
 
 
+def test_one_finger_grasp_of_the_medium_handle():
+    """Thesis figure 5.17: a hand holding the medium handle with one finger only."""
+    s = make_scenario("cup", cup="cup_medium", frames=90, handle_fingers=1)
+    start, _ = s.events["grasp"]
+    kp = transform_points(invert_transform(s.object_pose[start]), pose_keypoints(s.anatomy, s.hand[start]))
+    through = [finger_through_handle(s.object, kp, c) for c in ((5, 6, 7, 8), (9, 10, 11, 12))]
+    assert through == [True, False]
+    grasp = s.events["grasp_result"]
+    assert grasp.penetration <= 0.002 and max(grasp.contact_distance.values()) <= 0.002
+    with pytest.raises(InvalidInputError, match="handle_fingers"):
+        make_scenario("cup", handle_fingers=3)
+
+
+def test_cup_grip_variation_differs_per_seed_and_keeps_the_hold():
+    from core.grasping_tools import evaluate_pose
+    from core.kinematics import HandPose
+
+    plain = make_scenario("cup", frames=60)
+    assert "grip_variation" not in plain.events
+    assert np.array_equal(plain.hand.palm, make_scenario("cup", frames=60, seed=3).hand.palm)
+    held = []
+    for seed in (1, 2):
+        s = make_scenario("cup", frames=60, seed=seed, grip_variation=True)
+        start, end = s.events["grasp"]
+        palm = invert_transform(s.object_pose[start]) @ s.hand.palm[start]
+        held.append(palm)
+        g = s.events["grasp_result"]
+        assert np.allclose(palm, s.events["grip_variation"] @ g.pose.palm)
+        r = evaluate_pose(s.anatomy, s.object, HandPose(palm, g.pose.angles), g.info["contacts"])
+        assert r.penetration <= 0.002 and max(r.contact_distance.values()) <= 0.001
+    shift = np.linalg.norm(held[0][:3, 3] - held[1][:3, 3])
+    assert 1e-4 < shift < 0.02
+
+
 def test_cup_for_another_person():
     person = persons(3, seed=1)[1]
     s = make_scenario("cup", anatomy=person)
