@@ -1,0 +1,605 @@
+"""Grasp synthesis in the unified belief propagation framework (thesis 5.5, eqs. 5.5-5.8).
+
+The hand is the tree-shaped Markov random field of chapter 4 (``core.handbp``):
+16 segments, each a set of 6D pose samples, tied by the anatomical
+compatibilities psi of eqs. 4.5-4.7. For synthesis, a segment sample's
+local potential is phi_s(x_s) = exp(-sum_f V_f(x_s)) with
+
+* V2(x_s) = -log p_prior(x_s | O, H) (eq. 5.2, ``HandPrior.log_density``);
+* V3(x_s), contact attraction of the distal phalanges (eq. 5.7): the negative
+  log of a 3D kernel sum over the prior's (warped) contact points of that
+  segment (``HandPrior.contact_log_density``);
+* V4(x_s) = d_inter^2 / sigma_inter^2 (eq. 5.8 without its constant Z), the
+  intersection of the segment with the object.
+
+The palm has no contact term (it has V2 and V4). The data term of tracking
+(chapter 4) is absent: synthesis has no observation.
+
+Synthesis (thesis 5.5, "Synthesis and Tracking"): "For initialization, we
+consider all warped samples and choose one sample for each hand segment by
+belief propagation", then "local sampling and belief propagation several
+times", the anatomical constraints enforced as during tracking. Here:
+
+1. The candidates of every segment are the prior's samples (whole observed
+   hands, rows of ``HandPrior.samples``), subsampled to
+   ``GraspSettings.init_samples`` rows by weight when there are more (weighted
+   draw without replacement, seeded). log phi = -(V2 + V3 + V4), log psi =
+   ``core.handbp.hand_log_compatibilities`` (sigma_prox 5 mm, sigma 10 degrees,
+   chapter 4's values); sum-product gives the beliefs, max-product one
+   configuration.
+2. ``levels`` rounds of local sampling: uniform kernels
+   (``core.handsampling.sample_around``, the tracker's default half-ranges for
+   this hand times ``range_scale``, shrunk by ``level_scale`` each round) at the
+   S' = ``keep`` samples of highest belief of every segment; the best
+   configuration so far is kept as one candidate of every round, so the
+   jointly most probable configuration never gets worse; sum-product for the
+   next round's kernels, max-product for the configuration.
+3. The output is the max-product configuration of the last round (by the
+   kept candidate, also the best of all rounds).
+
+Snapping to a rig: the belief propagation result is 16 independent rigid
+bodies held together only by the soft proximity term, so neighbouring
+segments have small gaps (reported as ``GraspResult.gaps``). A rig needs
+joint angles: ``core.kinematics.inverse_kinematics`` gives the joint angles
+(every relative orientation kept), ``forward_kinematics`` with zero root
+offsets builds the closed hand, and the palm is then moved by the weighted
+least-squares rigid motion (``core.transforms.rigid_fit``) that brings the
+closed hand's 21 keypoints closest to the belief propagation result's (the
+fingertips of the contact segments weighted 4x), which spreads the closed
+chains' drift over the hand instead of piling it up at the fingertips.
+``GraspResult.snap_shift`` is how far each segment's origin moved.
+
+Choices the thesis leaves open (with reasons):
+
+* d_min of eq. 5.8. The thesis takes the smallest distance of a sample to
+  all mesh vertices (Hessian normal form, on the GPU). Here every segment is
+  a swept sphere (a tapered capsule): points along its axis (+Y of its
+  frame, from its origin to its end, about every 2.5 mm) each with the
+  radius of the synthetic hand at that point (``core.handmesh``'s shape:
+  half the segment's thickness at its proximal end, half the next segment's
+  at the distal end, 0.44 of the thickness at the fingertip, whose sphere
+  ends at the tip keypoint); the palm is a plate, points on a grid over the
+  polygon of the wrist, thumb_cmc and the four MCPs (as in core.handmesh)
+  with radius 0.45 of the palm's thickness. d_min is each point's signed
+  distance to the object's surface (``ObjectSurface.signed_distance``,
+  negative inside, so a point past the surface counts fully), and
+  d_inter = max(0, max_k (r_k - d_k)): the depth by which the swept sphere
+  enters the object. The thesis's d is "the diameter of the respective hand
+  segment"; a distance from the segment's axis must be compared with a
+  radius (with the diameter a finger could never touch the object without
+  penalty), so d is the radius here.
+* sigma_inter. The thesis sets 0.5 without a unit. In metres it would be
+  meaningless, in centimetres (5 mm) a 2 mm penetration would cost only 0.16
+  nats, less than one proximity sigma; we read it as 0.5 mm: a 1 mm
+  penetration costs 4 nats, 2 mm 16 nats, which keeps the synthesized
+  grasps within the 2 mm the issue allows.
+* The contact point of a distal phalanx sample (eq. 5.7's x_s is a 6D pose,
+  the kernel is over 3D points): the pose applied to
+  ``HandPrior.contact_anchor[segment]``, the mean observed contact point in
+  the segment's own frame.
+* V3 applies to the distal phalanges that have contacts in the prior
+  (``GraspSettings.contact_segments``; all five by default, thesis 5.5). A
+  segment without contacts in the prior has V3 = 0.
+* The local sampling's kernels are the hand tracker's defaults
+  (``core.handsampling.default_ranges`` for the anatomy) times
+  ``range_scale`` = 0.5: a warped prior already places every segment within
+  millimetres, the tracker's first-level ranges are sized for a frame's
+  motion at 30 Hz.
+
+Speed: per round 16 x (samples + 1) potentials and 15 compatibility
+matrices of that size; the default settings (256 initial rows, 10 rounds of
+64 samples) take well under a second (``benchmarks/bench_grasp.py``).
+"""
+
+from __future__ import annotations
+
+import time
+import weakref
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .anatomy import Anatomy
+from .errors import InvalidInputError
+from .handmodel import FINGER_SEGMENTS, N_SEGMENTS, SEGMENT_KEYPOINTS, SEGMENT_NAMES, SEGMENT_PARENT, TIP_KEYPOINTS
+from .kinematics import HandPose, forward_kinematics, inverse_kinematics, keypoints_from_segments
+
+#: the distal phalanges, whose samples are attracted by contacts (thesis 5.5, eq. 5.7)
+DISTAL_NAMES = tuple(SEGMENT_NAMES[s] for s in FINGER_SEGMENTS[:, 2])
+#: thesis 5.5 "sigma_inter ... set to 0.5", read as millimetres (see the module docstring), metres
+SIGMA_INTER = 0.0005
+#: spacing of the intersection test points along a segment's axis and over the palm, metres
+AXIS_SPACING = 0.0025
+#: the skinned hand's radii (core.handmesh): distal tip 0.88 x half the thickness, the palm
+#: slab's half thickness 0.45 x the palm's thickness
+TIP_RADIUS_FACTOR = 0.44
+PALM_HALF_FACTOR = 0.45
+
+
+@dataclass(frozen=True)
+class GraspSettings:
+    """Parameters of grasp synthesis (metres, radians; thesis values where it gives them).
+
+    samples : pose samples per segment in every local-sampling round (N)
+    init_samples : at most this many prior rows (whole observed hands) are the
+        initialisation's candidates; more are subsampled by weight
+    levels : rounds of local sampling and belief propagation after the initialisation
+    keep : S', the samples of highest belief per segment that carry kernels (thesis 5)
+    shrink : kernel size factor from one round to the next (core.handsampling.level_scale)
+    range_scale : factor on the tracker's default kernel half-ranges for this hand
+    sigma_inter : eq. 5.8's sigma_inter, metres (thesis "0.5", read as 0.5 mm)
+    sigma_prox : proximity constraint, metres (thesis 4.3.3: 5 mm)
+    sigma_angle : angle constraints, radians (thesis 4.3.3: 10 degrees)
+    contact_segments : names of the segments with a contact term V3 (the distal phalanges)
+    seed : the random generator's seed (results are reproducible)
+    """
+
+    samples: int = 64
+    init_samples: int = 256
+    levels: int = 10
+    keep: int = 5
+    shrink: float = 0.75
+    range_scale: float = 0.5
+    sigma_inter: float = SIGMA_INTER
+    sigma_prox: float = 0.005
+    sigma_angle: float = float(np.radians(10.0))
+    contact_segments: tuple = DISTAL_NAMES
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("samples", "init_samples", "keep"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
+                raise InvalidInputError(f"grasp setting {name} must be a whole number >= 1, not {value!r}")
+        if not isinstance(self.levels, (int, np.integer)) or isinstance(self.levels, bool) or self.levels < 0:
+            raise InvalidInputError(f"grasp setting levels must be a whole number >= 0, not {self.levels!r}")
+        if self.keep > self.samples:
+            raise InvalidInputError(f"grasp setting keep ({self.keep}) cannot exceed samples ({self.samples})")
+        if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
+            raise InvalidInputError(f"grasp setting seed must be a whole number >= 0, not {self.seed!r}")
+        for name in ("sigma_inter", "sigma_prox", "sigma_angle", "range_scale"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float, np.floating)) and np.isfinite(value) and value > 0):
+                raise InvalidInputError(f"grasp setting {name} must be a positive number, not {value!r}")
+        if not (isinstance(self.shrink, (int, float, np.floating)) and 0 < self.shrink <= 1):
+            raise InvalidInputError(f"grasp setting shrink must lie in (0, 1], not {self.shrink!r}")
+        names = (self.contact_segments,) if isinstance(self.contact_segments, str) else self.contact_segments
+        unknown = [n for n in names if n not in SEGMENT_NAMES]
+        if unknown:
+            raise InvalidInputError(f"grasp setting contact_segments: unknown segment names "
+                                    f"{', '.join(map(str, unknown))}; use names of {', '.join(SEGMENT_NAMES)}")
+        object.__setattr__(self, "contact_segments", tuple(names))
+
+
+@dataclass
+class GraspResult:
+    """A synthesized grasp, in the target object's frame (metres, radians).
+
+    segment_poses : (16, 4, 4) segment -> object, the closed hand of ``pose``
+    pose : HandPose (palm -> object, (15, 3) joint angles, zero root offsets)
+    keypoints : (21, 3) metres, hand-model.md order
+    metrics : core.graspmetrics.grasp_metrics of the closed hand (shared/spec/grasp.md keys)
+    bp_segment_poses : (16, 4, 4) the belief propagation result (16 independent bodies)
+    gaps : (15,) metres, the BP result's joint gaps (parent's attachment point to the
+        child's origin), per segment 1..15
+    snap_shift : (16,) metres, how far each segment's origin moved from the BP result to the
+        closed hand
+    energies : {"prior", "contact", "intersection": (16,)} V2, V3, V4 of the BP result's
+        segments, and "log_max": its unnormalised log probability
+    contact_segments : names of the segments that had contacts in the prior
+    seconds : wall-clock time of the synthesis
+    """
+
+    segment_poses: np.ndarray
+    pose: HandPose
+    keypoints: np.ndarray
+    metrics: dict
+    bp_segment_poses: np.ndarray | None = None
+    gaps: np.ndarray | None = None
+    snap_shift: np.ndarray | None = None
+    energies: dict = field(default_factory=dict)
+    contact_segments: list = field(default_factory=list)
+    seconds: float = 0.0
+
+
+# -----------------------------------------------------------------------------------
+# the hand's volume as swept spheres
+
+_VOLUME_CACHE: dict = {}
+
+
+def _polygon_grid(polygon: np.ndarray, spacing: float) -> np.ndarray:
+    """(K, 2) points of a regular grid inside a convex polygon (any vertex order), vertices included."""
+    from scipy.spatial import ConvexHull, Delaunay
+
+    hull = polygon[ConvexHull(polygon).vertices]
+    lo, hi = hull.min(axis=0), hull.max(axis=0)
+    xs = np.arange(lo[0], hi[0] + spacing, spacing)
+    ys = np.arange(lo[1], hi[1] + spacing, spacing)
+    grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
+    inside = Delaunay(hull).find_simplex(grid) >= 0
+    # the boundary too, so the plate reaches the polygon's edges
+    edges = []
+    for a, b in zip(hull, np.roll(hull, -1, axis=0)):
+        n = max(int(np.ceil(np.linalg.norm(b - a) / spacing)), 1)
+        edges.append(a + np.linspace(0.0, 1.0, n, endpoint=False)[:, None] * (b - a))
+    return np.concatenate([grid[inside]] + edges)
+
+
+def hand_volume(anatomy: Anatomy) -> list:
+    """The hand as swept spheres: 16 pairs (points (K_s, 3) in segment s's frame, radii (K_s,)), metres.
+
+    Phalanges: points along +Y from the origin to the end of the segment's capsule (the full
+    length, or for a distal phalanx its length minus the tip radius, so that the last sphere
+    ends at the tip keypoint), radius tapering from half the segment's thickness to half the
+    next segment's (the distal tip: TIP_RADIUS_FACTOR x its thickness), as core.handmesh's
+    skinned hand. The palm: a grid over the polygon of the wrist (widened as core.handmesh's
+    slab), thumb_cmc and the four MCPs in the palm frame's z = 0 plane, radius
+    PALM_HALF_FACTOR x the palm's thickness.
+    """
+    key = (anatomy.rest_keypoints.tobytes(), anatomy.thickness.tobytes(), anatomy.side)
+    if key in _VOLUME_CACHE:
+        return _VOLUME_CACHE[key]
+    th = anatomy.thickness
+    lengths = anatomy.segment_lengths
+    out = [None] * N_SEGMENTS
+    for f in range(5):
+        for k in range(3):
+            s = int(FINGER_SEGMENTS[f, k])
+            r0 = 0.5 * th[s]
+            r1 = 0.5 * th[FINGER_SEGMENTS[f, k + 1]] if k < 2 else TIP_RADIUS_FACTOR * th[s]
+            end = max(lengths[s] - r1, 0.0) if k == 2 else lengths[s]
+            n = max(int(np.ceil(end / AXIS_SPACING)) + 1, 2)
+            t = np.linspace(0.0, 1.0, n)
+            points = np.zeros((n, 3))
+            points[:, 1] = t * end
+            out[s] = (points, r0 + (r1 - r0) * t)
+    # the palm plate, in the palm's frame (the rest keypoints are palm-frame coordinates)
+    kp = anatomy.rest_keypoints
+    hl = anatomy.hand_length
+    sign = 1.0 if anatomy.side == "right" else -1.0
+    corners = np.array([kp[0, :2] + np.array([-0.085 * sign, -0.03]) * hl,
+                        kp[0, :2] + np.array([0.070 * sign, -0.03]) * hl,
+                        kp[1, :2], kp[5, :2], kp[9, :2], kp[13, :2], kp[17, :2]])
+    radius = PALM_HALF_FACTOR * th[0]
+    grid = _polygon_grid(corners, max(AXIS_SPACING, 0.5 * radius))
+    palm_points = np.zeros((len(grid), 3))
+    palm_points[:, :2] = grid
+    out[0] = (palm_points, np.full(len(grid), radius))
+    if len(_VOLUME_CACHE) > 32:
+        _VOLUME_CACHE.clear()
+    _VOLUME_CACHE[key] = out
+    return out
+
+
+def _check_segment(segment) -> int:
+    if not (isinstance(segment, (int, np.integer)) and not isinstance(segment, bool)
+            and 0 <= segment < N_SEGMENTS):
+        raise InvalidInputError(f"segment must be an index 0..{N_SEGMENTS - 1} "
+                                f"({', '.join(SEGMENT_NAMES)}), not {segment!r}")
+    return int(segment)
+
+
+def _check_poses(poses, what: str) -> np.ndarray:
+    poses = np.asarray(poses, dtype=float)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+        raise InvalidInputError(f"{what} must be (N, 4, 4) segment -> object transforms, not {poses.shape}")
+    if not np.all(np.isfinite(poses)):
+        raise InvalidInputError(f"{what} contain NaN or infinite values")
+    return poses
+
+
+# -----------------------------------------------------------------------------------
+# the energies (thesis 5.5)
+
+def prior_energy(prior, segment: int, poses: np.ndarray) -> np.ndarray:
+    """V2 = -log p_prior (eq. 5.2) of (N, 4, 4) segment -> object poses: (N,) float, nats."""
+    segment = _check_segment(segment)
+    poses = _check_poses(poses, f"poses of {SEGMENT_NAMES[segment]}")
+    return -np.asarray(prior.log_density(segment, poses), dtype=float)
+
+
+def has_contacts(prior, segment: int) -> bool:
+    """Whether ``segment`` touched the object in the prior (contacts and a finite anchor)."""
+    contacts = prior.contacts[segment]
+    return len(contacts) > 0 and bool(np.all(np.isfinite(prior.contact_anchor[segment])))
+
+
+def contact_points(prior, segment: int, poses: np.ndarray) -> np.ndarray:
+    """(N, 3) object frame, metres: the contact point of every sample, its pose applied to
+    ``prior.contact_anchor[segment]`` (the mean observed contact point in the segment's frame)."""
+    anchor = np.asarray(prior.contact_anchor[segment], dtype=float)
+    return poses[:, :3, :3] @ anchor + poses[:, :3, 3]
+
+
+def contact_energy(prior, segment: int, poses: np.ndarray) -> np.ndarray:
+    """V3 (eq. 5.7) of (N, 4, 4) segment -> object poses: (N,) float, nats.
+
+    -log of the prior's 3D kernel sum over the segment's (warped) contact points, evaluated
+    at each sample's contact point (:func:`contact_points`); zeros for a segment without
+    contacts in the prior.
+    """
+    segment = _check_segment(segment)
+    poses = _check_poses(poses, f"poses of {SEGMENT_NAMES[segment]}")
+    if not has_contacts(prior, segment):
+        return np.zeros(len(poses))
+    return -np.asarray(prior.contact_log_density(segment, contact_points(prior, segment, poses)), dtype=float)
+
+
+_GRIDS = weakref.WeakKeyDictionary()
+
+
+class _DistanceGrid:
+    """A coarse signed-distance grid of an object, to skip exact queries far from its surface.
+
+    Trilinear interpolation of a distance function (1-Lipschitz) on a grid of spacing g is
+    within g * sqrt(3) of the true value, so a point whose interpolated distance exceeds its
+    radius by more than that cannot touch the object; points beyond the grid (MARGIN outside
+    the object's bounding box) are farther than MARGIN.
+    """
+
+    SPACING = 0.004
+    MARGIN = 0.03
+
+    def __init__(self, surface):
+        bounds = getattr(surface, "bounds", None)
+        if bounds is None:
+            v = np.asarray(surface.vertices, dtype=float)
+            bounds = np.stack([v.min(axis=0), v.max(axis=0)])
+        self.lo = np.asarray(bounds[0], dtype=float) - self.MARGIN
+        hi = np.asarray(bounds[1], dtype=float) + self.MARGIN
+        self.shape = tuple(int(n) for n in np.ceil((hi - self.lo) / self.SPACING).astype(int) + 1)
+        axes = [self.lo[i] + self.SPACING * np.arange(self.shape[i]) for i in range(3)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        self.values = np.asarray(surface.signed_distance(grid), dtype=float).reshape(self.shape)
+        self.slack = self.SPACING * np.sqrt(3.0)
+
+    def lower_bound(self, points: np.ndarray) -> np.ndarray:
+        """(N,) metres, at most each point's signed distance (MARGIN for points beyond the grid)."""
+        from scipy.ndimage import map_coordinates
+
+        idx = (points - self.lo) / self.SPACING
+        beyond = np.any((idx < 0) | (idx > np.array(self.shape) - 1), axis=1)
+        values = map_coordinates(self.values, idx.T, order=1, mode="nearest")
+        out = values - self.slack
+        out[beyond] = self.MARGIN
+        return out
+
+
+def _culled_signed_distance(surface, points: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Signed distances where they can matter: exact for points whose distance may be below
+    their radius, a lower bound above the radius elsewhere (penetration there is zero either way)."""
+    try:
+        grid = _GRIDS.get(surface)
+        if grid is None:
+            grid = _GRIDS[surface] = _DistanceGrid(surface)
+    except TypeError:   # a surface that cannot be weakly referenced: no culling
+        return np.asarray(surface.signed_distance(points), dtype=float)
+    bound = grid.lower_bound(points)
+    near = np.flatnonzero(bound < radii)
+    if len(near):
+        bound[near] = np.asarray(surface.signed_distance(points[near]), dtype=float)
+    return bound
+
+
+def penetration_depth(surface, anatomy: Anatomy, segment: int, poses: np.ndarray) -> np.ndarray:
+    """d_inter of eq. 5.8: (N,) metres by which each sample's swept spheres enter the object.
+
+    surface : core.graspmetrics.ObjectSurface (signed distance, negative inside)
+    poses : (N, 4, 4) segment -> object, metres
+    d_inter = max(0, max_k (r_k - d_k)), d_k the signed distance of the k-th axis point of
+    :func:`hand_volume` and r_k its radius.
+    """
+    segment = _check_segment(segment)
+    poses = _check_poses(poses, f"poses of {SEGMENT_NAMES[segment]}")
+    return penetration_depths(surface, anatomy, {segment: poses})[segment]
+
+
+def penetration_depths(surface, anatomy: Anatomy, poses_by_segment: dict) -> dict:
+    """d_inter of many segments at once: {segment: (N_s, 4, 4)} -> {segment: (N_s,) metres}.
+
+    One signed-distance query for all the segments' axis points (the query's set-up is most of
+    its cost for a few thousand points).
+    """
+    volume = hand_volume(anatomy)
+    chunks, shapes = [], []
+    for s, poses in poses_by_segment.items():
+        points, _ = volume[s]
+        world = np.einsum("nij,kj->nki", poses[:, :3, :3], points) + poses[:, None, :3, 3]
+        chunks.append(world.reshape(-1, 3))
+        shapes.append((s, len(poses), len(points)))
+    d_all = _culled_signed_distance(surface, np.concatenate(chunks),
+                                    np.concatenate([np.tile(volume[s][1], n) for s, n, _ in shapes]))
+    out, start = {}, 0
+    for s, n, k in shapes:
+        d = d_all[start:start + n * k].reshape(n, k)
+        start += n * k
+        out[s] = np.maximum(np.max(volume[s][1][None, :] - d, axis=1), 0.0)
+    return out
+
+
+def intersection_energy(surface, anatomy: Anatomy, segment: int, poses: np.ndarray,
+                        sigma_inter: float = SIGMA_INTER) -> np.ndarray:
+    """V4 = d_inter^2 / sigma_inter^2 (eq. 5.8, its constant Z dropped): (N,) float, nats.
+
+    sigma_inter : metres (thesis "0.5", read as 0.5 mm; see the module docstring)
+    """
+    if not (np.isfinite(sigma_inter) and sigma_inter > 0):
+        raise InvalidInputError(f"sigma_inter must be a positive number of metres, not {sigma_inter!r}")
+    d = penetration_depth(surface, anatomy, segment, poses)
+    return (d / sigma_inter) ** 2
+
+
+def hand_energies(prior, surface, anatomy: Anatomy, candidates, settings: "GraspSettings") -> list:
+    """(V2, V3, V4) of every segment's samples: 16 triples of (N_s,) arrays, nats.
+
+    candidates : 16 arrays (N_s, 4, 4) segment -> object. V3 is zero unless the segment is one
+    of ``settings.contact_segments`` with contacts in the prior.
+    """
+    poses = [_check_poses(candidates[s], f"poses of {SEGMENT_NAMES[s]}") for s in range(N_SEGMENTS)]
+    depth = penetration_depths(surface, anatomy, dict(enumerate(poses)))
+    out = []
+    for s in range(N_SEGMENTS):
+        v2 = prior_energy(prior, s, poses[s])
+        if SEGMENT_NAMES[s] in settings.contact_segments:
+            v3 = contact_energy(prior, s, poses[s])
+        else:
+            v3 = np.zeros(len(poses[s]))
+        out.append((v2, v3, (depth[s] / settings.sigma_inter) ** 2))
+    return out
+
+
+# -----------------------------------------------------------------------------------
+# synthesis
+
+def _same_anatomy(a: Anatomy | None, b: Anatomy) -> bool:
+    return (a is not None and a.side == b.side
+            and np.allclose(a.rest_keypoints, b.rest_keypoints, atol=1e-9)
+            and np.allclose(a.thickness, b.thickness, atol=1e-9))
+
+
+def _initial_rows(prior, count: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of at most ``count`` prior rows, drawn by weight without replacement (sorted)."""
+    weights = np.asarray(prior.weights, dtype=float)
+    m = len(weights)
+    if m <= count:
+        return np.arange(m)
+    positive = np.flatnonzero(weights > 0)
+    if len(positive) <= count:
+        return positive
+    p = weights[positive] / weights[positive].sum()
+    return np.sort(rng.choice(positive, size=count, replace=False, p=p))
+
+
+def joint_gaps(anatomy: Anatomy, segment_poses: np.ndarray) -> np.ndarray:
+    """(15,) metres: for segments 1..15, the distance from the parent's attachment point of
+    the child (its rest origin in the parent's frame) to the child's origin."""
+    poses = np.asarray(segment_poses, dtype=float)
+    rest = anatomy.rest_local
+    parents = poses[SEGMENT_PARENT[1:]]
+    attach = np.einsum("nij,nj->ni", parents[:, :3, :3], rest[1:, :3, 3]) + parents[:, :3, 3]
+    return np.linalg.norm(poses[1:, :3, 3] - attach, axis=1)
+
+
+def snap_to_hand(anatomy: Anatomy, segment_poses: np.ndarray, tip_segments=()) -> HandPose:
+    """The closed hand (joint angles, zero root offsets) nearest to 16 independent segment poses.
+
+    segment_poses : (16, 4, 4) segment -> object; tip_segments : names of distal segments
+    whose fingertip keypoints weigh 4x in the palm's rigid fit. Returns the HandPose (palm ->
+    object); see the module docstring.
+    """
+    poses = np.asarray(segment_poses, dtype=float)
+    from .transforms import rigid_fit
+
+    ik = inverse_kinematics(anatomy, poses)
+    closed = HandPose(ik.palm, ik.angles)
+    target = keypoints_from_segments(anatomy, poses)
+    current = keypoints_from_segments(anatomy, forward_kinematics(anatomy, closed))
+    weights = np.ones(len(target))
+    for name in tip_segments:
+        s = SEGMENT_NAMES.index(name)
+        finger = int(np.flatnonzero(FINGER_SEGMENTS[:, 2] == s)[0]) if s in FINGER_SEGMENTS[:, 2] else None
+        if finger is not None:
+            weights[TIP_KEYPOINTS[finger]] = 4.0
+        else:
+            weights[SEGMENT_KEYPOINTS[s]] = 4.0
+    motion = rigid_fit(current, target, weights)
+    return HandPose(motion @ closed.palm, closed.angles)
+
+
+def iter_synthesize_grasp(prior, anatomy: Anatomy, surface, settings: GraspSettings | None = None):
+    """Grasp synthesis as a job: a generator yielding (step, total, label), returning a GraspResult.
+
+    prior : core.prior.HandPrior, warped to the target object (its samples in the target's
+        frame); retargeted to ``anatomy`` (if it is not, it is retargeted here)
+    anatomy : the hand to grasp with
+    surface : core.graspmetrics.ObjectSurface of the target mesh (object frame, metres)
+    settings : GraspSettings (default values when None)
+    """
+    from .handbp import belief_propagation, hand_log_compatibilities, max_product
+    from .handsampling import best_samples, default_ranges, level_scale, sample_around
+
+    settings = settings or GraspSettings()
+    if not isinstance(anatomy, Anatomy):
+        raise InvalidInputError(f"anatomy must be a core.anatomy.Anatomy, not {type(anatomy).__name__}")
+    began = time.perf_counter()
+    total = settings.levels + 3
+    yield 0, total, "preparing the prior"
+    if not _same_anatomy(getattr(prior, "anatomy", None), anatomy):
+        prior = prior.retargeted(anatomy)
+    samples = np.asarray(prior.samples, dtype=float)
+    if samples.ndim != 4 or samples.shape[1:] != (N_SEGMENTS, 4, 4) or len(samples) == 0:
+        raise InvalidInputError(f"the prior has no usable samples: shape {samples.shape}, expected "
+                                f"(M, 16, 4, 4) with M >= 1; build it from at least one firm grasp")
+    rng = np.random.default_rng(int(settings.seed))
+    touched = [SEGMENT_NAMES[s] for s in range(N_SEGMENTS) if has_contacts(prior, s)]
+
+    def potentials(candidates):
+        log_phi = []
+        parts = hand_energies(prior, surface, anatomy, candidates, settings)
+        for v2, v3, v4 in parts:
+            total_v = v2 + v3 + v4
+            total_v[~np.isfinite(total_v)] = np.inf   # an impossible sample
+            log_phi.append(-total_v)
+        log_psi = hand_log_compatibilities(anatomy, candidates, settings.sigma_prox, settings.sigma_angle)
+        return log_phi, log_psi, parts
+
+    # 1. initialisation over the warped samples
+    rows = _initial_rows(prior, settings.init_samples, rng)
+    candidates = [samples[rows, s] for s in range(N_SEGMENTS)]
+    log_phi, log_psi, parts = potentials(candidates)
+    belief = belief_propagation(log_phi, log_psi)
+    best, log_max = max_product(log_phi, log_psi)
+    config = np.stack([candidates[s][best[s]] for s in range(N_SEGMENTS)])
+    config_parts = [tuple(p[best[s]] for p in parts[s]) for s, p in enumerate(parts)]
+    yield 1, total, f"initialised from {len(rows)} warped samples, log p {log_max:.1f}"
+
+    # 2. rounds of local sampling and belief propagation
+    ranges = [r.scaled(settings.range_scale) for r in default_ranges(anatomy)]
+    for level in range(settings.levels):
+        scale = level_scale(level, settings.levels, settings.shrink)
+        kernels = [best_samples(belief[s], candidates[s], settings.keep) for s in range(N_SEGMENTS)]
+        candidates = []
+        for s in range(N_SEGMENTS):
+            drawn = sample_around(kernels[s], ranges[s].scaled(scale), settings.samples, rng)
+            candidates.append(np.concatenate([drawn, config[s][None]]))   # the best so far stays
+        log_phi, log_psi, parts = potentials(candidates)
+        belief = belief_propagation(log_phi, log_psi)
+        best, log_max = max_product(log_phi, log_psi)
+        config = np.stack([candidates[s][best[s]] for s in range(N_SEGMENTS)])
+        config_parts = [tuple(p[best[s]] for p in parts[s]) for s, p in enumerate(parts)]
+        yield 2 + level, total, f"round {level + 1} of {settings.levels}, log p {log_max:.1f}"
+
+    # 3. the closed hand and its metrics
+    pose = snap_to_hand(anatomy, config, tip_segments=[n for n in touched if n in settings.contact_segments])
+    segment_poses = forward_kinematics(anatomy, pose)
+    keypoints = keypoints_from_segments(anatomy, segment_poses)
+    from .graspmetrics import grasp_metrics
+
+    metrics = grasp_metrics(anatomy, segment_poses, surface, contact_segments=list(touched))
+    energies = {name: np.array([config_parts[s][i] for s in range(N_SEGMENTS)], dtype=float)
+                for i, name in enumerate(("prior", "contact", "intersection"))}
+    energies["log_max"] = float(log_max)
+    result = GraspResult(
+        segment_poses=segment_poses, pose=pose, keypoints=keypoints, metrics=metrics,
+        bp_segment_poses=config, gaps=joint_gaps(anatomy, config),
+        snap_shift=np.linalg.norm(segment_poses[:, :3, 3] - config[:, :3, 3], axis=1),
+        energies=energies, contact_segments=touched, seconds=time.perf_counter() - began)
+    yield total, total, "grasp synthesized"
+    return result
+
+
+def synthesize_grasp(prior, anatomy: Anatomy, surface, settings: GraspSettings | None = None,
+                     progress=None) -> GraspResult:
+    """Synthesize one grasp of the target object (thesis 5.5); see :func:`iter_synthesize_grasp`.
+
+    progress : optional callable(step, total, label) called after every round
+    """
+    job = iter_synthesize_grasp(prior, anatomy, surface, settings)
+    while True:
+        try:
+            step = next(job)
+        except StopIteration as stop:
+            return stop.value
+        if progress is not None:
+            progress(*step)
