@@ -33,11 +33,18 @@ Choices the thesis leaves open (and why):
   dominates and the fingertips' orientation still matters.
 * **sigma** per segment: the maximum over samples of the distance to the
   nearest *other* sample (the maximum nearest-neighbour heuristic), times
-  ``sigma_factor`` (thesis: 10), never below ``min_sigma`` = 5 mm
-  (MIN_SIGMA). Ground-truth sequences hold the same pose in every firmly held
-  frame, so a single sequence has nearest-neighbour distance 0; 5 mm is
-  below the tracker's error on the cup sample (7.4 mm, docs/benchmarks.md),
-  the accuracy training data has.
+  ``sigma_factor`` (thesis: 10), kept within [``min_sigma``, ``max_sigma``] =
+  [5, 30] mm (MIN_SIGMA, MAX_SIGMA). Repeated poses count once: ground-truth
+  sequences hold the same pose in every firmly held frame, and with the
+  repeats every nearest-neighbour distance would be 0. The floor serves a
+  single such sequence (no spread at all); 5 mm is below the tracker's error
+  on the cup sample (7.4 mm, docs/benchmarks.md), the accuracy training data
+  has. The cap: the thesis applied its factor to densely sampled tracked
+  frames (about a millimetre apart, giving centimetre kernels); on sparse
+  sequences the largest gap between two sequences' held poses (5-18 mm
+  measured for seven persons on the big cup) times 10 would give kernels of
+  5-18 cm, wider than the cup, and a kernel wider than the handle (openings
+  of 20-45 mm) no longer says where on it the hand goes.
 * **Sample weights** (5.5): every sequence carries the same total weight
   1/K, shared equally by its frames.
 * **Contacts.** A segment's surface is the tracker's primitive
@@ -101,13 +108,14 @@ PRIOR_VERSION = 1
 ROTATION_SCALE = 0.02          # metres per radian in the 6D distance
 SIGMA_FACTOR = 10.0            # thesis 5.2.2
 MIN_SIGMA = 0.005              # metres
+MAX_SIGMA = 0.03               # metres
 CONTACT_THRESHOLD = 0.003      # metres
 CONTACT_SPACING = 0.0015       # metres between the object's contact candidate points
 CONTACT_SIGMA_FACTOR = 2.0
 MIN_CONTACT_SIGMA = 0.001      # metres
 
 #: temporal segmentation thresholds (firm_grasp_frames)
-SMOOTH_S = 0.1                 # Gaussian smoothing of the trajectories, seconds (sigma)
+SMOOTH_S = 0.15                # Gaussian smoothing of the trajectories, seconds (sigma)
 HAND_STILL_SPEED = 0.02        # m/s: a hand segment moving slower in object coordinates is "with the object"
 HAND_STILL_TURN = 0.3          # rad/s: likewise for its turning
 OBJECT_MOVING_SPEED = 0.03     # m/s: the object moves (camera frame)
@@ -272,32 +280,40 @@ class TrainingSequence:
             self.contact_anchor = np.full((N_SEGMENTS, 3), np.nan)
 
 
-def _observe(name, anatomy, segments_obj, frames, vertices, faces, threshold, in_contact_frames=None):
-    """TrainingSequence of the frames ``frames`` of (F, 16, 4, 4) object-frame poses."""
+def _make_sequence(name, anatomy, cam, obj_pose, fps, vertices, faces, frames, threshold) -> TrainingSequence:
+    """The training sequence of (F, 16, 4, 4) camera-frame segment poses ``cam`` and (F, 4, 4)
+    object poses: object coordinates, the frame selection (firm_grasp_frames when ``frames``
+    is None), the contacts of the selected frames."""
+    if not (np.isfinite(threshold) and threshold > 0):
+        raise InvalidInputError(f"contact_threshold must be a positive number of metres, not {threshold!r}")
+    seg_obj = invert_transform(obj_pose)[:, None] @ cam
     points = contact_candidates(vertices, faces)
-    sel = segments_obj[frames]
-    lists, local = segment_contacts(anatomy, sel, points, threshold)
+    if frames is None:
+        lists, local = segment_contacts(anatomy, seg_obj, points, threshold)
+        touched = np.zeros(len(cam), bool)
+        for s in range(1, N_SEGMENTS):
+            for fi, _ in lists[s]:
+                touched[fi] = True
+        mask = firm_grasp_frames(cam, obj_pose, fps, in_contact=touched)
+        if not mask.any():
+            raise InvalidInputError(
+                f"sequence {name!r}: no firmly held frame found (the hand never moves with the object "
+                f"while touching it); give the frame range by hand (frames=(A, B), --frames A:B)")
+        idx = np.flatnonzero(mask)
+        keep = [[(fi, i) for fi, i in lists[s] if mask[fi]] for s in range(N_SEGMENTS)]
+        keep_local = [[p for (fi, _), p in zip(lists[s], local[s]) if mask[fi]] for s in range(N_SEGMENTS)]
+    else:
+        idx = _frame_selection(frames, len(cam), f"sequence {name!r}")
+        keep, keep_local = segment_contacts(anatomy, seg_obj[idx], points, threshold)
     contacts, anchor = [], np.full((N_SEGMENTS, 3), np.nan)
     for s in range(N_SEGMENTS):
-        if lists[s]:
-            idx = np.unique(np.concatenate([i for _, i in lists[s]]))
-            contacts.append(points[idx])
-            anchor[s] = np.concatenate(local[s]).mean(axis=0)
+        if keep[s]:
+            contacts.append(points[np.unique(np.concatenate([i for _, i in keep[s]]))])
+            anchor[s] = np.concatenate(keep_local[s]).mean(axis=0)
         else:
             contacts.append(_EMPTY3)
-    return TrainingSequence(name, anatomy, sel, np.asarray(frames), tuple(contacts), anchor,
+    return TrainingSequence(name, anatomy, seg_obj[idx], idx, tuple(contacts), anchor,
                             np.asarray(vertices, float), np.asarray(faces, np.int64), float(threshold))
-
-
-def _in_contact(anatomy, segments_obj, vertices, faces, threshold) -> np.ndarray:
-    """(F,) bool: some finger segment is within ``threshold`` of the object in that frame."""
-    points = contact_candidates(vertices, faces)
-    lists, _ = segment_contacts(anatomy, segments_obj, points, threshold)
-    touched = np.zeros(len(segments_obj), bool)
-    for s in range(1, N_SEGMENTS):
-        for fi, _ in lists[s]:
-            touched[fi] = True
-    return touched
 
 
 def _frame_selection(frames, count: int, what: str) -> np.ndarray:
@@ -329,7 +345,8 @@ def sequence_from_scenario(scenario, frames=None, contact_threshold: float = CON
                            name: str | None = None) -> TrainingSequence:
     """A training sequence from a ``core.scenarios`` ground truth (no rendering).
 
-    frames : None (firm_grasp_frames selects), a (start, stop) pair, a slice, or frame indices
+    frames : None (firm_grasp_frames selects), a (start, stop) pair (stop exclusive), a
+        slice, a (F,) bool mask or frame indices
     contact_threshold : metres
     """
     from .kinematics import forward_kinematics
@@ -337,19 +354,75 @@ def sequence_from_scenario(scenario, frames=None, contact_threshold: float = CON
     if scenario.object is None or scenario.object_pose is None:
         raise InvalidInputError(f"scenario {scenario.name!r} has no object; use an object scenario (cup)")
     cam = forward_kinematics(scenario.anatomy, scenario.hand)              # (F, 16, 4, 4) camera
-    obj_pose = np.asarray(scenario.object_pose, float)
-    seg_obj = invert_transform(obj_pose)[:, None] @ cam
     vertices, faces = scenario.object.mesh()[:2]
     name = name or f"{scenario.name}:{scenario.object.name}"
-    if frames is None:
-        near = _in_contact(scenario.anatomy, seg_obj, vertices, faces, contact_threshold)
-        mask = firm_grasp_frames(cam, obj_pose, scenario.fps, in_contact=near)
-        if not mask.any():
-            raise InvalidInputError(f"sequence {name!r}: no firmly held frame found; give frames=(A, B)")
-        idx = np.flatnonzero(mask)
-    else:
-        idx = _frame_selection(frames, len(cam), f"sequence {name!r}")
-    return _observe(name, scenario.anatomy, seg_obj, idx, vertices, faces, contact_threshold)
+    return _make_sequence(name, scenario.anatomy, cam, np.asarray(scenario.object_pose, float), scenario.fps,
+                          vertices, faces, frames, contact_threshold)
+
+
+def recording_anatomy(recording, first_keypoints=None) -> Anatomy:
+    """The hand of a recording: its "hand_anatomy.json" attachment, else fitted
+    (core.fitting.fit_anatomy) to ``first_keypoints`` (21, 3), its first frame's keypoints."""
+    from .fitting import fit_anatomy
+    from .recording import ANATOMY_ATTACHMENT, HAND_KEYPOINTS
+
+    data = recording.attachment(ANATOMY_ATTACHMENT)
+    if data is not None:
+        return Anatomy.from_json(data.decode("utf-8", "replace"),
+                                 f"{recording.path} (attachment {ANATOMY_ATTACHMENT})")
+    if first_keypoints is None:
+        raise InvalidInputError(
+            f"{recording.path}: no hand anatomy: the recording has neither a {ANATOMY_ATTACHMENT!r} "
+            f"attachment nor {HAND_KEYPOINTS} to fit one to; track it with 'hoi track' (which stores both)")
+    return fit_anatomy(first_keypoints, recording.hand_side, source=f"{recording.path} {HAND_KEYPOINTS}").anatomy
+
+
+def sequence_from_recording(path, mesh=None, frames=None, contact_threshold: float = CONTACT_THRESHOLD,
+                            anatomy: Anatomy | None = None) -> TrainingSequence:
+    """A training sequence from a recording with ``/hand/segments`` (``hoi track``) and
+    ``/object/pose`` (``hoi track-object``, or ground truth).
+
+    mesh : (vertices (V, 3), faces (T, 3)) object frame, metres; default the recording's
+        "object.ply" attachment
+    frames : as in :func:`sequence_from_scenario`, indices of the recording's frames
+    anatomy : the hand; default :func:`recording_anatomy`
+    """
+    from .recording import HAND_KEYPOINTS, HAND_SEGMENTS, OBJECT_POSE, open_recording
+
+    path = str(path)
+    if not Path(path).is_file():
+        raise FileFormatError(f"{path}: recording not found")
+    with open_recording(path) as rec:
+        missing = [(t, how) for t, how in ((HAND_SEGMENTS, "track the hand with 'hoi track'"),
+                                           (OBJECT_POSE, "track the object with 'hoi track-object'"))
+                   if not rec.channels.get(t)]
+        if missing:
+            raise InvalidInputError(f"{path}: the recording has no " + " and no ".join(t for t, _ in missing)
+                                    + "; " + " and ".join(h for _, h in missing) + " first")
+        if mesh is None:
+            mesh = rec.object_mesh()
+            if mesh is None:
+                raise InvalidInputError(f"{path}: no object mesh: the recording has no 'object.ply' "
+                                        "attachment; give the mesh (--mesh MESH.ply)")
+        cam, obj, first_kp = [], [], None
+        for frame in rec.iter_frames():
+            if frame.hand_segments is None or frame.object_pose is None:
+                what = HAND_SEGMENTS if frame.hand_segments is None else OBJECT_POSE
+                raise InvalidInputError(f"{path}: frame {frame.index} has no {what}; every frame needs the hand's "
+                                        "segments and the object's pose (give --frames to use a part)")
+            cam.append(frame.hand_segments)
+            obj.append(frame.object_pose)
+            if first_kp is None and frame.hand_keypoints is not None:
+                first_kp = frame.hand_keypoints
+        if anatomy is None:
+            anatomy = recording_anatomy(rec, first_kp if rec.channels.get(HAND_KEYPOINTS) else None)
+        fps = rec.fps
+    vertices = np.asarray(mesh[0], float)
+    faces = np.asarray(mesh[1], np.int64)
+    if vertices.ndim != 2 or vertices.shape[-1] != 3 or len(vertices) == 0 or faces.ndim != 2 or len(faces) == 0:
+        raise InvalidInputError(f"{path}: the object mesh is empty (no vertices or no triangles)")
+    return _make_sequence(Path(path).stem, anatomy, np.stack(cam), np.stack(obj), fps, vertices, faces,
+                          frames, contact_threshold)
 
 
 # =====================================================================================
@@ -411,7 +484,11 @@ def firm_grasp_frames(hand_segments, object_pose, fps: float, in_contact=None,
     obj_s = gaussian_filter1d(obj, sigma, axis=0, mode="nearest")
     v_rel = np.linalg.norm(np.gradient(rel_s[:, :, :3, 3], axis=0), axis=-1) * fps        # (F, 16)
     w_rel = _axis_speeds(rel_s[:, :, :3, :3], fps)                                           # (F, 16)
-    with_object = (v_rel.max(axis=1) < hand_speed) & (w_rel.max(axis=1) < hand_turn)
+    # the third fastest segment: every segment but two (tracking outliers) must be still
+    third = min(2, N_SEGMENTS - 1)
+    v_hand = np.sort(v_rel, axis=1)[:, -1 - third]
+    w_hand = np.sort(w_rel, axis=1)[:, -1 - third]
+    with_object = (v_hand < hand_speed) & (w_hand < hand_turn)
     if in_contact is not None:
         near = np.asarray(in_contact, bool).reshape(-1)
         if near.shape != (n,):
@@ -695,22 +772,25 @@ class HandPrior:
 
 
 def build_prior(sequences, sigma_factor: float = SIGMA_FACTOR, rotation_scale: float = ROTATION_SCALE,
-                min_sigma: float = MIN_SIGMA, contact_sigma_factor: float = CONTACT_SIGMA_FACTOR,
-                mesh=None) -> HandPrior:
+                min_sigma: float = MIN_SIGMA, max_sigma: float = MAX_SIGMA,
+                contact_sigma_factor: float = CONTACT_SIGMA_FACTOR, mesh=None) -> HandPrior:
     """Pool training sequences into a HandPrior (eq. 5.2 with equal sequence weights).
 
     sequences : list[TrainingSequence], all on the same object (the first one's mesh is the
         prior's unless ``mesh=(vertices, faces)`` is given)
     sigma_factor : factor on the maximum nearest-neighbour distance (thesis: 10)
     rotation_scale : metres per radian in the 6D distance
-    min_sigma : metres, the smallest kernel width
+    min_sigma, max_sigma : metres, the kernel width's bounds (see the module docstring)
     contact_sigma_factor : factor on the contacts' maximum nearest-neighbour distance
     """
     sequences = list(sequences)
     if not sequences:
         raise InvalidInputError("build_prior needs at least one training sequence")
+    if max_sigma < min_sigma:
+        raise InvalidInputError(f"max_sigma ({max_sigma} m) is below min_sigma ({min_sigma} m)")
     for name, value in (("sigma_factor", sigma_factor), ("rotation_scale", rotation_scale),
-                        ("min_sigma", min_sigma), ("contact_sigma_factor", contact_sigma_factor)):
+                        ("min_sigma", min_sigma), ("max_sigma", max_sigma),
+                        ("contact_sigma_factor", contact_sigma_factor)):
         if not (np.isfinite(value) and value > 0):
             raise InvalidInputError(f"{name} must be a positive number, not {value!r}")
     for seq in sequences:
@@ -727,7 +807,8 @@ def build_prior(sequences, sigma_factor: float = SIGMA_FACTOR, rotation_scale: f
     weights = np.concatenate([np.full(len(s.segments), 1.0 / (k * len(s.segments))) for s in sequences])
     sigma = np.empty(N_SEGMENTS)
     for s in range(N_SEGMENTS):
-        sigma[s] = max(sigma_factor * _max_nn(_embed(samples[:, s], rotation_scale)), min_sigma)
+        unique = np.unique(np.round(_embed(samples[:, s], rotation_scale), 9), axis=0)
+        sigma[s] = min(max(sigma_factor * _max_nn(unique), min_sigma), max_sigma)
     contacts, cweights = [], []
     csigma = np.full(N_SEGMENTS, np.nan)
     anchor = np.full((N_SEGMENTS, 3), np.nan)
@@ -754,19 +835,55 @@ def build_prior(sequences, sigma_factor: float = SIGMA_FACTOR, rotation_scale: f
                      rotation_scale)
 
 
+def iter_build_prior(paths, mesh=None, frames=None, contact_threshold: float = CONTACT_THRESHOLD, **options):
+    """Job (design.md): build a prior from recordings, yielding ``(step, total, label)`` once
+    per sequence (label: its name, firmly held frames, contact segments) and returning the
+    HandPrior.
+
+    paths : recordings with /hand/segments and /object/pose
+    mesh : (vertices, faces) for all recordings, default each recording's "object.ply"
+    frames : a manual (start, stop) for every recording, default firm_grasp_frames
+    options : build_prior's keywords (sigma_factor, ...)
+    """
+    paths = [str(p) for p in paths]
+    if not paths:
+        raise InvalidInputError("no recording given; name at least one tracked recording")
+    sequences = []
+    total = len(paths) + 1
+    for i, path in enumerate(paths):
+        seq = sequence_from_recording(path, mesh=mesh, frames=frames, contact_threshold=contact_threshold)
+        sequences.append(seq)
+        touched = [SEGMENT_NAMES[s] for s in range(N_SEGMENTS) if len(seq.contacts[s])]
+        yield i + 1, total, (f"{Path(path).name}: {len(seq.frames)} frames ({seq.frames.min()}-{seq.frames.max()}), "
+                             f"contacts on {', '.join(touched) if touched else 'no segment'}")
+    if mesh is None:
+        first = sequences[0]
+        for seq, path in zip(sequences[1:], paths[1:]):
+            if (seq.mesh_vertices.shape != first.mesh_vertices.shape
+                    or not np.allclose(seq.mesh_vertices, first.mesh_vertices, atol=1e-6)):
+                raise InvalidInputError(f"{path}: its object mesh differs from {paths[0]}'s; a prior is for "
+                                        "one object: give the mesh they share (--mesh MESH.ply)")
+    prior = build_prior(sequences, **options)
+    yield total, total, f"prior: {len(prior.samples)} samples from {len(sequences)} sequences"
+    return prior
+
+
 # =====================================================================================
 # synthetic training data (core.scenarios ground truth)
 # =====================================================================================
-def training_sequences(cup: str, persons: list, seeds=(0,), handle_fingers=None,
+def training_sequences(cup: str, persons: list, seeds=None, handle_fingers=None, grip_variation: bool = True,
                        contact_threshold: float = CONTACT_THRESHOLD) -> list:
-    """Training sequences of the cup scenario's ground truth (no rendering).
+    """Training sequences of the cup scenario's ground truth (no rendering), one per person.
 
     cup : "cup_big" | "cup_medium" | "cup_tiny"
-    persons : list of Anatomy (e.g. ``core.scenarios.persons(7)``) or of ints (indices into
-        ``persons(max + 1)``)
-    seeds : one seed per person (its grasp variation), or a single seed for all; default 0
+    persons : list of ints (indices into ``core.scenarios.persons(max + 1)``, 0 the default
+        hand) or of Anatomy objects
+    seeds : one seed per person (its grip variation), or one for all; default 0, 1, 2, ...
+        (so seven sequences of one person, ``persons=[3] * 7``, differ)
     handle_fingers : None (the cup's default), 1 or 2 fingers through the handle
-    Returns one TrainingSequence per person, frames selected by firm_grasp_frames.
+    grip_variation : vary the held grip per seed (``core.scenarios.cup_grip_variation``)
+    Returns one TrainingSequence per person, frames selected by firm_grasp_frames, named
+    ``"<cup>:person<i>:seed<s>"`` (``":1_finger"`` appended for handle_fingers=1).
     """
     from .scenarios import make_scenario, persons as make_persons
 
@@ -774,23 +891,29 @@ def training_sequences(cup: str, persons: list, seeds=(0,), handle_fingers=None,
     if not people:
         raise InvalidInputError("training_sequences needs at least one person")
     if all(isinstance(p, (int, np.integer)) for p in people):
+        if min(people) < 0:
+            raise InvalidInputError(f"training_sequences: person indices must be >= 0, not {min(people)}")
         pool = make_persons(int(max(people)) + 1)
         hands = [pool[int(p)] for p in people]
         labels = [f"person{int(p)}" for p in people]
     else:
         hands = [_check_anatomy(p, "person") for p in people]
         labels = [f"person{i}" for i in range(len(hands))]
-    seeds = [seeds] * len(hands) if np.isscalar(seeds) else list(seeds)
-    if len(seeds) == 1 and len(hands) > 1:
-        seeds = seeds * len(hands)
+    if seeds is None:
+        seeds = list(range(len(hands)))
+    elif np.isscalar(seeds):
+        seeds = [int(seeds)] * len(hands)
+    else:
+        seeds = [int(v) for v in seeds]
     if len(seeds) != len(hands):
         raise InvalidInputError(f"training_sequences: {len(seeds)} seeds for {len(hands)} persons")
+    options = {"cup": cup, "grip_variation": bool(grip_variation)}
+    if handle_fingers is not None:
+        options["handle_fingers"] = int(handle_fingers)
+    suffix = f":{int(handle_fingers)}_finger" if handle_fingers is not None else ""
     out = []
     for hand, label, seed in zip(hands, labels, seeds):
-        options = {"cup": cup}
-        if handle_fingers is not None:
-            options["handle_fingers"] = handle_fingers
-        scenario = make_scenario("cup", anatomy=hand, seed=int(seed), **options)
+        scenario = make_scenario("cup", anatomy=hand, seed=seed, **options)
         out.append(sequence_from_scenario(scenario, contact_threshold=contact_threshold,
-                                          name=f"{cup}:{label}:seed{int(seed)}"))
+                                          name=f"{cup}:{label}:seed{seed}{suffix}"))
     return out
