@@ -128,7 +128,10 @@ class GraspSettings:
     shrink : kernel size factor from one round to the next (core.handsampling.level_scale)
     range_scale : factor on the tracker's default kernel half-ranges for this hand
     sigma_inter : eq. 5.8's sigma_inter, metres (thesis "0.5", read as 0.5 mm)
-    sigma_prox : proximity constraint, metres (thesis 4.3.3: 5 mm)
+    sigma_prox : proximity constraint, metres (thesis 4.3.3: 5 mm), of the initialisation and
+        the first round
+    final_sigma_prox : the proximity constraint of the last round, metres; the rounds between
+        shrink it geometrically (see the module docstring)
     sigma_angle : angle constraints, radians (thesis 4.3.3: 10 degrees)
     contact_segments : names of the segments with a contact term V3 (the distal phalanges)
     seed : the random generator's seed (results are reproducible)
@@ -142,8 +145,10 @@ class GraspSettings:
     range_scale: float = 0.5
     sigma_inter: float = SIGMA_INTER
     sigma_prox: float = 0.005
+    final_sigma_prox: float = 0.001
     sigma_angle: float = float(np.radians(10.0))
     contact_segments: tuple = DISTAL_NAMES
+    contact_weight: float = 1.0
     seed: int = 0
 
     def __post_init__(self):
@@ -157,7 +162,8 @@ class GraspSettings:
             raise InvalidInputError(f"grasp setting keep ({self.keep}) cannot exceed samples ({self.samples})")
         if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
             raise InvalidInputError(f"grasp setting seed must be a whole number >= 0, not {self.seed!r}")
-        for name in ("sigma_inter", "sigma_prox", "sigma_angle", "range_scale"):
+        for name in ("sigma_inter", "sigma_prox", "final_sigma_prox", "sigma_angle", "range_scale",
+                     "contact_weight"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float, np.floating)) and np.isfinite(value) and value > 0):
                 raise InvalidInputError(f"grasp setting {name} must be a positive number, not {value!r}")
@@ -442,7 +448,7 @@ def hand_energies(prior, surface, anatomy: Anatomy, candidates, settings: "Grasp
     for s in range(N_SEGMENTS):
         v2 = prior_energy(prior, s, poses[s])
         if SEGMENT_NAMES[s] in settings.contact_segments:
-            v3 = contact_energy(prior, s, poses[s])
+            v3 = settings.contact_weight * contact_energy(prior, s, poses[s])
         else:
             v3 = np.zeros(len(poses[s]))
         out.append((v2, v3, (depth[s] / settings.sigma_inter) ** 2))
@@ -534,20 +540,20 @@ def iter_synthesize_grasp(prior, anatomy: Anatomy, surface, settings: GraspSetti
     rng = np.random.default_rng(int(settings.seed))
     touched = [SEGMENT_NAMES[s] for s in range(N_SEGMENTS) if has_contacts(prior, s)]
 
-    def potentials(candidates):
+    def potentials(candidates, sigma_prox):
         log_phi = []
         parts = hand_energies(prior, surface, anatomy, candidates, settings)
         for v2, v3, v4 in parts:
             total_v = v2 + v3 + v4
             total_v[~np.isfinite(total_v)] = np.inf   # an impossible sample
             log_phi.append(-total_v)
-        log_psi = hand_log_compatibilities(anatomy, candidates, settings.sigma_prox, settings.sigma_angle)
+        log_psi = hand_log_compatibilities(anatomy, candidates, sigma_prox, settings.sigma_angle)
         return log_phi, log_psi, parts
 
     # 1. initialisation over the warped samples
     rows = _initial_rows(prior, settings.init_samples, rng)
     candidates = [samples[rows, s] for s in range(N_SEGMENTS)]
-    log_phi, log_psi, parts = potentials(candidates)
+    log_phi, log_psi, parts = potentials(candidates, settings.sigma_prox)
     belief = belief_propagation(log_phi, log_psi)
     best, log_max = max_product(log_phi, log_psi)
     config = np.stack([candidates[s][best[s]] for s in range(N_SEGMENTS)])
@@ -563,7 +569,9 @@ def iter_synthesize_grasp(prior, anatomy: Anatomy, surface, settings: GraspSetti
         for s in range(N_SEGMENTS):
             drawn = sample_around(kernels[s], ranges[s].scaled(scale), settings.samples, rng)
             candidates.append(np.concatenate([drawn, config[s][None]]))   # the best so far stays
-        log_phi, log_psi, parts = potentials(candidates)
+        progress_fraction = level / (settings.levels - 1) if settings.levels > 1 else 1.0
+        sigma_prox = settings.sigma_prox * (settings.final_sigma_prox / settings.sigma_prox) ** progress_fraction
+        log_phi, log_psi, parts = potentials(candidates, sigma_prox)
         belief = belief_propagation(log_phi, log_psi)
         best, log_max = max_product(log_phi, log_psi)
         config = np.stack([candidates[s][best[s]] for s in range(N_SEGMENTS)])
