@@ -34,7 +34,7 @@ def cmd_build(args) -> int:
         if not (np.isfinite(args.contact_threshold) and args.contact_threshold > 0):
             raise InvalidInputError(f"--contact-threshold {args.contact_threshold}: expected a positive number of mm")
         options["contact_threshold"] = args.contact_threshold / 1000.0
-    job = iter_build_prior(args.recordings, mesh=mesh, frames=frames, **options)
+    job = iter_build_prior(args.recordings, mesh=mesh, frames=frames, object_paths=args.object, **options)
     while True:
         try:
             step, total, label = next(job)
@@ -83,7 +83,8 @@ def add_commands(sub) -> None:
     cmds.required = True
     b = cmds.add_parser("build", help="build a prior from tracked recordings",
                         description="Each recording needs /hand/segments ('hoi track') and /object/pose "
-                                    "('hoi track-object' or ground truth); the hand's anatomy comes from "
+                                    "(ground truth, or the result of 'hoi track-object' given with --object); the hand's "
+                                    "anatomy comes from "
                                     "its hand_anatomy.json attachment or is fitted to the first frame's "
                                     "/hand/keypoints. The firmly held frames are found from the hand's "
                                     "and the object's velocities (thesis 5.3, figure 5.8) unless --frames "
@@ -91,6 +92,9 @@ def add_commands(sub) -> None:
     b.add_argument("recordings", nargs="+", metavar="TRACK.mcap")
     b.add_argument("--mesh", metavar="MESH.ply",
                    help="the object's mesh (object frame, metres); default each recording's object.ply")
+    b.add_argument("--object", action="append", metavar="OBJECT.mcap",
+                   help="the object's poses ('hoi track-object' result) for a hand recording without "
+                        "/object/pose; once per TRACK.mcap, in the same order")
     b.add_argument("-o", "--output", metavar="PRIOR.npz", required=True)
     b.add_argument("--frames", metavar="A:B", help="use frames A to B-1 of every recording (default: "
                                                    "the firmly held frames)")

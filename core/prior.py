@@ -116,8 +116,8 @@ MIN_CONTACT_SIGMA = 0.001      # metres
 
 #: temporal segmentation thresholds (firm_grasp_frames)
 SMOOTH_S = 0.15                # Gaussian smoothing of the trajectories, seconds (sigma)
-HAND_STILL_SPEED = 0.02        # m/s: a hand segment moving slower in object coordinates is "with the object"
-HAND_STILL_TURN = 0.3          # rad/s: likewise for its turning
+HAND_STILL_SPEED = 0.03        # m/s: a hand segment moving slower in object coordinates is "with the object"
+HAND_STILL_TURN = 0.6          # rad/s: likewise for its turning
 OBJECT_MOVING_SPEED = 0.03     # m/s: the object moves (camera frame)
 OBJECT_MOVING_TURN = 0.3       # rad/s
 MIN_FIRM_FRAMES = 3
@@ -377,62 +377,102 @@ def recording_anatomy(recording, first_keypoints=None) -> Anatomy:
     return fit_anatomy(first_keypoints, recording.hand_side, source=f"{recording.path} {HAND_KEYPOINTS}").anatomy
 
 
-def sequence_from_recording(path, mesh=None, frames=None, contact_threshold: float = CONTACT_THRESHOLD,
-                            anatomy: Anatomy | None = None) -> TrainingSequence:
-    """A training sequence from a recording with ``/hand/segments`` (``hoi track``) and
-    ``/object/pose`` (``hoi track-object``, or ground truth).
+def _read_track(path: str, want_hand: bool, want_object: bool):
+    """Per frame of a recording: timestamps (F,) int64, hand segments (F, 16, 4, 4) or None,
+    object poses (F, 4, 4) or None, the first frame's keypoints or None (every frame must have
+    what is asked for)."""
+    from .recording import HAND_SEGMENTS, OBJECT_POSE, open_recording
 
-    mesh : (vertices (V, 3), faces (T, 3)) object frame, metres; default the recording's
-        "object.ply" attachment
+    stamps, cam, obj, first_kp = [], [], [], None
+    with open_recording(path) as rec:
+        for frame in rec.iter_frames():
+            for wanted, value, topic in ((want_hand, frame.hand_segments, HAND_SEGMENTS),
+                                         (want_object, frame.object_pose, OBJECT_POSE)):
+                if wanted and value is None:
+                    raise InvalidInputError(f"{path}: frame {frame.index} has no {topic}; every frame needs it "
+                                            "(track the whole recording, or cut it to the tracked frames)")
+            stamps.append(frame.timestamp_ns)
+            if want_hand:
+                cam.append(frame.hand_segments)
+            if want_object:
+                obj.append(frame.object_pose)
+            if first_kp is None and frame.hand_keypoints is not None:
+                first_kp = frame.hand_keypoints
+    return (np.asarray(stamps, np.int64), np.stack(cam) if want_hand else None,
+            np.stack(obj) if want_object else None, first_kp)
+
+
+def sequence_from_recording(path, mesh=None, frames=None, contact_threshold: float = CONTACT_THRESHOLD,
+                            anatomy: Anatomy | None = None, object_path=None) -> TrainingSequence:
+    """A training sequence from a recording with ``/hand/segments`` (``hoi track``) and
+    ``/object/pose`` (ground truth, or ``hoi track-object``'s result given as ``object_path``).
+
+    mesh : (vertices (V, 3), faces (T, 3)) object frame, metres; default the "object.ply"
+        attachment of the recording (or of ``object_path``)
     frames : as in :func:`sequence_from_scenario`, indices of the recording's frames
     anatomy : the hand; default :func:`recording_anatomy`
+    object_path : a recording with ``/object/pose`` (e.g. ``hoi track-object``'s output) whose
+        frames pair with this one's by timestamp; needed when ``path`` has no ``/object/pose``
+        (``hoi track`` writes only the hand)
     """
     from .recording import HAND_KEYPOINTS, HAND_SEGMENTS, OBJECT_POSE, open_recording
 
     path = str(path)
     if not Path(path).is_file():
         raise FileFormatError(f"{path}: recording not found")
+    if object_path is not None and not Path(object_path).is_file():
+        raise FileFormatError(f"{object_path}: object recording not found")
     with open_recording(path) as rec:
-        missing = [(t, how) for t, how in ((HAND_SEGMENTS, "track the hand with 'hoi track'"),
-                                           (OBJECT_POSE, "track the object with 'hoi track-object'"))
-                   if not rec.channels.get(t)]
-        if missing:
-            raise InvalidInputError(f"{path}: the recording has no " + " and no ".join(t for t, _ in missing)
-                                    + "; " + " and ".join(h for _, h in missing) + " first")
+        if not rec.channels.get(HAND_SEGMENTS):
+            raise InvalidInputError(f"{path}: the recording has no {HAND_SEGMENTS}; track the hand first: "
+                                    f"'hoi track {Path(path).name} -o TRACK.mcap'")
+        own_object = bool(rec.channels.get(OBJECT_POSE))
+        if not own_object and object_path is None:
+            raise InvalidInputError(
+                f"{path}: the recording has no {OBJECT_POSE}; track the object with 'hoi track-object REC.mcap "
+                f"-o OBJECT.mcap' and give it (--object OBJECT.mcap)")
         if mesh is None:
             mesh = rec.object_mesh()
-            if mesh is None:
-                raise InvalidInputError(f"{path}: no object mesh: the recording has no 'object.ply' "
-                                        "attachment; give the mesh (--mesh MESH.ply)")
-        cam, obj, first_kp = [], [], None
-        for frame in rec.iter_frames():
-            if frame.hand_segments is None or frame.object_pose is None:
-                what = HAND_SEGMENTS if frame.hand_segments is None else OBJECT_POSE
-                raise InvalidInputError(f"{path}: frame {frame.index} has no {what}; every frame needs the hand's "
-                                        "segments and the object's pose (give --frames to use a part)")
-            cam.append(frame.hand_segments)
-            obj.append(frame.object_pose)
-            if first_kp is None and frame.hand_keypoints is not None:
-                first_kp = frame.hand_keypoints
-        if anatomy is None:
-            anatomy = recording_anatomy(rec, first_kp if rec.channels.get(HAND_KEYPOINTS) else None)
+        has_kp = bool(rec.channels.get(HAND_KEYPOINTS))
         fps = rec.fps
+        stamps, cam, obj, first_kp = _read_track(path, True, own_object and object_path is None)
+        if anatomy is None:
+            anatomy = recording_anatomy(rec, first_kp if has_kp else None)
+    if object_path is not None:
+        object_path = str(object_path)
+        with open_recording(object_path) as orec:
+            if not orec.channels.get(OBJECT_POSE):
+                raise InvalidInputError(f"{object_path}: the recording has no {OBJECT_POSE}; make it with "
+                                        "'hoi track-object'")
+            if mesh is None:
+                mesh = orec.object_mesh()
+        o_stamps, _, o_poses, _ = _read_track(object_path, False, True)
+        common, ih, io = np.intersect1d(stamps, o_stamps, return_indices=True)
+        if len(common) == 0:
+            raise InvalidInputError(f"{path} and {object_path}: no frame with the same timestamp; were they "
+                                    "tracked from the same capture?")
+        if len(common) < len(stamps):
+            raise InvalidInputError(f"{object_path}: has the object's pose for only {len(common)} of the "
+                                    f"{len(stamps)} frames of {path}; track the object over the same frames")
+        obj = o_poses[io[np.argsort(ih)]]
+    if mesh is None:
+        raise InvalidInputError(f"{path}: no object mesh: the recording has no 'object.ply' attachment; "
+                                "give the mesh (--mesh MESH.ply)")
     vertices = np.asarray(mesh[0], float)
     faces = np.asarray(mesh[1], np.int64)
     if vertices.ndim != 2 or vertices.shape[-1] != 3 or len(vertices) == 0 or faces.ndim != 2 or len(faces) == 0:
         raise InvalidInputError(f"{path}: the object mesh is empty (no vertices or no triangles)")
-    return _make_sequence(Path(path).stem, anatomy, np.stack(cam), np.stack(obj), fps, vertices, faces,
-                          frames, contact_threshold)
+    return _make_sequence(Path(path).stem, anatomy, cam, obj, fps, vertices, faces, frames, contact_threshold)
 
 
 # =====================================================================================
 # temporal segmentation (5.3, figure 5.8)
 # =====================================================================================
 def _axis_speeds(rotations: np.ndarray, fps: float) -> np.ndarray:
-    """(F, ..., 3, 3) smoothed rotations -> (F, ...) turning speed, rad/s (of the X and Y axes)."""
-    axes = rotations[..., :, :2]                             # X and Y axis columns
-    d = np.gradient(axes, axis=0) * fps
-    return np.max(np.linalg.norm(d, axis=-2), axis=-1)
+    """(F, ..., 3, 3) smoothed rotations -> (F, ...) turning speed of the Y axis (the segment's
+    direction), rad/s; the twist about it, which the tracker hardly observes, is left out."""
+    d = np.gradient(rotations[..., :, 1], axis=0) * fps
+    return np.linalg.norm(d, axis=-1)
 
 
 def _intervals(mask: np.ndarray):
@@ -456,16 +496,28 @@ def firm_grasp_frames(hand_segments, object_pose, fps: float, in_contact=None,
 
     The hand's velocity relative to the object's (figure 5.8): every segment's
     pose in object coordinates is smoothed over time (Gaussian, sigma
-    ``smooth_s`` seconds, against tracking noise), then differentiated; the hand
-    is *with the object* where every segment moves slower than ``hand_speed``
-    (m/s) and turns slower than ``hand_turn`` (rad/s) in object coordinates (the
-    fingers too: closing fingers around a still palm are not yet a firm grasp).
-    The object *moves* where its origin moves faster than ``object_speed`` or
-    it turns faster than ``object_turn`` (camera frame, smoothed alike). The
-    firm frames are the runs of "with the object" (and in contact, if given)
-    that contain at least one frame where the object moves with the hand: a
-    held interval is taken whole, with the still frames before the lift and
-    after the put-down. Runs shorter than ``min_frames`` are dropped.
+    ``smooth_s`` = 0.15 s, against tracking noise), then differentiated; the
+    hand is *with the object* where all segments but the two fastest (a
+    tracker's outliers) move slower than ``hand_speed`` (0.03 m/s) and turn
+    their direction (Y axis; the twist, which the tracker hardly observes, is
+    left out) slower than ``hand_turn`` (0.6 rad/s) in object coordinates. The
+    fingers count as well as the palm: fingers closing around a still palm are
+    not yet a firm grasp. The object *moves* where its origin moves faster
+    than ``object_speed`` (0.03 m/s) or its Y axis turns faster than
+    ``object_turn`` (0.3 rad/s, camera frame, smoothed alike). The firm frames
+    are the runs of "with the object" (and in contact, if given) that contain
+    at least one frame where the object moves: a held interval is taken whole,
+    with the still frames before the lift and after the put-down. Runs shorter
+    than ``min_frames`` are dropped.
+
+    The thresholds come from the cup sample (sample_scenes/recordings/cup.mcap):
+    tracked by ``hoi track`` and ``hoi track-object``, the held hand's third
+    fastest segment moves at 6-21 mm/s and turns at 0.2-0.5 rad/s in object
+    coordinates (ground truth: 0), while closing and opening fingers turn at
+    1-3 rad/s and the lifted cup moves at up to 0.14 m/s. Measured: ground truth
+    and tracking both select frames 73-136 (the script holds 75-134); white
+    noise of 4 mm and 4 degrees per segment and frame moves the ends by at most
+    one frame.
     """
     cam = _poses(hand_segments, "hand segment poses", 2)
     obj = _poses(object_pose, "object poses", 1)
@@ -727,6 +779,9 @@ class HandPrior:
         try:
             with os.fdopen(fd, "wb") as fh:
                 np.savez(fh, **arrays)
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)          # mkstemp's 0600 -> the user's usual mode
             os.replace(tmp, path)
         except BaseException:
             if os.path.exists(tmp):
@@ -835,7 +890,8 @@ def build_prior(sequences, sigma_factor: float = SIGMA_FACTOR, rotation_scale: f
                      rotation_scale)
 
 
-def iter_build_prior(paths, mesh=None, frames=None, contact_threshold: float = CONTACT_THRESHOLD, **options):
+def iter_build_prior(paths, mesh=None, frames=None, contact_threshold: float = CONTACT_THRESHOLD,
+                     object_paths=None, **options):
     """Job (design.md): build a prior from recordings, yielding ``(step, total, label)`` once
     per sequence (label: its name, firmly held frames, contact segments) and returning the
     HandPrior.
@@ -843,15 +899,21 @@ def iter_build_prior(paths, mesh=None, frames=None, contact_threshold: float = C
     paths : recordings with /hand/segments and /object/pose
     mesh : (vertices, faces) for all recordings, default each recording's "object.ply"
     frames : a manual (start, stop) for every recording, default firm_grasp_frames
+    object_paths : None, or one recording with /object/pose per path (None entries allowed)
     options : build_prior's keywords (sigma_factor, ...)
     """
     paths = [str(p) for p in paths]
     if not paths:
         raise InvalidInputError("no recording given; name at least one tracked recording")
+    objects = [None] * len(paths) if object_paths is None else list(object_paths)
+    if len(objects) != len(paths):
+        raise InvalidInputError(f"{len(objects)} object recordings for {len(paths)} hand recordings; "
+                                "give one --object per recording, in the same order")
     sequences = []
     total = len(paths) + 1
-    for i, path in enumerate(paths):
-        seq = sequence_from_recording(path, mesh=mesh, frames=frames, contact_threshold=contact_threshold)
+    for i, (path, object_path) in enumerate(zip(paths, objects)):
+        seq = sequence_from_recording(path, mesh=mesh, frames=frames, contact_threshold=contact_threshold,
+                                      object_path=object_path)
         sequences.append(seq)
         touched = [SEGMENT_NAMES[s] for s in range(N_SEGMENTS) if len(seq.contacts[s])]
         yield i + 1, total, (f"{Path(path).name}: {len(seq.frames)} frames ({seq.frames.min()}-{seq.frames.max()}), "

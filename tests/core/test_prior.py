@@ -17,7 +17,7 @@ from core.prior import (
     sequence_from_recording, sequence_from_scenario, training_sequences,
 )
 from core.scenarios import make_scenario
-from core.transforms import invert_transform, make_transform
+from core.transforms import invert_transform
 
 ROOT = Path(__file__).resolve().parents[2]
 CUP_MCAP = ROOT / "sample_scenes" / "recordings" / "cup.mcap"
@@ -94,8 +94,10 @@ def test_sequence_in_object_coordinates(cup, cup_sequence):
     cam = camera_segments(cup)
     expected = invert_transform(cup.object_pose[seq.frames])[:, None] @ cam[seq.frames]
     assert np.allclose(seq.segments, expected, atol=1e-12)
-    # held firmly: the hand does not move in object coordinates
-    assert np.allclose(seq.segments, seq.segments[0], atol=1e-9)
+    # held firmly: the hand hardly moves in object coordinates (the script's ease into and out
+    # of the grip lets the fingertips creep by a millimetre or two at the interval's ends)
+    tips = keypoints_from_segments(cup.anatomy, seq.segments)
+    assert np.linalg.norm(tips - tips[len(tips) // 2], axis=-1).max() < 0.003
 
 
 def test_contacts_of_the_authored_grasp(cup, cup_sequence):
@@ -328,8 +330,29 @@ def test_sequence_from_the_sample_recording(cup):
     start, end = cup.events["grasp"]
     assert abs(seq.frames[0] - start) <= 3 and abs(seq.frames[-1] - end) <= 3
     assert all(len(seq.contacts[SEG[n]]) for n in ("index_dp", "middle_dp", "thumb_dp"))
-    with pytest.raises(InvalidInputError, match=r"no /object/pose; track the object with 'hoi track-object'"):
+    with pytest.raises(InvalidInputError, match=r"no /object/pose; track the object with 'hoi track-object"):
         sequence_from_recording(FIST_MCAP)
+
+
+def test_hand_and_object_from_two_recordings(tmp_path, cup):
+    """``hoi track`` writes only the hand: the object's poses come from a second recording
+    (``hoi track-object``'s), paired by timestamp; the anatomy from the attachment."""
+    from core.jobs import run
+    from core.recording import ANATOMY_ATTACHMENT, ANATOMY_MEDIA_TYPE, open_recording, write_derived
+
+    with open_recording(CUP_MCAP) as rec:
+        segments = np.stack([f.hand_segments for f in rec.iter_frames()])
+    hand_only = tmp_path / "hand.mcap"
+    anatomy = default_anatomy(preset="large")
+    run(write_derived(CUP_MCAP, hand_only, lambda i: {"hand_segments": segments[i]}, len(segments),
+                      keep_color=False, attachments=[(ANATOMY_ATTACHMENT, ANATOMY_MEDIA_TYPE,
+                                                     anatomy.to_json().encode())]))
+    with pytest.raises(InvalidInputError, match=r"--object OBJECT.mcap"):
+        sequence_from_recording(hand_only)
+    seq = sequence_from_recording(hand_only, object_path=CUP_MCAP)
+    assert np.allclose(seq.anatomy.rest_keypoints, anatomy.rest_keypoints, atol=1e-8)
+    truth = sequence_from_recording(CUP_MCAP, frames=seq.frames)
+    assert np.allclose(seq.segments, truth.segments, atol=1e-6)
 
 
 def test_cli_build_and_info(tmp_path, capsys):
