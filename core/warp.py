@@ -31,30 +31,56 @@ instead:
    The affine part needs at least ``MIN_PAIRS`` = 4 pairs whose source points
    are not coplanar (nor whose target points are): with fewer, the 4x4
    polynomial block of the spline's system is singular.
-3. **Projection**: each deformed vertex moves to its closest point on the
-   target surface (open3d ``RaycastingScene.compute_closest_points``).
-4. **Relaxation**, ``rounds`` times (default 3): the offset field is smoothed
-   over the source mesh's edges (``smooth_steps`` uniform-Laplacian steps of
-   weight ``smooth_weight``, default 4 x 0.5), the pairs are pinned again (a
-   second thin-plate spline of the residuals between each pair's target and
-   where the current mesh warp sends its source point, added to the offsets),
-   and the vertices are projected onto the target once more. Projection alone
-   bunches vertices on convex edges of the target and leaves concave parts
-   uncovered; the Laplacian spreads them back along the surface (the warp stays
-   smooth and, in practice, covers the target: see ``MeshWarp.report``). The
-   last operation is always the projection, so ``source_vertices + offsets``
-   lies on the target surface (to float32 precision of open3d, ~1e-8 m).
+3. **Projection** onto the target surface (open3d ``RaycastingScene``): each
+   deformed vertex is shot along its deformed normal, both ways; the nearer
+   hit on a triangle facing the same way (cosine >= 0.5) is taken when it is
+   at most 3 times as far as the closest surface point (and within 4 median
+   source edges), else the closest surface point
+   (``compute_closest_points``). Normal shooting keeps a vertex on the
+   top of a handle on the handle where the closest point would be the wall
+   beside it (cup_big -> cup_tiny: 23 -> 14 visible handle vertices more
+   than 1 mm from the wall end up on the target's wall); ``projection=
+   "closest"`` gives plain closest points. A visible source vertex never lands
+   inside the target: where its projection is deeper than 0.1 mm inside
+   another connected part of the target (meshes assembled from parts, like
+   the cups' handle ends inside the wall), it is projected again onto the
+   triangles without hidden vertices and, if a large triangle still reaches
+   into the other part, pushed out by alternating closest-point projections
+   onto the parts (it ends on the visible surface, at worst on the crease
+   where the parts meet).
+4. **Relaxation**, ``rounds`` times (default 10): the offset field beyond the
+   pairs' least-squares affine map is smoothed over the source mesh's edges
+   (``smooth_steps`` uniform-Laplacian steps of weight ``smooth_weight``,
+   default 4 x 0.5), the pairs are pinned again (a second thin-plate spline
+   of the residuals between each pair's target and where the current mesh
+   warp sends its source point, added to the offsets), and the vertices are
+   projected again. Projection alone bunches vertices on convex edges of the
+   target, leaves concave parts uncovered and drags the wall beside a moving
+   handle along; the Laplacian spreads them back along the surface and pulls
+   the wall back (cup_tiny -> cup_big: wall vertices slide at most 14 mm
+   without relaxation, 4 mm after it). Smoothing only the part beyond the
+   affine map keeps affine warps exact (a uniform Laplacian would slide
+   vertices of an irregular mesh along the surface even for a pure scaling).
+   The last operation is always the projection, so ``source_vertices +
+   offsets`` lies on the target surface (to float32 precision of open3d,
+   ~1e-8 m); the pairs land within ``report["pair_residual_mm"]`` of their
+   targets (sample cups: at most 1 mm, on the wall just above a handle's
+   attachment; handle pairs under 0.3 mm).
 
 The extrapolating warp field (``warp_points``)
 ----------------------------------------------
 * A thin-plate-spline ``RBFInterpolator`` (degree 1, global, no neighbour
   limit, ``smoothing`` 1e-9) fitted to ``vertex -> offset`` on up to
-  ``rbf_centres`` = 1000 source vertices chosen by farthest-point sampling
-  (even coverage; the dense handle is not over-represented, nor the sparse
-  body under-represented). Global rather than local (``neighbors=k``): with
-  1000 centres a global evaluation of 10^5 points costs about as much as one
-  local solve per query group and is smooth everywhere (measured in
-  ``benchmarks/bench_warp.py``). Far from the object the thin plate spline
+  ``rbf_centres`` = 500 visible source vertices (not inside another part of
+  the mesh: ``hidden_vertices``) chosen by farthest-point sampling (even
+  coverage; the dense handle is not over-represented, nor the sparse body
+  under-represented; meshes of more than 20000 vertices are first subsampled
+  at random, seeded). Global rather than local (``neighbors=k``): scipy's
+  local evaluation solves one small system per query and was 5-10 times
+  slower for 10^5 points at equal accuracy; 500 centres are about twice as
+  fast as 1000 and differ from the field of all the cup's 2314 visible
+  vertices by a median 0.1 mm (1000: 0.08 mm; 250: 0.26 mm) within 2 cm of
+  the cup (measured in ``benchmarks/bench_warp.py``). Far from the object the thin plate spline
   tends to its affine part, the best affine fit of the surface offsets.
 * Near the source surface (closer than ``surface_band``, default 3 mm) the
   field is corrected toward the mesh warp itself: with ``c`` the closest
@@ -415,6 +441,56 @@ class _SurfaceQuery:
         closest = np.einsum("nk,nkj->nj", bary, self.vertices[self.faces[tri]])
         return closest, tri, bary
 
+    def face_normals(self) -> np.ndarray:
+        """(T, 3) unit normals of the triangles (right-hand winding)."""
+        if getattr(self, "_normals", None) is None:
+            tri = self.vertices[self.faces]
+            n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            self._normals = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        return self._normals
+
+    def project(self, points, normals, max_shoot: float, min_cos: float = 0.5,
+                ratio: float = 3.0, slack: float = 1e-5):
+        """Project points onto the surface along their normals where possible.
+
+        points (N, 3), normals (N, 3) unit: a ray each way along the normal; the nearer hit
+        whose triangle faces the same way (cosine >= ``min_cos``) and that is at most
+        ``ratio`` times as far as the closest surface point (plus ``slack`` metres) and at
+        most ``max_shoot`` metres away wins; other points go to their closest surface point.
+        Returns (N, 3) points on the surface, (N,) triangle ids, (N,) bool: projected along
+        the normal.
+        """
+        o3d = self._o3d
+        points = np.asarray(points, dtype=float)
+        closest, best_tri, _ = self.closest(points)
+        limit = np.minimum(ratio * np.linalg.norm(closest - points, axis=1) + slack, max_shoot)
+        best_t = np.full(len(points), np.inf)
+        best = closest.copy()
+        fn = self.face_normals()
+        for sign in (1.0, -1.0):
+            rays = np.concatenate([points, sign * normals], axis=1).astype(np.float32)
+            ans = self._scene.cast_rays(o3d.core.Tensor(rays))
+            t = ans["t_hit"].numpy().astype(float)
+            tri = ans["primitive_ids"].numpy().astype(np.int64)
+            ok = np.isfinite(t) & (t <= limit) & (t < best_t)
+            ok[ok] &= np.einsum("nj,nj->n", fn[tri[ok]], normals[ok]) >= min_cos
+            uv = ans["primitive_uvs"].numpy().astype(float)[ok]
+            bary = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
+            best[ok] = np.einsum("nk,nkj->nj", bary, self.vertices[self.faces[tri[ok]]])
+            best_t[ok] = t[ok]
+            best_tri[ok] = tri[ok]
+        return best, best_tri, np.isfinite(best_t)
+
+
+def _vertex_normals(vertices, faces) -> np.ndarray:
+    """(V, 3) unit area-weighted vertex normals."""
+    tri = vertices[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    out = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(out, faces[:, k], n)
+    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
+
 
 def _edge_laplacian(faces, n_vertices):
     """(V, V) sparse row-normalised adjacency over the mesh's edges (uniform Laplacian)."""
@@ -430,37 +506,84 @@ def _edge_laplacian(faces, n_vertices):
     return sp.diags(inv) @ a, deg > 0
 
 
+class _Parts:
+    """The connected components of a mesh, each closed one as its own signed-distance scene."""
+
+    #: only the largest components occlude others (scans can hold many small pieces)
+    MAX_PARTS = 50
+
+    def __init__(self, vertices, faces):
+        import open3d as o3d
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        self._o3d = o3d
+        v = np.asarray(vertices, dtype=float)
+        f = np.asarray(faces, dtype=np.int64)
+        n = len(v)
+        graph = coo_matrix((np.ones(2 * len(f)), (np.concatenate([f[:, 0], f[:, 1]]),
+                                                   np.concatenate([f[:, 1], f[:, 2]]))), shape=(n, n))
+        self.count, self.vertex_label = connected_components(graph, directed=False)
+        self.face_label = self.vertex_label[f[:, 0]]
+        self.scenes = {}
+        if self.count < 2:
+            return
+        sizes = np.bincount(self.face_label, minlength=self.count)
+        order = np.argsort(-sizes)[:self.MAX_PARTS]
+        for c in order[sizes[order] >= 4]:          # a closed component has at least 4 triangles
+            scene = o3d.t.geometry.RaycastingScene()
+            scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)),
+                                o3d.core.Tensor(f[self.face_label == c].astype(np.uint32)))
+            self.scenes[int(c)] = scene
+
+    def inside_other(self, points, own, depth: float = 0.0) -> np.ndarray:
+        """(N,) bool: each point deeper than ``depth`` metres inside a component other than
+        ``own`` (N,) (component labels)."""
+        points = np.asarray(points, dtype=float)
+        out = np.zeros(len(points), dtype=bool)
+        for c, scene in self.scenes.items():
+            others = np.nonzero(own != c)[0]
+            if len(others) == 0:
+                continue
+            sd = scene.compute_signed_distance(
+                self._o3d.core.Tensor(points[others].astype(np.float32))).numpy()
+            out[others[sd < -depth]] = True
+        return out
+
+
+    def push_out(self, points, depth: float = 0.0, rounds: int = 8) -> np.ndarray:
+        """(N, 3) points moved out of every component they are deeper than ``depth`` inside.
+
+        Alternating projections: a point inside a component goes to that component's
+        closest surface point, which may lie inside another; a few rounds bring it to the
+        visible surface (near a junction of two parts: onto the crease where they meet).
+        """
+        out = np.array(points, dtype=float)
+        for _ in range(rounds):
+            moved = False
+            for scene in self.scenes.values():
+                t = self._o3d.core.Tensor(out.astype(np.float32))
+                inside = scene.compute_signed_distance(t).numpy() < -depth
+                if inside.any():
+                    query = self._o3d.core.Tensor(out[inside].astype(np.float32))
+                    out[inside] = scene.compute_closest_points(query)["points"].numpy()
+                    moved = True
+            if not moved:
+                break
+        return out
+
+
 def hidden_vertices(vertices, faces) -> np.ndarray:
     """(V,) bool: vertices inside another connected component of the mesh.
 
     Meshes built from parts (``core.objects``: a cup's handle tube ends inside
     the body's wall) and scans merged from pieces have surface inside the
     object; the warp field is not fitted there (a hidden handle end moves with
-    the handle, the wall around it stays: no smooth field does both).
+    the handle, the wall around it stays: no smooth field does both), and
+    visible source vertices are not projected there.
     """
-    import open3d as o3d
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    v = np.asarray(vertices, dtype=float)
-    f = np.asarray(faces, dtype=np.int64)
-    n = len(v)
-    graph = coo_matrix((np.ones(2 * len(f)), (np.concatenate([f[:, 0], f[:, 1]]),
-                                               np.concatenate([f[:, 1], f[:, 2]]))), shape=(n, n))
-    count, label = connected_components(graph, directed=False)
-    hidden = np.zeros(n, dtype=bool)
-    if count < 2:
-        return hidden
-    face_label = label[f[:, 0]]
-    sizes = np.bincount(face_label, minlength=count)
-    for c in np.nonzero(sizes >= 4)[0]:          # a closed component has at least 4 triangles
-        scene = o3d.t.geometry.RaycastingScene()
-        scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)),
-                            o3d.core.Tensor(f[face_label == c].astype(np.uint32)))
-        others = np.nonzero(label != c)[0]
-        occ = scene.compute_occupancy(o3d.core.Tensor(v[others].astype(np.float32))).numpy()
-        hidden[others[occ > 0.5]] = True
-    return hidden
+    parts = _Parts(vertices, faces)
+    return parts.inside_other(vertices, parts.vertex_label)
 
 
 def _farthest_points(points, count: int, seed_index: int = 0) -> np.ndarray:
@@ -508,7 +631,7 @@ class MeshWarp:
     """
 
     def __init__(self, source_vertices, source_faces, target_vertices, target_faces, offsets,
-                 correspondences: Correspondences | None = None, rbf_centres: int = 1000,
+                 correspondences: Correspondences | None = None, rbf_centres: int = 500,
                  surface_band: float = 0.003, report: dict | None = None):
         from scipy.interpolate import RBFInterpolator
 
@@ -529,6 +652,8 @@ class MeshWarp:
         candidates = np.nonzero(used & ~self.hidden)[0]
         if len(candidates) < MIN_PAIRS:
             candidates = np.nonzero(used)[0]
+        if len(candidates) > 20000:
+            candidates = np.sort(np.random.default_rng(0).choice(candidates, 20000, replace=False))
         centres = candidates[_farthest_points(self.source_vertices[candidates], int(rbf_centres))]
         self.centre_indices = centres
         self._field = RBFInterpolator(self.source_vertices[centres], self.offsets[centres],
@@ -543,7 +668,8 @@ class MeshWarp:
     def fit(cls, source_vertices, source_faces, target_vertices, target_faces,
             correspondences: Correspondences, *, max_distance: float | None = None,
             rounds: int = 10, smooth_steps: int = 4, smooth_weight: float = 0.5,
-            rbf_centres: int = 1000, surface_band: float = 0.003,
+            rbf_centres: int = 500, surface_band: float = 0.003, projection: str = "normal",
+            max_shoot: float | None = None,
             source_name: str = "source mesh", target_name: str = "target mesh") -> "MeshWarp":
         """Warp the source mesh onto the target from correspondence pairs.
 
@@ -571,6 +697,8 @@ class MeshWarp:
             raise InvalidInputError("correspondences must be a Correspondences (read_correspondences(path))")
         if not isinstance(rounds, int) or rounds < 0:
             raise InvalidInputError(f"rounds must be a whole number >= 0, got {rounds!r}")
+        if projection not in ("normal", "closest"):
+            raise InvalidInputError(f"projection must be 'normal' or 'closest', got {projection!r}")
         if not 0.0 <= smooth_weight <= 1.0:
             raise InvalidInputError(f"smooth_weight must lie in 0..1, got {smooth_weight!r}")
         correspondences.validate()
@@ -583,6 +711,13 @@ class MeshWarp:
 
         source_query = _SurfaceQuery(sv, sf)
         target_query = _SurfaceQuery(tv, tf)
+        # visible source vertices go onto the target's visible surface, not inside a part:
+        # where a projection lands deeper than 0.1 mm inside another part of the target, it is
+        # redone onto the triangles with no hidden vertex
+        target_parts = _Parts(tv, tf)
+        source_visible = ~hidden_vertices(sv, sf)
+        strict_faces = tf[~np.any(target_parts.inside_other(tv, target_parts.vertex_label)[tf], axis=1)]
+        strict_query = _SurfaceQuery(tv, strict_faces) if len(strict_faces) else target_query
         _, pair_tri, pair_bary = source_query.closest(pairs.source)
         pair_faces = sf[pair_tri]
 
@@ -594,7 +729,26 @@ class MeshWarp:
                               kernel="thin_plate_spline", degree=1)
         deformed = sv + tps(sv)
         # 3. projection onto the target
-        offsets = target_query.closest(deformed)[0] - sv
+        edge = np.linalg.norm(sv[sf[:, 0]] - sv[sf[:, 1]], axis=1)
+        shoot = float(max_shoot) if max_shoot is not None else 4.0 * float(np.median(edge))
+
+        def project(points):
+            normals = _vertex_normals(points, sf)
+
+            def onto(query, p, n):
+                if projection == "closest":
+                    return query.closest(p)[:2]
+                return query.project(p, n, shoot)[:2]
+
+            out, tri = onto(target_query, points, normals)
+            bad = source_visible & target_parts.inside_other(out, target_parts.face_label[tri], 1e-4)
+            if bad.any():
+                out[bad] = onto(strict_query, points[bad], normals[bad])[0]
+                # a large triangle can still reach into the other part: out of it, to its surface
+                out[bad] = target_parts.push_out(out[bad], 1e-4)
+            return out
+
+        offsets = project(deformed) - sv
         # 4. relaxation: smooth, pin the pairs, project
         # the pairs' least-squares affine map: smoothing acts on the offsets beyond it
         homogeneous = np.c_[pairs.source, np.ones(len(pairs))]
@@ -610,7 +764,7 @@ class MeshWarp:
             residual = pairs.target - pair_positions(offsets)
             pin = RBFInterpolator(pairs.source, residual, kernel="thin_plate_spline", degree=1)
             offsets = offsets + pin(sv)
-            offsets = target_query.closest(sv + offsets)[0] - sv
+            offsets = project(sv + offsets) - sv
 
         warped = sv + offsets
         pair_residual = np.linalg.norm(pair_positions(offsets) - pairs.target, axis=1)
