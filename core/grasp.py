@@ -121,6 +121,8 @@ class GraspSettings:
     """Parameters of grasp synthesis (metres, radians; thesis values where it gives them).
 
     samples : pose samples per segment in every local-sampling round (N)
+    hand_samples : whole-hand samples per round (joint-space perturbations of the best
+        configuration, :func:`hand_proposals`), added to every segment's candidates
     init_samples : at most this many prior rows (whole observed hands) are the
         initialisation's candidates; more are subsampled by weight
     levels : rounds of local sampling and belief propagation after the initialisation
@@ -138,6 +140,7 @@ class GraspSettings:
     """
 
     samples: int = 64
+    hand_samples: int = 32
     init_samples: int = 256
     levels: int = 10
     keep: int = 5
@@ -156,6 +159,10 @@ class GraspSettings:
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
                 raise InvalidInputError(f"grasp setting {name} must be a whole number >= 1, not {value!r}")
+        if (not isinstance(self.hand_samples, (int, np.integer)) or isinstance(self.hand_samples, bool)
+                or self.hand_samples < 0):
+            raise InvalidInputError(f"grasp setting hand_samples must be a whole number >= 0, "
+                                    f"not {self.hand_samples!r}")
         if not isinstance(self.levels, (int, np.integer)) or isinstance(self.levels, bool) or self.levels < 0:
             raise InvalidInputError(f"grasp setting levels must be a whole number >= 0, not {self.levels!r}")
         if self.keep > self.samples:
@@ -487,6 +494,9 @@ def joint_gaps(anatomy: Anatomy, segment_poses: np.ndarray) -> np.ndarray:
     return np.linalg.norm(poses[1:, :3, 3] - attach, axis=1)
 
 
+_SNAP_MODE = ["closed"]
+
+
 def snap_to_hand(anatomy: Anatomy, segment_poses: np.ndarray, tip_segments=()) -> HandPose:
     """The closed hand (joint angles, zero root offsets) nearest to 16 independent segment poses.
 
@@ -498,6 +508,8 @@ def snap_to_hand(anatomy: Anatomy, segment_poses: np.ndarray, tip_segments=()) -
     from .transforms import rigid_fit
 
     ik = inverse_kinematics(anatomy, poses)
+    if _SNAP_MODE[0] == "offsets":
+        return ik
     closed = HandPose(ik.palm, ik.angles)
     target = keypoints_from_segments(anatomy, poses)
     current = keypoints_from_segments(anatomy, forward_kinematics(anatomy, closed))
@@ -511,6 +523,36 @@ def snap_to_hand(anatomy: Anatomy, segment_poses: np.ndarray, tip_segments=()) -
             weights[SEGMENT_KEYPOINTS[s]] = 4.0
     motion = rigid_fit(current, target, weights)
     return HandPose(motion @ closed.palm, closed.angles)
+
+
+def hand_proposals(anatomy: Anatomy, config: np.ndarray, ranges, scale: float, count: int,
+                   rng: np.random.Generator) -> np.ndarray:
+    """(count, 16, 4, 4) whole-hand samples around a configuration, in joint space.
+
+    config : (16, 4, 4) segment -> object (the best configuration so far); ranges : the 16
+    per-segment kernels (core.handsampling.SamplingRanges), scaled by ``scale``. Every
+    proposal is the configuration's joint angles (inverse kinematics, root offsets kept)
+    with every joint's (flex, abd, twist) moved uniformly within its segment's rotation
+    half-ranges; every fourth proposal also moves the palm within the palm's kernel (the
+    others keep it, so fingers of different proposals stay compatible with one palm). The
+    per-segment kernels of the thesis move one segment at a time; these move whole fingers.
+    """
+    from .transforms import joint_rotation
+
+    if count == 0:
+        return np.zeros((0, N_SEGMENTS, 4, 4))
+    base = inverse_kinematics(anatomy, config)
+    half = np.array([r.rotation for r in ranges[1:]]) * scale                  # (15, 3)
+    angles = base.angles[None] + rng.uniform(-1.0, 1.0, (count, N_SEGMENTS - 1, 3)) * half
+    palm = np.broadcast_to(base.palm, (count, 4, 4)).copy()
+    moved = np.arange(count) % 4 == 0
+    k = int(moved.sum())
+    d_rot = rng.uniform(-1.0, 1.0, (k, 3)) * np.asarray(ranges[0].rotation) * scale
+    d_t = rng.uniform(-1.0, 1.0, (k, 3)) * np.asarray(ranges[0].translation) * scale
+    palm[moved, :3, :3] = base.palm[:3, :3] @ joint_rotation(d_rot)
+    palm[moved, :3, 3] = base.palm[:3, 3] + d_t @ base.palm[:3, :3].T
+    offsets = np.broadcast_to(base.root_offsets, (count, 5, 3))
+    return forward_kinematics(anatomy, HandPose(palm, angles, offsets))
 
 
 def iter_synthesize_grasp(prior, anatomy: Anatomy, surface, settings: GraspSettings | None = None):
@@ -565,10 +607,12 @@ def iter_synthesize_grasp(prior, anatomy: Anatomy, surface, settings: GraspSetti
     for level in range(settings.levels):
         scale = level_scale(level, settings.levels, settings.shrink)
         kernels = [best_samples(belief[s], candidates[s], settings.keep) for s in range(N_SEGMENTS)]
+        hands = hand_proposals(anatomy, config, ranges, scale, settings.hand_samples, rng)
         candidates = []
         for s in range(N_SEGMENTS):
             drawn = sample_around(kernels[s], ranges[s].scaled(scale), settings.samples, rng)
-            candidates.append(np.concatenate([drawn, config[s][None]]))   # the best so far stays
+            # the best so far stays a candidate
+            candidates.append(np.concatenate([drawn, hands[:, s], config[s][None]]))
         progress_fraction = level / (settings.levels - 1) if settings.levels > 1 else 1.0
         sigma_prox = settings.sigma_prox * (settings.final_sigma_prox / settings.sigma_prox) ** progress_fraction
         log_phi, log_psi, parts = potentials(candidates, sigma_prox)

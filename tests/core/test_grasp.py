@@ -1,0 +1,268 @@
+"""Grasp synthesis (core.grasp, thesis 5.5): the energies on analytic cases, synthesis on the
+training cup and on another cup and hand, and ``hoi grasp`` end to end."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core.errors import InvalidInputError
+from core.grasp import (
+    GraspSettings, contact_energy, hand_volume, intersection_energy, penetration_depth,
+    prior_energy, synthesize_grasp,
+)
+from core.handmodel import SEGMENT_NAMES, TIP_KEYPOINTS
+from core.kinematics import keypoints_from_segments
+
+ROOT = Path(__file__).resolve().parents[2]
+INDEX_DP = SEGMENT_NAMES.index("index_dp")
+THUMB_DP = SEGMENT_NAMES.index("thumb_dp")
+
+
+@pytest.fixture(scope="module")
+def training():
+    """One person's firm grasp of cup_big (ground truth of the cup scenario, 40 frames)."""
+    from core.prior import build_prior, sequence_from_scenario
+    from core.scenarios import make_scenario
+
+    scenario = make_scenario("cup", frames=40)
+    start, end = scenario.events["grasp"]
+    sequence = sequence_from_scenario(scenario, frames=(start, end + 1))
+    return scenario, sequence, build_prior([sequence])
+
+
+@pytest.fixture(scope="module")
+def cup_surface(training):
+    from core.graspmetrics import ObjectSurface
+
+    scenario = training[0]
+    vertices, faces = scenario.object.mesh()[:2]
+    return ObjectSurface(vertices, faces, what="cup_big")
+
+
+@pytest.fixture(scope="module")
+def box_surface():
+    """A 10 cm cube centred at the origin: its top face is the plane z = 0.05."""
+    import trimesh
+
+    from core.graspmetrics import ObjectSurface
+
+    box = trimesh.creation.box(extents=(0.1, 0.1, 0.1))
+    return ObjectSurface(np.asarray(box.vertices), np.asarray(box.faces), what="box")
+
+
+def _lying_on_top(height):
+    """index_dp poses with their axis along world +X, pad (+Z) facing down, the axis
+    ``height`` metres above the cube's top face (negative: inside). (N, 4, 4)."""
+    # columns: the segment's X, Y (the axis) and Z (palmar) in the cube's frame
+    rotation = np.column_stack([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    assert np.isclose(np.linalg.det(rotation), 1.0)
+    poses = np.tile(np.eye(4), (len(height), 1, 1))
+    poses[:, :3, :3] = rotation
+    poses[:, :3, 3] = np.stack([np.full(len(height), -0.01), np.zeros(len(height)),
+                                0.05 + np.asarray(height)], axis=1)
+    return poses
+
+
+# -- V4, intersection (eq. 5.8) -----------------------------------------------------------
+def test_intersection_is_zero_away_from_the_object_and_grows_inside(box_surface):
+    from core.anatomy import default_anatomy
+
+    anatomy = default_anatomy()
+    radius = 0.5 * anatomy.thickness[INDEX_DP]     # the swept spheres' largest radius (proximal end)
+    assert hand_volume(anatomy)[INDEX_DP][1].max() == pytest.approx(radius)
+    heights = np.array([0.05, 0.02, radius + 0.0005, radius - 0.001, 0.002, 0.0, -0.003])
+    depth = penetration_depth(box_surface, anatomy, INDEX_DP, _lying_on_top(heights))
+    # analytic: every axis point lies `height` above the face, so d_inter = r_max - height
+    expected = np.maximum(radius - heights, 0.0)
+    np.testing.assert_allclose(depth, expected, atol=2e-5)
+    sigma = 0.0005
+    v4 = intersection_energy(box_surface, anatomy, INDEX_DP, _lying_on_top(heights), sigma)
+    np.testing.assert_allclose(v4, (expected / sigma) ** 2, rtol=1e-3, atol=1e-3)
+    assert v4[0] == v4[1] == v4[2] == 0.0
+    assert np.all(np.diff(v4[3:]) > 0)                # deeper inside costs more
+    # 1 mm of penetration costs (1 / 0.5)^2 = 4 nats with the default sigma_inter
+    one_mm = intersection_energy(box_surface, anatomy, INDEX_DP, _lying_on_top(np.array([radius - 0.001])))
+    assert one_mm[0] == pytest.approx(4.0, rel=1e-2)
+
+
+def test_intersection_of_the_palm_plate(box_surface):
+    from core.anatomy import default_anatomy
+
+    anatomy = default_anatomy()
+    # the palm flat on the cube, its palmar side (+Z) down: the plate's radius is 0.45 x 30 mm
+    palm = np.eye(4)
+    palm[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    radius = 0.45 * anatomy.thickness[0]
+    for height, want in ((radius + 0.002, 0.0), (radius - 0.002, 0.002)):
+        pose = palm.copy()
+        pose[:3, 3] = (0.0, 0.04, 0.05 + height)     # the plate spans y 0.04 - (0..0.08), over the face
+        d = penetration_depth(box_surface, anatomy, 0, pose[None])
+        assert d[0] == pytest.approx(want, abs=1e-4)
+
+
+# -- V2, V3 ---------------------------------------------------------------------------------
+def test_prior_energy_is_lowest_at_the_observed_poses(training):
+    _, sequence, prior = training
+    observed = sequence.segments[:, INDEX_DP]
+    moved = observed.copy()
+    moved[:, :3, 3] += (0.0, 0.0, 0.01)
+    assert np.all(prior_energy(prior, INDEX_DP, observed) < prior_energy(prior, INDEX_DP, moved))
+
+
+def test_contact_energy_is_lowest_at_the_contacts(training):
+    _, sequence, prior = training
+    for segment in (THUMB_DP, INDEX_DP):
+        observed = sequence.segments[len(sequence.segments) // 2][segment]
+        energies = []
+        for shift in (0.0, 0.003, 0.006, 0.012):
+            pose = observed.copy()
+            pose[:3, 3] -= shift * observed[:3, 2]       # away from the object: the pad is +Z
+            energies.append(contact_energy(prior, segment, pose[None])[0])
+        assert np.all(np.diff(energies) > 0), (SEGMENT_NAMES[segment], energies)
+    # a segment that never touched has no contact term
+    little = SEGMENT_NAMES.index("little_dp")
+    assert len(prior.contacts[little]) == 0
+    assert np.all(contact_energy(prior, little, sequence.segments[:, little]) == 0.0)
+
+
+def test_bad_arguments_raise_clear_errors(training, box_surface):
+    from core.anatomy import default_anatomy
+
+    prior = training[2]
+    with pytest.raises(InvalidInputError, match="segment must be an index 0..15"):
+        prior_energy(prior, 16, np.eye(4)[None])
+    with pytest.raises(InvalidInputError, match=r"\(N, 4, 4\)"):
+        intersection_energy(box_surface, default_anatomy(), 3, np.eye(4))
+    with pytest.raises(InvalidInputError, match="samples must be a whole number >= 1"):
+        GraspSettings(samples=0)
+    with pytest.raises(InvalidInputError, match="unknown segment names index_tip"):
+        GraspSettings(contact_segments=("index_tip",))
+    with pytest.raises(InvalidInputError, match="sigma_inter must be a positive number"):
+        GraspSettings(sigma_inter=0.0)
+
+
+# -- synthesis ------------------------------------------------------------------------------
+def test_synthesis_on_the_training_cup_reproduces_the_observed_grasp(training, cup_surface):
+    scenario, sequence, prior = training
+    calls = []
+    result = synthesize_grasp(prior, scenario.anatomy, cup_surface, GraspSettings(seed=0),
+                              progress=lambda *step: calls.append(step))
+    observed = keypoints_from_segments(scenario.anatomy, sequence.segments[len(sequence.segments) // 2])
+    errors_mm = 1000 * np.linalg.norm(result.keypoints - observed, axis=1)[TIP_KEYPOINTS]
+    # thumb, index and middle hold the handle: measured 0.1-1.8 mm; ring and little curl below it
+    assert np.all(errors_mm[:3] < 4.0), errors_mm
+    assert np.all(errors_mm < 8.0), errors_mm
+    m = result.metrics
+    assert m["max_penetration_mm"] <= 2.0
+    assert m["anatomical_violation_deg"] <= 10.0
+    for name in ("thumb_dp", "index_dp", "middle_dp"):
+        assert m["contact_mm"][name] <= 2.0, (name, m["contact_mm"])
+    # the closed hand: every joint closed, the BP result's gaps small
+    from core.grasp import joint_gaps
+
+    assert joint_gaps(scenario.anatomy, result.segment_poses).max() < 1e-9
+    assert result.gaps.max() < 0.003
+    assert calls[0][0] == 0 and calls[-1][0] == calls[-1][1]
+
+
+def test_synthesis_is_deterministic_for_a_seed(training, cup_surface):
+    scenario, _, prior = training
+    settings = GraspSettings(levels=3, samples=24, hand_samples=8, seed=5)
+    a = synthesize_grasp(prior, scenario.anatomy, cup_surface, settings)
+    b = synthesize_grasp(prior, scenario.anatomy, cup_surface, settings)
+    np.testing.assert_array_equal(a.segment_poses, b.segment_poses)
+    c = synthesize_grasp(prior, scenario.anatomy, cup_surface,
+                         GraspSettings(levels=3, samples=24, hand_samples=8, seed=6))
+    assert not np.array_equal(a.segment_poses, c.segment_poses)
+
+
+def _pairs(source: str, target: str):
+    """The committed correspondences, or pairs made from the cups' features."""
+    from core.warp import Correspondences, read_correspondences
+
+    path = ROOT / "sample_scenes" / "correspondences" / f"{source}_to_{target}.json"
+    if path.is_file():
+        return read_correspondences(path)
+    from core.objects import make_object
+
+    a, b = make_object(source), make_object(target)
+    names = ("handle_top", "handle_bottom", "handle_outer", "handle_opening", "rim_centre")
+    src = [a.features[n] for n in names] + [(0.0, 0.04, 0.05), (-0.04, 0.0, 0.05), (0.0, -0.04, 0.05)]
+    dst = [b.features[n] for n in names] + [(0.0, 0.04, 0.05), (-0.04, 0.0, 0.05), (0.0, -0.04, 0.05)]
+    return Correspondences(np.array(src), np.array(dst), list(names) + ["body 90", "body 180", "body 270"])
+
+
+def test_transfer_to_another_cup_and_another_hand(training):
+    """Figure 5.14/5.15: the prior of one person on cup_big grasps cup_medium with a smaller hand."""
+    from core.graspmetrics import ObjectSurface
+    from core.scanning import read_mesh
+    from core.scenarios import persons
+    from core.warp import MeshWarp
+
+    prior = training[2]
+    vertices, faces = read_mesh(ROOT / "sample_scenes" / "meshes" / "cup_medium.ply")
+    warp = MeshWarp.fit(prior.mesh_vertices, prior.mesh_faces, vertices, faces, _pairs("cup_big", "cup_medium"))
+    hand = persons(2)[1]                                # 168 mm, the training hand is 187 mm
+    adapted = prior.retargeted(hand).warped(warp)
+    result = synthesize_grasp(adapted, hand, ObjectSurface(vertices, faces), GraspSettings(seed=0))
+    m = result.metrics
+    assert m["max_penetration_mm"] <= 2.0, m
+    assert m["anatomical_violation_deg"] <= 10.0, m
+    for name in ("thumb_dp", "index_dp", "middle_dp"):
+        assert m["contact_mm"][name] <= 2.5, (name, m["contact_mm"])
+    # the grasp is for the target hand: its segment lengths
+    np.testing.assert_allclose(np.linalg.norm(result.keypoints[4] - result.keypoints[3]),
+                               hand.segment_lengths[THUMB_DP], rtol=1e-6)
+
+
+# -- hoi grasp -------------------------------------------------------------------------------
+def test_hoi_grasp_end_to_end(training, tmp_path, capsys):
+    from core.cli import main
+    from core.graspmetrics import read_grasp
+    from core.scenarios import persons
+    from core.warp import write_correspondences
+
+    prior_path = tmp_path / "prior.npz"
+    training[2].save(prior_path)
+    pairs_path = tmp_path / "pairs.json"
+    write_correspondences(pairs_path, _pairs("cup_big", "cup_medium"))
+    hand_path = tmp_path / "hand.json"
+    hand = persons(2)[1]
+    hand_path.write_text(hand.to_json())
+    out = tmp_path / "grasp.json"
+    mesh = ROOT / "sample_scenes" / "meshes" / "cup_medium.ply"
+    code = main(["grasp", str(prior_path), "--mesh", str(mesh), "--correspondences", str(pairs_path),
+                 "--hand", str(hand_path), "--seed", "1", "--levels", "4", "-q", "-o", str(out)])
+    printed = capsys.readouterr()
+    assert code == 0, printed.err
+    assert "max penetration" in printed.out and "anatomical violation" in printed.out
+    grasp = read_grasp(out)
+    np.testing.assert_allclose(grasp["anatomy"].rest_keypoints, hand.rest_keypoints, atol=1e-8)
+    assert grasp["metrics"]["max_penetration_mm"] <= 3.0
+    assert set(grasp["metrics"]["contact_mm"]) >= {"thumb_dp", "index_dp", "middle_dp"}
+    # the keypoints are the segments' (hand-model.md)
+    np.testing.assert_allclose(keypoints_from_segments(hand, grasp["segment_poses"]), grasp["keypoints"],
+                               atol=1e-8)
+
+
+def test_hoi_grasp_bad_inputs_give_one_clear_line(training, tmp_path, capsys):
+    from core.cli import main
+
+    mesh = ROOT / "sample_scenes" / "meshes" / "cup_medium.ply"
+    bad_prior = tmp_path / "old.npz"
+    np.savez(bad_prior, format=np.array("hoi.prior"), format_version=np.array(99))
+    pairs = tmp_path / "pairs.json"
+    pairs.write_text(json.dumps({"format": "hoi.correspondences", "format_version": 1, "pairs": []}))
+    code = main(["grasp", str(bad_prior), "--mesh", str(mesh), "--correspondences", str(pairs),
+                 "-o", str(tmp_path / "g.json")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "version 99" in err and "Traceback" not in err
+    good_prior = tmp_path / "prior.npz"
+    training[2].save(good_prior)
+    code = main(["grasp", str(good_prior), "--mesh", str(mesh), "--correspondences", str(pairs),
+                 "--seed", "-1", "-o", str(tmp_path / "g.json")])
+    assert code == 2
+    assert "--seed -1: must be >= 0" in capsys.readouterr().err
