@@ -13,22 +13,30 @@ against the object's closed mesh:
     The deepest point of either surface inside the other, millimetres:
     ``max(max over hand vertices of -sdf_object, max over object vertices of
     -sdf_hand, 0)``. The second term (object vertices inside the hand mesh;
-    only those within the hand's bounding box are tested, one ray-cast query)
-    catches thin object features, e.g. a handle's edge, that pierce the skin
-    between hand vertices. Both are vertex samples: the depth is exact up to
-    the mesh resolution (hand edges about 2.5 mm, so a face crossing between
-    vertices may be under-estimated by a fraction of a millimetre).
+    only those within the hand's bounding box are tested) catches thin object
+    features that pass between hand vertices (median hand edge 2.5 mm): in
+    the authored medium-cup grasp of ``core.scenarios.cup_grasp`` the cup's
+    rim lies 7.9 mm deep in the thumb's pad (confirmed by the generalized
+    winding number) while no hand vertex is deeper than 2.0 mm in the cup.
+    Both terms are vertex samples: a face of one crossing a face of the other
+    between vertices can still be under-estimated by a fraction of the
+    edge lengths.
 ``penetration_volume_cm3``, ``voxel_mm``
     The volume inside both the hand mesh and the object, cm^3, counted on
     voxels of ``voxel`` metres (1 mm by default; reported as ``voxel_mm``)
     over the overlap of the two bounding boxes: a voxel counts when its centre
-    is inside both. The grid is anchored at the overlap box's lower corner. It
-    is evaluated coarse to fine: blocks of ``BLOCK`` x ``BLOCK`` x ``BLOCK``
-    voxels are skipped when the signed distance of either mesh at the block's
-    centre exceeds the block's half diagonal (signed distances are true
-    Euclidean distances, so such a block lies wholly outside that mesh); the
-    pruning therefore never changes the count. Inside the remaining blocks the
-    object is tested first and the hand only at voxels inside the object.
+    is inside both. The grid is anchored at the overlap box's lower corner.
+    Evaluated coarse to fine (an octree walk): cells of S x S x S voxels (S a
+    power of two, at most ``TOP_CELLS`` cells at the top) are kept while the
+    signed distance of both meshes at the cell's centre is under the cell's
+    half diagonal, then split into 8; at S = 1 the voxel centres are tested
+    for inside (the object first, the hand only where inside the object).
+    Distances are true Euclidean distances, so a dropped cell lies wholly
+    outside one mesh: the pruning never changes the count. Checked against an
+    independent Monte Carlo estimate with the generalized winding number
+    (400 000 samples): authored cup grasps 0.025 and 2.09 cm^3 (0.5 mm
+    voxels) against 0.024 and 2.05 cm^3; and in the tests against the
+    analytic volume of a hand sunk into a box.
 ``contact_mm``
     For every segment named in ``contact_segments``, the distance of its skin
     (the hand-mesh vertices whose largest skin weight is that segment) to the
@@ -49,23 +57,29 @@ against the object's closed mesh:
 Inside and outside (choices the thesis leaves open):
 
 * Object: ``ObjectSurface`` splits the mesh into its connected components
-  and builds one ``open3d.t.geometry.RaycastingScene`` per component (signed
-  distance: exact unsigned distance, sign by ray parity with ``NSAMPLES``
-  rays voting, because grid points on axis-aligned faces can send a ray
-  through an edge) plus one over the whole mesh for unsigned distances and
-  closest points. The signed distance of the union is the minimum of the
-  components' (the CSG union): exact outside the object and wherever the
-  nearest surface belongs to the union's boundary, a lower bound on the depth
-  where components overlap (the sample cups' handle ends are embedded in the
-  cup wall; one parity test over both would call that overlap "outside").
-  A component's winding does not matter for the sign.
-* Hand: one RaycastingScene of the skinned hand mesh, built per call (about
-  15 000 triangles: a few milliseconds). Sign by ray parity. Where the
-  skinned mesh overlaps itself (a curled finger pressed into its neighbour or
-  the palm; linear blend skinning does not prevent it) the parity is even and
-  such points count as outside the hand, so the volume and the object-vertex
-  depth are slight under-estimates there; the hand-vertex depth, which
-  dominates in practice, does not depend on the hand's inside at all.
+  (closed shells) and builds one ``open3d.t.geometry.RaycastingScene`` over
+  the whole mesh (unsigned distances, closest points) and, for a mesh of
+  several shells, one per shell (inside/outside by ray parity,
+  ``compute_occupancy`` with ``NSAMPLES`` rays voting, because a ray from a
+  grid point can pass through an edge of an axis-aligned face). A point is
+  inside when it is inside any shell; its signed distance is then minus the
+  largest distance to a shell containing it, else the unsigned distance:
+  the minimum of the shells' signed distances (CSG union). This is exact
+  outside the object and wherever the nearest surface belongs to the union's
+  boundary, and a lower bound on the depth where shells overlap (the sample
+  cups' handle ends are embedded in the cup wall, where one parity test over
+  both shells would say "outside"). Winding does not matter. Occupancy costs
+  about a tenth of a distance query, so ``grasp_metrics`` computes distances
+  only where it needs them (points inside, contact segments' skin, cells
+  near both surfaces).
+* Hand: one RaycastingScene of the skinned hand mesh, built per call (16 758
+  triangles: a few milliseconds), inside by ray parity. Where the skinned
+  mesh overlaps itself (a curled finger pressed into its neighbour or the
+  palm; linear blend skinning does not prevent it) the parity is even and
+  such points count as outside the hand: the volume and the object-vertex
+  depth may be under-estimated there. On the authored cup grasps parity and
+  the winding number agree at every sample inside the cup. The hand-vertex
+  depth does not depend on the hand's inside at all.
 * The hand mesh of an anatomy (``core.handmesh.hand_mesh``) is cached per
   anatomy (keyed by side, rest keypoints and thickness), with its vertex
   owners (argmax of the skin weights).
@@ -108,6 +122,8 @@ MIN_EXTENT = 0.002
 MAX_EXTENT = 5.0
 #: at most this many cells at the top level of the coarse-to-fine volume count
 TOP_CELLS = 4096
+#: ... and at most this many at any finer level (memory; else a larger voxel is asked for)
+MAX_CELLS = 4_000_000
 
 
 # =====================================================================================
@@ -326,6 +342,8 @@ def _check_poses(segment_poses) -> np.ndarray:
 
 
 def _contact_indices(contact_segments) -> list[int]:
+    if contact_segments is None:
+        return []
     if isinstance(contact_segments, str):
         contact_segments = [contact_segments]
     out = []
@@ -366,6 +384,10 @@ def _overlap_volume(a: _Solid, a_bounds: np.ndarray, b: _Solid, b_bounds: np.nda
         if keep.any():
             keep[keep] = b.below(centres[keep], radius)
         size //= 2
+        if 8 * int(np.count_nonzero(keep)) > MAX_CELLS:
+            raise InvalidInputError(
+                f"penetration volume: hand and object overlap over more than {MAX_CELLS} cells of "
+                f"{size * voxel * 1000:.3g} mm; choose a larger voxel than {voxel * 1000:.3g} mm")
         cells = (cells[keep, None, :] * 2 + children[None]).reshape(-1, 3)
         cells = cells[np.all(cells * size < n, axis=1)]
     if len(cells) == 0:

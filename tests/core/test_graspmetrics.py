@@ -368,3 +368,28 @@ def test_the_hand_mesh_is_cached_per_anatomy(anatomy):
     first = graspmetrics._hand(anatomy)
     assert graspmetrics._hand(default_anatomy()) is first
     assert graspmetrics._hand(anatomy.scaled(1.1)) is not first
+
+
+def test_a_left_hand_mirrored_on_a_mirrored_cup_measures_the_same(anatomy, cup, cup_surface):
+    from core.kinematics import mirror_pose
+
+    right = grasp_metrics(anatomy, forward_kinematics(anatomy, cup_grasp(cup, anatomy).pose), cup_surface,
+                          ["index_dp", "thumb_dp"])
+    v, f, _ = cup.mesh()
+    mirrored = ObjectSurface(v * np.array([-1.0, 1.0, 1.0]), f[:, ::-1], "mirrored cup")
+    left = anatomy.mirrored()
+    poses = forward_kinematics(left, mirror_pose(cup_grasp(cup, anatomy).pose))
+    m = grasp_metrics(left, poses, mirrored, ["index_dp", "thumb_dp"])
+    assert m["max_penetration_mm"] == pytest.approx(right["max_penetration_mm"], abs=0.01)
+    assert m["contact_mm"] == pytest.approx(right["contact_mm"], abs=0.01)
+    assert m["anatomical_violation_deg"] == pytest.approx(right["anatomical_violation_deg"], abs=1e-6)
+    assert m["penetration_volume_cm3"] == pytest.approx(right["penetration_volume_cm3"], abs=0.01)
+
+
+def test_a_volume_grid_too_fine_for_memory_asks_for_a_larger_voxel(anatomy, rest_poses, rest_vertices,
+                                                                   monkeypatch):
+    z0 = rest_vertices[:, 2].min() + 0.01
+    surface = box_surface((-0.2, -0.2, z0 - 0.1), (0.3, 0.4, z0))
+    monkeypatch.setattr(graspmetrics, "MAX_CELLS", 2000)
+    with pytest.raises(InvalidInputError, match="choose a larger voxel than 1 mm"):
+        grasp_metrics(anatomy, rest_poses, surface, contact_segments=None)
