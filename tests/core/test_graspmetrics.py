@@ -196,7 +196,7 @@ def test_a_hand_pressed_into_a_box_penetrates_by_the_depth(anatomy, rest_poses, 
     assert m["max_penetration_mm"] == pytest.approx(depth * 1000, abs=0.01)
     truth = volume_below(rest_vertices, hand_mesh(anatomy).faces, z0) * 1e6
     assert truth > 0
-    assert m["penetration_volume_cm3"] == pytest.approx(truth, rel=0.12)
+    assert m["penetration_volume_cm3"] == pytest.approx(truth, rel=0.05)   # 1 mm voxels: 0.4-3 %
     assert m["contact_mm"]["palm"] == 0.0                   # the palm's back penetrates
     assert m["anatomical_violation_deg"] == 0.0
 
@@ -213,7 +213,7 @@ def test_the_volume_grows_with_the_depth_and_converges_with_the_voxel(anatomy, r
     truth = volume_below(rest_vertices, hand_mesh(anatomy).faces, z0) * 1e6
     fine = grasp_metrics(anatomy, rest_poses, surface, voxel=0.0005)
     assert fine["voxel_mm"] == 0.5
-    assert fine["penetration_volume_cm3"] == pytest.approx(truth, rel=0.05)
+    assert fine["penetration_volume_cm3"] == pytest.approx(truth, rel=0.03)
 
 
 def test_an_object_edge_piercing_the_skin_between_vertices_is_caught(anatomy, rest_poses, rest_vertices):
