@@ -110,6 +110,20 @@ def run():
                              "5 mm outside the target",
                              f"median {np.median(g):.2f} mm (5-95 %: {np.percentile(g, 5):.2f}.."
                              f"{np.percentile(g, 95):.2f})"))
+            tri = sv[sf[rng.integers(0, len(sf), 20_000)]]
+            a, b = rng.random((2, 20_000, 1))
+            flip = a + b > 1
+            a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
+            on = tri[:, 0] + a * (tri[:, 1] - tri[:, 0]) + b * (tri[:, 2] - tri[:, 0])
+            on_handle = np.abs(src.signed_distance(on, parts=["handle"])) < 2e-4
+            wall = src.signed_distance(on, parts=["body"])
+            shares = []
+            for mm in (1, 3, 6):
+                sel = on_handle & (wall > mm * 1e-3)
+                d = np.abs(tgt.signed_distance(warp.warp_points(on[sel]), parts=["handle"]))
+                shares.append(f">= {mm} mm: {np.mean(d < 5e-4) * 100:.1f} % (max {d.max() * 1000:.2f} mm)")
+            rows.append((f"{s} -> {t}: contact points on the handle, by distance from the wall",
+                         "on the target's handle (within 0.5 mm)", "; ".join(shares)))
             rows.append((f"{s} -> {t}: coverage, relaxation",
                          "target covered; wall stays",
                          f"{warp.report['target_coverage'] * 100:.1f} % of target vertices within "

@@ -338,17 +338,22 @@ def write_correspondences(path, correspondences: Correspondences) -> None:
 # =====================================================================================
 # mesh checks
 # =====================================================================================
-def check_object_mesh(vertices, faces, what: str) -> None:
+def check_object_mesh(vertices, faces, what: str, watertight: bool = True) -> None:
     """Raise InvalidInputError if a mesh cannot serve as an object for the warp or grasp.
 
     vertices : (V, 3) float, metres; faces : (T, 3) int
     what : the mesh's name in messages (its file, or "target mesh")
+    watertight : also require a closed surface (the target of a warp, the object of a grasp;
+        a warp's source, e.g. a partial in-hand scan, may be open)
 
-    Checks: shapes, finiteness, face indices, empty, flat (a plane or a line),
-    units (bounding-box diagonal within ``MESH_DIAGONAL_RANGE``), watertight.
+    Checks: shapes, numbers, finiteness, face indices, empty, flat (a plane or a line),
+    units (bounding-box diagonal within ``MESH_DIAGONAL_RANGE``), degenerate, watertight.
     """
-    v = np.asarray(vertices)
-    f = np.asarray(faces)
+    try:
+        v = np.asarray(vertices, dtype=float)
+        f = np.asarray(faces)
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"{what}: vertices must be numbers, an array (V, 3) in metres") from None
     if v.size == 0 or f.size == 0:
         raise InvalidInputError(
             f"{what}: the mesh is empty ({len(v)} vertices, {len(f)} triangles); "
@@ -363,7 +368,8 @@ def check_object_mesh(vertices, faces, what: str) -> None:
         raise InvalidInputError(f"{what}: {int(np.sum(~np.isfinite(v).all(axis=1)))} vertices are "
                                 "NaN or infinite")
     if not np.issubdtype(f.dtype, np.integer):
-        if not np.all(np.isfinite(f)) or np.any(f != np.round(f)):
+        if not np.issubdtype(f.dtype, np.number) or not np.all(np.isfinite(f)) \
+                or np.any(f != np.round(f)):
             raise InvalidInputError(f"{what}: face indices must be integers")
         f = f.astype(np.int64)
     if f.min() < 0 or f.max() >= len(v):
@@ -396,7 +402,7 @@ def check_object_mesh(vertices, faces, what: str) -> None:
     mesh = trimesh.Trimesh(v, f, process=True, validate=False)   # merges duplicate vertices
     if len(mesh.faces) == 0 or float(mesh.area) <= 0.0:
         raise InvalidInputError(f"{what}: all triangles are degenerate (zero area)")
-    if not mesh.is_watertight:
+    if watertight and not mesh.is_watertight:
         edges = mesh.edges_sorted
         _, counts = np.unique(edges, axis=0, return_counts=True)
         open_edges = int(np.sum(counts == 1))
@@ -407,7 +413,7 @@ def check_object_mesh(vertices, faces, what: str) -> None:
             f"{what}: the mesh is not watertight ({detail}); close its holes (Blender: Select > "
             "Select All by Trait > Non Manifold, then Face > Fill, or the 3D-Print Toolbox's "
             "Make Manifold): the warp and the penetration metrics need an inside")
-    if abs(float(mesh.volume)) < 1e-9 * diag ** 3:
+    if watertight and abs(float(mesh.volume)) < 1e-9 * diag ** 3:
         raise InvalidInputError(f"{what}: the mesh encloses no volume; an object needs a closed volume")
 
 
@@ -506,6 +512,22 @@ def _edge_laplacian(faces, n_vertices):
     return sp.diags(inv) @ a, deg > 0
 
 
+def _merge_duplicates(vertices, faces, tol: float = 1e-9):
+    """Vertices at the same place (within ``tol`` metres) made one, as in STL files.
+
+    Returns (vertices (V', 3), faces (T, 3) into them, inverse (V,) original -> merged),
+    or the inputs and None when there are no duplicates.
+    """
+    v = np.asarray(vertices, dtype=float)
+    f = np.asarray(faces, dtype=np.int64)
+    keys = np.round(v / tol).astype(np.int64)
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    if len(first) == len(v):
+        return v, f, None
+    inverse = inverse.ravel()
+    return v[first], inverse[f], inverse
+
+
 class _Parts:
     """The connected components of a mesh, each closed one as its own signed-distance scene."""
 
@@ -531,6 +553,10 @@ class _Parts:
         sizes = np.bincount(self.face_label, minlength=self.count)
         order = np.argsort(-sizes)[:self.MAX_PARTS]
         for c in order[sizes[order] >= 4]:          # a closed component has at least 4 triangles
+            part = f[self.face_label == c]
+            edges = np.sort(np.concatenate([part[:, [0, 1]], part[:, [1, 2]], part[:, [2, 0]]]), axis=1)
+            if np.any(np.unique(edges, axis=0, return_counts=True)[1] != 2):
+                continue                            # open: it has no inside to hide anything
             scene = o3d.t.geometry.RaycastingScene()
             scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)),
                                 o3d.core.Tensor(f[self.face_label == c].astype(np.uint32)))
@@ -582,8 +608,10 @@ def hidden_vertices(vertices, faces) -> np.ndarray:
     the handle, the wall around it stays: no smooth field does both), and
     visible source vertices are not projected there.
     """
-    parts = _Parts(vertices, faces)
-    return parts.inside_other(vertices, parts.vertex_label)
+    mv, mf, inverse = _merge_duplicates(vertices, faces)
+    parts = _Parts(mv, mf)
+    hidden = parts.inside_other(mv, parts.vertex_label)
+    return hidden if inverse is None else hidden[inverse]
 
 
 def _farthest_points(points, count: int, seed_index: int = 0) -> np.ndarray:
@@ -691,7 +719,7 @@ class MeshWarp:
         from scipy.interpolate import RBFInterpolator
 
         t0 = time.perf_counter()
-        check_object_mesh(source_vertices, source_faces, source_name)
+        check_object_mesh(source_vertices, source_faces, source_name, watertight=False)
         check_object_mesh(target_vertices, target_faces, target_name)
         if not isinstance(correspondences, Correspondences):
             raise InvalidInputError("correspondences must be a Correspondences (read_correspondences(path))")
@@ -708,6 +736,10 @@ class MeshWarp:
         tf = np.asarray(target_faces, dtype=np.int64)
         pairs = correspondences.snapped(sv, sf, tv, tf, max_distance=max_distance)
         pairs.validate()          # snapping can merge points: check again
+        # work on meshes with duplicate vertices merged (STL): edges connect the triangles
+        given_sv, given_sf, given_tv, given_tf = sv, sf, tv, tf
+        sv, sf, source_inverse = _merge_duplicates(sv, sf)
+        tv, tf, _ = _merge_duplicates(tv, tf)
 
         source_query = _SurfaceQuery(sv, sf)
         target_query = _SurfaceQuery(tv, tf)
@@ -780,7 +812,9 @@ class MeshWarp:
             "target_coverage": float(np.mean(near <= coverage_radius)),
             "coverage_mm": coverage_radius * 1000.0,
         }
-        warp = cls(sv, sf, tv, tf, offsets, pairs, rbf_centres=rbf_centres,
+        if source_inverse is not None:
+            offsets = offsets[source_inverse]
+        warp = cls(given_sv, given_sf, given_tv, given_tf, offsets, pairs, rbf_centres=rbf_centres,
                    surface_band=surface_band, report=report)
         warp.report["seconds"] = time.perf_counter() - t0
         return warp

@@ -210,6 +210,53 @@ def test_big_to_medium_point_outside_the_handle_stays_outside(big_to_medium):
     assert np.linalg.norm(out - outside(tgt, 0.005, 0.0)) < 1.5e-3
 
 
+@pytest.mark.parametrize("source, target, wall_mm", [("cup_big", "cup_medium", 1.0),
+                                                     ("cup_big", "cup_tiny", 6.0)])
+def test_handle_contacts_land_on_the_target_handle(source, target, wall_mm, rng):
+    """Contact points on the handle (farther than wall_mm from the wall) stay on the handle."""
+    sv, sf = cup(source)
+    tv, tf = cup(target)
+    warp = MeshWarp.fit(sv, sf, tv, tf, read_correspondences(PAIRS / f"{source}_to_{target}.json"))
+    src, tgt = make_object(source), make_object(target)
+    on = surface_samples(sv, sf, 4000, rng)
+    on = on[(np.abs(src.signed_distance(on, parts=["handle"])) < 2e-4)
+            & (src.signed_distance(on, parts=["body"]) > wall_mm * 1e-3)]
+    assert len(on) > 1000
+    out = warp.warp_points(on)
+    assert np.abs(tgt.signed_distance(out, parts=["handle"])).max() < 5e-4
+
+
+def test_unmerged_vertices_warp_like_the_merged_mesh(big_to_medium):
+    """An STL-like mesh (every triangle its own three vertices) gives the same offsets."""
+    sv, sf = cup("cup_big")
+    tv, tf = cup("cup_medium")
+    corr = read_correspondences(PAIRS / "cup_big_to_cup_medium.json")
+    loose = MeshWarp.fit(sv[sf].reshape(-1, 3), np.arange(3 * len(sf)).reshape(-1, 3),
+                         tv[tf].reshape(-1, 3), np.arange(3 * len(tf)).reshape(-1, 3), corr)
+    assert np.abs(loose.offsets - big_to_medium.offsets[sf.ravel()]).max() < 1e-6
+
+
+def test_open_source_mesh_is_accepted_open_target_is_not():
+    sv, sf = cup("cup_big")
+    tv, tf = cup("cup_medium")
+    corr = read_correspondences(PAIRS / "cup_big_to_cup_medium.json")
+    warp = MeshWarp.fit(sv, sf[5:], tv, tf, corr)          # a partial scan as the source
+    assert np.isfinite(warp.offsets).all()
+    with pytest.raises(InvalidInputError, match="^target mesh: the mesh is not watertight"):
+        MeshWarp.fit(sv, sf, tv, tf[5:], corr)
+
+
+def test_closest_projection_option(rng):
+    sv, sf = cup("cup_medium")
+    tv, tf = cup("cup_big")
+    corr = read_correspondences(PAIRS / "cup_medium_to_cup_big.json")
+    warp = MeshWarp.fit(sv, sf, tv, tf, corr, projection="closest")
+    visible = ~warp.hidden
+    assert part_distance(make_object("cup_big"), (sv + warp.offsets)[visible]).max() < 5e-4
+    with pytest.raises(InvalidInputError, match="projection must be 'normal' or 'closest'"):
+        MeshWarp.fit(sv, sf, tv, tf, corr, projection="rays")
+
+
 def test_hidden_vertices_are_those_inside_the_other_part():
     v, f = cup("cup_big")
     hidden = hidden_vertices(v, f)
