@@ -34,9 +34,12 @@ Choices the thesis leaves open (and why):
 * **sigma** per segment: the maximum over samples of the distance to the
   nearest *other* sample (the maximum nearest-neighbour heuristic), times
   ``sigma_factor`` (thesis: 10), kept within [``min_sigma``, ``max_sigma``] =
-  [5, 30] mm (MIN_SIGMA, MAX_SIGMA). Repeated poses count once: ground-truth
-  sequences hold the same pose in every firmly held frame, and with the
-  repeats every nearest-neighbour distance would be 0. The floor serves a
+  [5, 30] mm (MIN_SIGMA, MAX_SIGMA). Near-repeated poses count once (one per
+  cell of a 1 mm grid in the 12D embedding, MERGE_TOLERANCE): ground-truth
+  sequences hold the same pose in every firmly held frame, creeping by a
+  fraction of a millimetre at the hold's ends, and with the repeats the
+  nearest-neighbour distances measure the frame rate, not the spread. The
+  floor serves a
   single such sequence (no spread at all); 5 mm is below the tracker's error
   on the cup sample (7.4 mm, docs/benchmarks.md), the accuracy training data
   has. The cap: the thesis applied its factor to densely sampled tracked
@@ -109,6 +112,7 @@ ROTATION_SCALE = 0.02          # metres per radian in the 6D distance
 SIGMA_FACTOR = 10.0            # thesis 5.2.2
 MIN_SIGMA = 0.005              # metres
 MAX_SIGMA = 0.03               # metres
+MERGE_TOLERANCE = 0.001        # metres (6D embedding): near-repeated poses count once for sigma
 CONTACT_THRESHOLD = 0.003      # metres
 CONTACT_SPACING = 0.0015       # metres between the object's contact candidate points
 CONTACT_SIGMA_FACTOR = 2.0
@@ -123,6 +127,7 @@ OBJECT_MOVING_TURN = 0.3       # rad/s
 MIN_FIRM_FRAMES = 3
 
 _DISTAL = FINGER_SEGMENTS[:, 2]
+_CANDIDATES: dict = {}         # contact candidate points per mesh (a few meshes)
 _EMPTY3 = np.zeros((0, 3))
 
 
@@ -153,6 +158,14 @@ def _max_nn(points: np.ndarray) -> float:
         return 0.0
     d, _ = cKDTree(points).query(points, k=2)
     return float(np.max(d[:, 1]))
+
+
+def _merged(points: np.ndarray, tolerance: float = MERGE_TOLERANCE) -> np.ndarray:
+    """One point per cell of a ``tolerance`` grid (the cell's first point): near-repeats merged."""
+    if len(points) < 2:
+        return points
+    _, first = np.unique(np.floor(points / tolerance).astype(np.int64), axis=0, return_index=True)
+    return points[np.sort(first)]
 
 
 def _check_anatomy(anatomy, what="anatomy") -> Anatomy:
@@ -188,12 +201,21 @@ def contact_candidates(vertices: np.ndarray, faces: np.ndarray, spacing: float =
         raise InvalidInputError(f"object mesh vertices must be a non-empty (V, 3) array, not shape {v.shape}")
     if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
         raise InvalidInputError(f"object mesh faces must be a non-empty (T, 3) array, not shape {f.shape}")
+    key = (v.tobytes(), f.tobytes(), float(spacing))
+    if key in _CANDIDATES:
+        return _CANDIDATES[key]
     mesh = trimesh.Trimesh(v, f, process=False)
     if len(mesh.edges_unique) and float(np.mean(mesh.edges_unique_length)) <= spacing:
-        return v.copy()
-    count = int(np.ceil(mesh.area / spacing ** 2))
-    samples, _ = trimesh.sample.sample_surface(mesh, count, seed=0)
-    return np.concatenate([v, np.asarray(samples, dtype=float)])
+        points = v.copy()
+    else:
+        count = int(np.ceil(mesh.area / spacing ** 2))
+        samples, _ = trimesh.sample.sample_surface(mesh, count, seed=0)
+        points = np.concatenate([v, np.asarray(samples, dtype=float)])
+    points.setflags(write=False)
+    if len(_CANDIDATES) >= 8:
+        _CANDIDATES.clear()
+    _CANDIDATES[key] = points
+    return points
 
 
 def segment_contacts(anatomy: Anatomy, segment_poses: np.ndarray, points: np.ndarray,
@@ -219,8 +241,23 @@ def segment_contacts(anatomy: Anatomy, segment_poses: np.ndarray, points: np.nda
     mid = 0.5 * (y0 + y1)
     centres = poses[:, 1:, :3, 3] + poses[:, 1:, :3, 1] * mid[1:, None]   # (F, 15, 3)
     reach = 0.5 * (y1 - y0)[segs] + radius[segs] + threshold
+    if len(poses) == 0:
+        return out, local_out
+    # frames repeating an earlier one (a held ground-truth pose, to 10 micrometres) reuse its result
+    keys = np.round(poses[:, :, :3, :] * 1e5).astype(np.int64).reshape(len(poses), -1)
+    _, first, which = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    which = np.asarray(which).reshape(-1)
+    balls = tree.query_ball_point(centres[first], np.broadcast_to(reach, (len(first), len(segs))))
+    done: dict = {}
     for fi in range(len(poses)):
-        lists = tree.query_ball_point(centres[fi], reach)
+        u = int(which[fi])
+        if u in done:
+            for s, idx, local in done[u]:
+                out[s].append((fi, idx))
+                local_out[s].append(local)
+            continue
+        done[u] = found = []
+        lists = balls[u]
         for j, s in enumerate(segs):
             idx = np.asarray(lists[j], dtype=np.int64)
             if len(idx) == 0:
@@ -233,6 +270,7 @@ def segment_contacts(anatomy: Anatomy, segment_poses: np.ndarray, points: np.nda
             if np.any(keep):
                 out[s].append((fi, idx[keep]))
                 local_out[s].append(local[keep])
+                found.append((s, idx[keep], local[keep]))
     return out, local_out
 
 
@@ -289,19 +327,22 @@ def _make_sequence(name, anatomy, cam, obj_pose, fps, vertices, faces, frames, t
     seg_obj = invert_transform(obj_pose)[:, None] @ cam
     points = contact_candidates(vertices, faces)
     if frames is None:
-        lists, local = segment_contacts(anatomy, seg_obj, points, threshold)
+        # contact only narrows the velocity criterion's runs: test contacts on those frames alone
+        loose = np.flatnonzero(firm_grasp_frames(cam, obj_pose, fps))
+        lists, local = segment_contacts(anatomy, seg_obj[loose], points, threshold)
         touched = np.zeros(len(cam), bool)
         for s in range(1, N_SEGMENTS):
             for fi, _ in lists[s]:
-                touched[fi] = True
+                touched[loose[fi]] = True
         mask = firm_grasp_frames(cam, obj_pose, fps, in_contact=touched)
         if not mask.any():
             raise InvalidInputError(
                 f"sequence {name!r}: no firmly held frame found (the hand never moves with the object "
                 f"while touching it); give the frame range by hand (frames=(A, B), --frames A:B)")
         idx = np.flatnonzero(mask)
-        keep = [[(fi, i) for fi, i in lists[s] if mask[fi]] for s in range(N_SEGMENTS)]
-        keep_local = [[p for (fi, _), p in zip(lists[s], local[s]) if mask[fi]] for s in range(N_SEGMENTS)]
+        keep = [[(fi, i) for fi, i in lists[s] if mask[loose[fi]]] for s in range(N_SEGMENTS)]
+        keep_local = [[p for (fi, _), p in zip(lists[s], local[s]) if mask[loose[fi]]]
+                      for s in range(N_SEGMENTS)]
     else:
         idx = _frame_selection(frames, len(cam), f"sequence {name!r}")
         keep, keep_local = segment_contacts(anatomy, seg_obj[idx], points, threshold)
@@ -862,8 +903,8 @@ def build_prior(sequences, sigma_factor: float = SIGMA_FACTOR, rotation_scale: f
     weights = np.concatenate([np.full(len(s.segments), 1.0 / (k * len(s.segments))) for s in sequences])
     sigma = np.empty(N_SEGMENTS)
     for s in range(N_SEGMENTS):
-        unique = np.unique(np.round(_embed(samples[:, s], rotation_scale), 9), axis=0)
-        sigma[s] = min(max(sigma_factor * _max_nn(unique), min_sigma), max_sigma)
+        sigma[s] = min(max(sigma_factor * _max_nn(_merged(_embed(samples[:, s], rotation_scale))),
+                           min_sigma), max_sigma)
     contacts, cweights = [], []
     csigma = np.full(N_SEGMENTS, np.nan)
     anchor = np.full((N_SEGMENTS, 3), np.nan)

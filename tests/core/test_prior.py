@@ -173,11 +173,11 @@ def test_log_density_is_the_gaussian_kernel_of_eq_5_2():
 
 
 def test_nearest_neighbour_sigma_and_equal_sequence_weights():
-    # sequence a: 4 samples 1 mm apart on a line, b: 1 sample 2 mm beyond a's end
-    a = synthetic_sequence("a", [[0.001 * i, 0.0, 0.0] for i in range(4)])
-    b = synthetic_sequence("b", [[0.005, 0.0, 0.0]])
+    # sequence a: 4 samples 2 mm apart on a line, b: 1 sample 3 mm beyond a's end
+    a = synthetic_sequence("a", [[0.0005 + 0.002 * i, 0.0, 0.0] for i in range(4)])
+    b = synthetic_sequence("b", [[0.0095, 0.0, 0.0]])
     prior = build_prior([a, b], sigma_factor=2.0, min_sigma=1e-4)
-    assert prior.sigma == pytest.approx(np.full(N_SEGMENTS, 2.0 * 0.002))
+    assert prior.sigma == pytest.approx(np.full(N_SEGMENTS, 2.0 * 0.003))
     assert prior.weights.sum() == pytest.approx(1.0)
     assert prior.weights[prior.sequence_index == 0].sum() == pytest.approx(0.5)
     assert prior.weights[prior.sequence_index == 1] == pytest.approx([0.5])
@@ -191,8 +191,11 @@ def test_nearest_neighbour_sigma_and_equal_sequence_weights():
     assert prior.log_density(0, q) == pytest.approx(direct)
     # the bounds
     assert build_prior([a, b], sigma_factor=100.0).sigma.max() == pytest.approx(0.03)
-    assert build_prior([a]).sigma.min() == pytest.approx(10 * 0.001)
+    assert build_prior([a]).sigma.min() == pytest.approx(10 * 0.002)
     assert build_prior([b]).sigma.min() == pytest.approx(0.005)       # one pose: the floor
+    # repeats (a held pose) and near-repeats (< 1 mm) count once
+    c = synthetic_sequence("c", [[0.0005, 0, 0], [0.0005, 0, 0], [0.0007, 0, 0], [0.0045, 0, 0]])
+    assert build_prior([c], sigma_factor=1.0, min_sigma=1e-4).sigma[0] == pytest.approx(0.004)
 
 
 def test_contact_density():
