@@ -41,15 +41,56 @@ def cmd_track(args) -> int:
     if args.sigma_obs is not None:
         options["sigma_obs"] = args.sigma_obs / 1000.0
     settings = HandTrackSettings(**options)
-    result = drive(track_recording(args.recording, settings, init, start, stop, out_path=args.output),
+    prior = load_tracking_prior(args.prior, args.recording, args.mesh, args.correspondences) if args.prior else None
+    if args.object and not args.prior:
+        raise InvalidInputError("--object gives the object's poses for --prior; give --prior PRIOR.npz too")
+    if args.object:
+        _exists(args.object, "object tracking result")
+    result = drive(track_recording(args.recording, settings, init, start, stop, out_path=args.output,
+                                   prior=prior, object_path=args.object),
                    None if args.quiet else Progress("track"))
     seconds = sum(result.seconds) / max(len(result.seconds), 1)
     gaps = result.gaps()
     print(f"{len(result)} frames tracked ({seconds:.2f} s per frame), mean gap between adjacent "
           f"segments {1e3 * gaps.mean():.2f} mm -> {args.output}")
+    if prior is not None:
+        print(f"the prior acted on {sum(result.prior_used)} of {len(result)} frames (those where the "
+              f"hand is near a grasp it has seen)")
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     return 0
+
+
+def load_tracking_prior(prior_path, recording_path, mesh_path=None, pairs_path=None):
+    """The prior of ``hoi track --prior``: loaded, and warped onto the tracked object when
+    correspondences are given (its mesh: ``mesh_path`` or the recording's "object.ply")."""
+    from .prior import HandPrior
+    from .recording import open_recording
+    from .scanning import read_mesh
+    from .warp import MeshWarp, check_object_mesh, read_correspondences
+
+    _exists(prior_path, "prior")
+    prior = HandPrior.load(prior_path)
+    if pairs_path is None:
+        if mesh_path is not None:
+            raise InvalidInputError("--mesh names the tracked object's mesh for warping the prior; "
+                                    "give --correspondences PAIRS.json too")
+        return prior
+    _exists(pairs_path, "correspondence file")
+    if mesh_path is not None:
+        vertices, faces = read_mesh(mesh_path)
+        what = str(mesh_path)
+    else:
+        with open_recording(recording_path) as recording:
+            mesh = recording.object_mesh()
+        if mesh is None:
+            raise InvalidInputError(f"{recording_path}: carries no object mesh (attachment object.ply) to "
+                                    f"warp the prior onto; give the tracked object's mesh with --mesh MESH.ply")
+        vertices, faces = mesh
+        what = f"{recording_path} (object.ply)"
+    check_object_mesh(vertices, faces, what)
+    warp = MeshWarp.fit(prior.mesh_vertices, prior.mesh_faces, vertices, faces, read_correspondences(pairs_path))
+    return prior.warped(warp)
 
 
 def cmd_eval(args) -> int:
@@ -95,6 +136,18 @@ def add_commands(sub) -> None:
     p.add_argument("--stride", type=int, default=1, help="pixel stride of the model patches (default 1)")
     p.add_argument("--sigma-obs", type=float, default=None, metavar="MM",
                    help="accuracy of the range data in mm (the likelihood's sigma_obs)")
+    p.add_argument("--prior", metavar="PRIOR.npz",
+                   help="track with an object-dependent hand pose prior (hoi prior build; thesis 5.5): "
+                        "it needs the object's pose in every frame")
+    p.add_argument("--object", metavar="OBJECT.mcap",
+                   help="the object's poses for --prior (hoi track-object); default: the recording's "
+                        "own /object/pose")
+    p.add_argument("--correspondences", metavar="PAIRS.json",
+                   help="warp the prior onto the tracked object first (hoi.correspondences: prior's "
+                        "mesh -> tracked object's mesh)")
+    p.add_argument("--mesh", metavar="MESH.ply",
+                   help="the tracked object's mesh for --correspondences (default: the recording's "
+                        "object.ply)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress")
     p.set_defaults(func=cmd_track)
 

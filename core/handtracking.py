@@ -135,6 +135,12 @@ class HandTrackSettings:
         the hands of the synthetic captures (rendered, lit Monk tones) at p(skin|c) 0.2-0.35, under
         the detector's default 0.5; at 0.15 they are found while blue, green and grey objects stay
         non-skin (their p(skin|c) is below 0.02, 0.02 and 0.17 at 5 % false positives)
+    prior_weight : with a hand pose prior (thesis 5.5, ``hoi track --prior``), the factor of its
+        term V2 = -log p_prior(x_s) in every segment's log phi (1: the thesis's eq. 5.5)
+    prior_gate : the prior acts on a frame only while the predicted palm lies within this many of
+        the prior's palm kernel widths (sigma, 6D) of one of its palm samples: the prior describes
+        the hand holding the object (its frames are the firmly held ones, 5.3) and would drag an
+        approaching or leaving hand onto the grasp
     seed : the random generator's seed (results are reproducible)
     """
 
@@ -159,6 +165,8 @@ class HandTrackSettings:
     max_distance: float | None = 0.01
     motion_sigma: tuple = (0.01, float(np.radians(20.0)))
     skin_theta: float = 0.15
+    prior_weight: float = 1.0
+    prior_gate: float = 3.0
     seed: int = 0
 
     def __post_init__(self):
@@ -171,7 +179,8 @@ class HandTrackSettings:
         if not 0.0 < self.skin_theta < 1.0:
             raise InvalidInputError(f"tracker setting skin_theta must lie between 0 and 1, not {self.skin_theta!r}")
         for name in ("shrink", "sigma_obs", "sigma_prox", "sigma_angle", "self_occlusion",
-                     "thickness_scale", "range_scale", "icp_distance", "region_margin"):
+                     "thickness_scale", "range_scale", "icp_distance", "region_margin", "prior_weight",
+                     "prior_gate"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float, np.floating)) and np.isfinite(value) and value > 0):
                 raise InvalidInputError(f"tracker setting {name} must be a positive number, not {value!r}")
@@ -190,6 +199,7 @@ class HandTrackResult:
     frames : [int] recording frame indices; timestamps_ns : [int]
     segments : [(16, 4, 4)] segment-to-camera poses; occluded : [(16,)] occluded fractions
     seconds : [float] tracking time per frame
+    prior_used : [bool] per frame, whether a hand pose prior acted on it (empty without one)
     """
 
     anatomy: Anatomy | None = None
@@ -199,6 +209,7 @@ class HandTrackResult:
     occluded: list = field(default_factory=list)
     seconds: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
+    prior_used: list = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -304,10 +315,13 @@ class HandTracker:
 
     anatomy : the tracked hand; initial_segments : (16, 4, 4) segment-to-camera poses
     K : (3, 3) intrinsics; image_shape : (H, W)
+    prior : None, or a ``core.prior.HandPrior`` for this hand (``retargeted(anatomy)``) on the
+        tracked object (warped to it if it was learned on another); ``step`` then needs the
+        object's pose
     """
 
     def __init__(self, anatomy: Anatomy, initial_segments: np.ndarray, K: np.ndarray,
-                 image_shape: tuple[int, int], settings: HandTrackSettings | None = None):
+                 image_shape: tuple[int, int], settings: HandTrackSettings | None = None, prior=None):
         from .handpatches import tracker_shapes
         from .handsampling import default_ranges
 
@@ -330,6 +344,8 @@ class HandTracker:
         self.ray_y = (rows - self.K[1, 2]) / self.K[1, 1]
         self.last_data = None           # the last frame's hand skin points (data-to-data ICP)
         self.first = True
+        self.prior = prior
+        self.prior_used = []            # per step: whether the prior acted (the gate)
 
     # -- dynamics ------------------------------------------------------------
     def predict(self, observation) -> np.ndarray:
@@ -467,10 +483,13 @@ class HandTracker:
         return DepthObservation(depth, skin, self.K, self_occlusion_m=self.settings.self_occlusion,
                                 max_distance_m=self.settings.max_distance)
 
-    def step(self, depth: np.ndarray, skin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, depth: np.ndarray, skin: np.ndarray, object_pose: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
         """Track one frame: (16, 4, 4) segment poses, (16,) occluded fraction per segment.
 
         depth : (H, W) metres, NaN or 0 = no data; skin : (H, W) bool skin pixels
+        object_pose : (4, 4) object -> camera, needed with a prior (thesis 5.5: phi carries
+            V2 = -log p_prior of every sample in the object's frame)
         """
         from .handbp import belief_propagation, edge_log_compatibility, max_product
         from .handsampling import best_samples, level_scale, sample_around
@@ -487,6 +506,8 @@ class HandTracker:
         alpha = np.zeros(N_SEGMENTS)
         alpha[segments] = unoccluded_fraction(scores)
 
+        to_object = self._prior_frame(predicted, object_pose)
+        self.prior_used.append(to_object is not None)
         kernels = [predicted[i][None] for i in range(N_SEGMENTS)]
         n = s.samples
         for level in range(s.levels):
@@ -503,6 +524,9 @@ class HandTracker:
                 part = slice(j * n, (j + 1) * n)
                 log_phi[seg] += segment_log_likelihood(scores.dhat[part], scores.counted[part],
                                                       alpha[seg], s.sigma_obs)
+            if to_object is not None:
+                for seg in range(N_SEGMENTS):
+                    log_phi[seg] += s.prior_weight * self.prior.log_density(seg, to_object @ samples[seg])
             log_psi = np.stack([edge_log_compatibility(self.anatomy, seg, samples[SEGMENT_PARENT[seg]],
                                                        samples[seg], s.sigma_prox, s.sigma_angle)
                                 for seg in segments])
@@ -516,6 +540,26 @@ class HandTracker:
 
         self.previous, self.current, self.first = self.current, estimate, False
         return estimate, 1.0 - alpha
+
+    def _prior_frame(self, predicted: np.ndarray, object_pose):
+        """(4, 4) camera -> object when the prior acts on this frame (see ``prior_gate``), else None."""
+        from .transforms import invert_transform
+
+        if self.prior is None:
+            return None
+        if object_pose is None:
+            raise InvalidInputError("tracking with a prior needs the object's pose in every frame")
+        T = np.asarray(object_pose, dtype=float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise InvalidInputError(f"the object pose must be a finite (4, 4) transform, not {T.shape}")
+        to_object = invert_transform(T)
+        palm = to_object @ predicted[0]
+        # the log density's peak value at a sample is -3 log(2 pi sigma^2) + log(weight); within
+        # ``prior_gate`` kernel widths of a sample it is at most gate^2 / 2 below that
+        floor = -3.0 * np.log(2.0 * np.pi * self.prior.sigma[0] ** 2) + np.log(self.prior.weights.min())
+        if self.prior.log_density(0, palm[None])[0] < floor - 0.5 * self.settings.prior_gate ** 2:
+            return None
+        return to_object
 
     def _scores(self, observation, segments: np.ndarray, poses: np.ndarray):
         """PatchScores of (M,) samples: their model pixels (``render_sparse``, no dense patches)
@@ -555,9 +599,17 @@ def frame_skin(frame, theta: float = 0.15) -> np.ndarray:
     return np.asarray(skin_detector(theta).segment(frame.color, depth), dtype=bool) & valid
 
 
+def _object_poses_by_time(path) -> dict:
+    """{timestamp_ns: (4, 4) object -> camera} of every frame of a recording that has /object/pose."""
+    from .recording import open_recording
+
+    with open_recording(path) as recording:
+        return {f.timestamp_ns: f.object_pose for f in recording.iter_frames() if f.object_pose is not None}
+
+
 def track_recording(path, settings: HandTrackSettings | None = None, init_keypoints=None,
                     start: int = 0, stop: int | None = None, out_path=None,
-                    sink: HandTrackResult | None = None):
+                    sink: HandTrackResult | None = None, prior=None, object_path=None):
     """Track the hand of a recording; a generator yielding (step, total, label), returning a
     :class:`HandTrackResult`.
 
@@ -566,6 +618,10 @@ def track_recording(path, settings: HandTrackSettings | None = None, init_keypoi
     start, stop : the frames to track (stop exclusive; None = to the end)
     out_path : when given, the result is also written as a recording (:func:`write_track`)
     sink : a HandTrackResult to fill frame by frame (a caller that may cancel keeps the frames done)
+    prior : None or a ``core.prior.HandPrior`` on the tracked object (thesis 5.5, 5.6.1; warp it
+        first if it was learned on another object); it is retargeted to the fitted hand here
+    object_path : where the object's poses come from with a prior: None = the recording's own
+        /object/pose, else a recording (``hoi track-object``) paired by timestamp
     """
     from .recording import open_recording
 
@@ -591,7 +647,13 @@ def track_recording(path, settings: HandTrackSettings | None = None, init_keypoi
         # a first step before the fit and the first frame: a modal caller shows progress at once
         yield 0, end - start, f"initialising from frame {start}"
         anatomy, initial = initial_state(init_keypoints, recording.hand_side, source=f"{path} frame {start}")
-        tracker = HandTracker(anatomy, initial, recording.calibration.K, recording.calibration.shape, settings)
+        object_poses = None
+        if prior is not None:
+            prior = prior.retargeted(anatomy)
+            if object_path is not None:
+                object_poses = _object_poses_by_time(object_path)
+        tracker = HandTracker(anatomy, initial, recording.calibration.K, recording.calibration.shape, settings,
+                              prior=prior)
         result.anatomy = anatomy
         result.warnings.extend(recording.warnings)
         total = end - start
@@ -601,12 +663,23 @@ def track_recording(path, settings: HandTrackSettings | None = None, init_keypoi
             bad = ~np.isfinite(depth)
             if bad.any():
                 depth = np.where(bad, np.nan, depth)   # inf is missing data too
-            poses, occluded = tracker.step(depth, frame_skin(frame, settings.skin_theta))
+            object_pose = None
+            if prior is not None:
+                object_pose = frame.object_pose if object_poses is None else object_poses.get(frame.timestamp_ns)
+                if object_pose is None:
+                    source = path if object_path is None else object_path
+                    raise InvalidInputError(
+                        f"{source}: frame {frame.index} has no /object/pose; tracking with a prior needs the "
+                        f"object's pose in every tracked frame: track it first (hoi track-object {path} "
+                        f"--mesh MESH.ply -o OBJECT.mcap) and give --object OBJECT.mcap")
+            poses, occluded = tracker.step(depth, frame_skin(frame, settings.skin_theta), object_pose)
             result.frames.append(frame.index)
             result.timestamps_ns.append(frame.timestamp_ns)
             result.segments.append(poses)
             result.occluded.append(occluded)
             result.seconds.append(time.perf_counter() - began)
+            if prior is not None:
+                result.prior_used.append(tracker.prior_used[-1])
             yield i + 1, total, f"frame {frame.index}"
     if out_path is not None:
         yield from write_track(path, out_path, result, start=start)

@@ -223,3 +223,86 @@ def test_the_chain_prediction_carries_joint_motion_on():
                               HandTrackSettings(velocity=velocity, icp=False))
         tracker.previous, tracker.first = poses[0], False
         np.testing.assert_allclose(tracker._predict_chain(), expected, atol=1e-9)
+
+
+# ---------------------------------------------------------------------------
+# tracking with a hand pose prior (thesis 5.5, 5.6.1)
+
+def _prior_at(segments, shift):
+    """A prior whose every sample is the hand ``segments`` (16, 4, 4) moved by ``shift`` (metres,
+    camera frame = object frame here), with a tiny spread so the kernels are the minimum width."""
+    rng = np.random.default_rng(0)
+    frames = np.repeat(np.asarray(segments, float)[None], 5, axis=0)
+    frames[:, :, :3, 3] += np.asarray(shift) + rng.normal(0.0, 0.0005, (5, 1, 3))
+    return frames
+
+
+def _blue_with_object_pose(fist, tmp_path, object_pose=True):
+    def blue(i, fields):
+        if object_pose:
+            fields["object_pose"] = np.eye(4)
+        if i >= 2:
+            fields["color"] = np.broadcast_to(np.array([40, 60, 200], np.uint8), fields["color"].shape).copy()
+    return rewrite(fist, tmp_path / "blue_object.mcap", blue)
+
+
+def test_a_prior_pulls_segments_without_evidence(fist, tmp_path):
+    """No skin from frame 2: without a prior the hand stays put; with a prior 20 mm to the side (in
+    the object's frame, here the camera's) it moves toward the prior, and only while the gate lets it."""
+    from core.handtracking import initial_state
+    from core.prior import TrainingSequence, build_prior
+
+    path = _blue_with_object_pose(fist, tmp_path)
+    with open_recording(path) as rec:
+        anatomy, segments = initial_state(rec.frame(0).hand_keypoints, rec.hand_side)
+    empty = tuple(np.zeros((0, 3)) for _ in range(16))
+
+    def prior(shift):
+        poses = _prior_at(segments, shift)
+        return build_prior([TrainingSequence("held", anatomy, poses, np.arange(5), empty)],
+                           mesh=(np.zeros((3, 3)), np.array([[0, 1, 2]])))
+
+    settings = HandTrackSettings(samples=32, levels=6, velocity=0.0)
+    plain = run(track_recording(path, settings, stop=5)).segment_array()
+    near = run(track_recording(path, settings, stop=5, prior=prior((0.02, 0.0, 0.0))))
+    far = run(track_recording(path, settings, stop=5, prior=prior((0.5, 0.0, 0.0))))
+    moved = near.segment_array()[4, :, 0, 3] - plain[4, :, 0, 3]
+    assert np.all(near.prior_used) and not np.any(far.prior_used)
+    assert np.median(moved) > 0.003, moved                      # toward the prior (+x)
+    assert np.allclose(far.segment_array(), plain)               # gated off: exactly the plain run
+
+
+def test_a_prior_needs_the_object_pose(fist, tmp_path):
+    from core.handtracking import initial_state
+    from core.prior import TrainingSequence, build_prior
+
+    path = _blue_with_object_pose(fist, tmp_path, object_pose=False)
+    with open_recording(path) as rec:
+        anatomy, segments = initial_state(rec.frame(0).hand_keypoints, rec.hand_side)
+    empty = tuple(np.zeros((0, 3)) for _ in range(16))
+    prior = build_prior([TrainingSequence("held", anatomy, _prior_at(segments, (0, 0, 0)), np.arange(5), empty)],
+                        mesh=(np.zeros((3, 3)), np.array([[0, 1, 2]])))
+    with pytest.raises(InvalidInputError, match=r"frame 0 has no /object/pose.*hoi track-object"):
+        run(track_recording(path, FAST, stop=3, prior=prior))
+
+
+def test_hoi_track_with_a_prior(fist, tmp_path):
+    from core.handtracking import initial_state
+    from core.prior import TrainingSequence, build_prior
+
+    path = _blue_with_object_pose(fist, tmp_path)
+    with open_recording(path) as rec:
+        anatomy, segments = initial_state(rec.frame(0).hand_keypoints, rec.hand_side)
+    empty = tuple(np.zeros((0, 3)) for _ in range(16))
+    build_prior([TrainingSequence("held", anatomy, _prior_at(segments, (0, 0, 0)), np.arange(5), empty)],
+                mesh=(np.zeros((3, 3)), np.array([[0, 1, 2]]))).save(tmp_path / "prior.npz")
+    out = tmp_path / "track.mcap"
+    done = hoi("track", path, "--prior", tmp_path / "prior.npz", "-o", out, "--frames", "0:3",
+               "--samples", 16, "--levels", 3, "-q")
+    assert done.returncode == 0, done.stderr
+    assert "the prior acted on 3 of 3 frames" in done.stdout and out.is_file()
+    refused = hoi("track", path, "--object", path, "-o", out)
+    assert refused.returncode == 2 and "give --prior PRIOR.npz too" in refused.stderr
+    refused = hoi("track", path, "--prior", tmp_path / "prior.npz", "--correspondences", tmp_path / "none.json",
+                  "-o", out)
+    assert refused.returncode == 2 and "none.json: correspondence file not found" in refused.stderr
