@@ -8,9 +8,9 @@ scenario's ground truth (core.scenarios, no rendering): seven persons
 (seed = person), the firmly held frames chosen by ``firm_grasp_frames``.
 Timed separately: the observations (object coordinates, segmentation and
 contacts, per sequence), ``build_prior`` (pooling, equal sequence weights, the
-nearest-neighbour kernel widths) for each cup's seven sequences and for all
-21 at once, retargeting a 21-sequence prior to a new hand (the thesis's
-"adapt hand anatomy"), its file round trip, and evaluating log p_prior
+nearest-neighbour kernel widths) for each cup's seven sequences (one prior
+per cup, as the thesis's figure 5.12), retargeting the three priors to a new
+hand (the thesis's "adapt hand anatomy"), their file round trip, and evaluating log p_prior
 (eq. 5.2) for 64 samples of every segment, one tracker level's worth. The
 scenario authoring of each new hand (about 2 s, cached) is not timed.
 """
@@ -52,24 +52,22 @@ def run():
             start = time.perf_counter()
             sequences[cup].append(sequence_from_scenario(scenario, name=f"{cup}:person{i}"))
             observe.append(time.perf_counter() - start)
-    every = [s for cup in CUPS for s in sequences[cup]]
-
     per_cup = {cup: timed(REPEATS, lambda cup=cup: build_prior(sequences[cup])) for cup in CUPS}
     three = timed(REPEATS, lambda: [build_prior(sequences[cup]) for cup in CUPS])
-    all21 = timed(REPEATS, lambda: build_prior(every))
-    prior21 = build_prior(every)
+    priors = [build_prior(sequences[cup]) for cup in CUPS]
     target = default_anatomy(preset="large")
-    retarget = timed(REPEATS, lambda: prior21.retargeted(target))
+    retarget = timed(REPEATS, lambda: [p.retargeted(target) for p in priors])
     with tempfile.TemporaryDirectory() as folder:
-        path = Path(folder) / "prior.npz"
-        files = timed(REPEATS, lambda: (prior21.save(path), HandPrior.load(path)))
-        size_mb = path.stat().st_size / 1e6
+        paths = [Path(folder) / f"{cup}.npz" for cup in CUPS]
+        files = timed(REPEATS, lambda: [(p.save(f), HandPrior.load(f)) for p, f in zip(priors, paths)])
+        size_mb = sum(f.stat().st_size for f in paths) / 1e6
     rng = np.random.default_rng(0)
-    queries = prior21.samples[rng.integers(0, len(prior21.samples), 64)].copy()
+    big = priors[0]
+    queries = big.samples[rng.integers(0, len(big.samples), 64)].copy()
     queries[..., :3, 3] += rng.normal(0.0, 0.005, queries[..., :3, 3].shape)
-    density = timed(REPEATS, lambda: [prior21.log_density(s, queries[:, s]) for s in range(N_SEGMENTS)])
+    density = timed(REPEATS, lambda: [big.log_density(s, queries[:, s]) for s in range(N_SEGMENTS)])
 
-    pipeline = sum(observe) + statistics.median(all21) + statistics.median(retarget)
+    pipeline = sum(observe) + statistics.median(three) + statistics.median(retarget)
     ms = 1000.0
     rows = [
         (f"observations of one sequence (object frame, segmentation, contacts), {len(observe)} sequences",
@@ -83,15 +81,13 @@ def run():
         (f"build_prior for 21 sequences (3 cups x {PERSONS}, one prior per cup)",
          f"<= {GOAL_S:.0f} s (thesis about {THESIS_S:.0f} s per prior on its GPU)",
          summary(three, "s", 3)),
-        (f"build_prior for 21 sequences in one prior, {len(prior21.samples)} samples",
-         f"<= {GOAL_S:.0f} s", summary(all21, "s", 3)),
-        ("retarget the 21-sequence prior to a new hand (5.4.1)", "thesis 25 s with loading",
-         summary(retarget, "s", 3)),
-        (f"save + load the 21-sequence prior ({size_mb:.1f} MB)", "-", summary(files, "s", 3)),
-        ("log p_prior (eq. 5.2) of 64 poses for each of the 16 segments", "-",
+        (f"retarget the three priors ({sum(len(p.samples) for p in priors)} samples) to a new hand (5.4.1)",
+         "thesis 25 s per prior with loading", summary(retarget, "s", 3)),
+        (f"save + load the three priors ({size_mb:.1f} MB)", "-", summary(files, "s", 3)),
+        ("log p_prior (eq. 5.2) of 64 poses for each of the 16 segments (cup_big prior)", "-",
          summary([t * ms for t in density], "ms", 2)),
-        ("whole: 21 observations + one prior + retargeting", f"<= {GOAL_S:.0f} s for the prior",
-         f"{pipeline:.2f} s"),
+        ("whole: 21 observations + three priors + retargeting them",
+         f"<= {GOAL_S:.0f} s (thesis about {THESIS_S:.0f} s per prior)", f"{pipeline:.2f} s"),
     ]
     sigma_rows = []
     for cup in CUPS:
@@ -102,7 +98,7 @@ def run():
             f"{ms * np.median(prior.sigma):.1f}), contact sigma of the distal phalanges "
             + ", ".join(f"{SEGMENT_NAMES[s]} {ms * prior.contact_sigma[s]:.1f} mm" for s in (3, 6, 9))
             + "; contact points " + ", ".join(f"{k} {v}" for k, v in contacts.items()))
-    ok = statistics.median(three) <= GOAL_S and statistics.median(all21) <= GOAL_S
+    ok = pipeline <= GOAL_S
     return {
         "title": "Prior building (thesis 5.2, 5.6.2)",
         "rows": rows,

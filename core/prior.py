@@ -872,8 +872,8 @@ def build_prior(sequences, sigma_factor: float = SIGMA_FACTOR, rotation_scale: f
                 contact_sigma_factor: float = CONTACT_SIGMA_FACTOR, mesh=None) -> HandPrior:
     """Pool training sequences into a HandPrior (eq. 5.2 with equal sequence weights).
 
-    sequences : list[TrainingSequence], all on the same object (the first one's mesh is the
-        prior's unless ``mesh=(vertices, faces)`` is given)
+    sequences : list[TrainingSequence], all on the same object mesh (checked unless
+        ``mesh=(vertices, faces)`` is given, which then is the prior's mesh)
     sigma_factor : factor on the maximum nearest-neighbour distance (thesis: 10)
     rotation_scale : metres per radian in the 6D distance
     min_sigma, max_sigma : metres, the kernel width's bounds (see the module docstring)
@@ -897,6 +897,15 @@ def build_prior(sequences, sigma_factor: float = SIGMA_FACTOR, rotation_scale: f
         if seq.anatomy.side != sequences[0].anatomy.side:
             raise InvalidInputError(f"sequence {seq.name!r} is a {seq.anatomy.side} hand, "
                                     f"{sequences[0].name!r} a {sequences[0].anatomy.side} one; mirror one first")
+    if mesh is None:
+        first = sequences[0]
+        for seq in sequences[1:]:
+            a, b = first.mesh_vertices, seq.mesh_vertices
+            if (a is None) != (b is None) or (a is not None and (a.shape != b.shape or not np.allclose(a, b, atol=1e-6))):
+                raise InvalidInputError(
+                    f"sequences {first.name!r} and {seq.name!r} were observed on different object meshes; a prior "
+                    "is for one object: build one per object (or give mesh=(vertices, faces) if their "
+                    "frames agree)")
     k = len(sequences)
     samples = np.concatenate([s.segments for s in sequences])
     index = np.concatenate([np.full(len(s.segments), i) for i, s in enumerate(sequences)])

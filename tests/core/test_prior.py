@@ -377,6 +377,14 @@ def test_cli_build_and_info(tmp_path, capsys):
     assert "empty" in capsys.readouterr().err
 
 
+def test_a_prior_is_for_one_object(two_sequences):
+    medium = sequence_from_scenario(make_scenario("cup", cup="cup_medium", frames=90))
+    with pytest.raises(InvalidInputError, match="different object meshes"):
+        build_prior([two_sequences[0], medium])
+    with pytest.raises(InvalidInputError, match="at least one training sequence"):
+        build_prior([])
+
+
 def test_training_sequences_names_and_seeds(two_sequences):
     assert [s.name for s in two_sequences] == ["cup_big:person0:seed1", "cup_big:person0:seed2"]
     with pytest.raises(InvalidInputError, match="2 seeds for 1 persons"):
