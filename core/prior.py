@@ -39,15 +39,17 @@ Choices the thesis leaves open (and why):
   sequences hold the same pose in every firmly held frame, creeping by a
   fraction of a millimetre at the hold's ends, and with the repeats the
   nearest-neighbour distances measure the frame rate, not the spread. The
-  floor serves a
-  single such sequence (no spread at all); 5 mm is below the tracker's error
-  on the cup sample (7.4 mm, docs/benchmarks.md), the accuracy training data
-  has. The cap: the thesis applied its factor to densely sampled tracked
-  frames (about a millimetre apart, giving centimetre kernels); on sparse
-  sequences the largest gap between two sequences' held poses (5-18 mm
-  measured for seven persons on the big cup) times 10 would give kernels of
-  5-18 cm, wider than the cup, and a kernel wider than the handle (openings
-  of 20-45 mm) no longer says where on it the hand goes.
+  floor serves a single such sequence (no spread at all); 5 mm is below the
+  tracker's error on the cup sample (7.4 mm, docs/benchmarks.md), the
+  accuracy training data has. The cap: the thesis applied its factor to
+  densely sampled tracked frames, and so do we get centimetre kernels from
+  the tracked cup sample (``hoi track`` + ``hoi track-object``: 16-28 mm,
+  within the bounds); on sparse ground truth the largest gap between two
+  sequences' held poses (6-18 mm for seven persons on the big cup) times 10
+  would give kernels of 6-18 cm, wider than the cup, and a kernel wider than
+  the handle (openings of 20-45 mm) no longer says where on it the hand
+  goes. Measured (benchmarks/bench_prior.py): seven persons per cup give
+  30 mm for nearly every segment, one ground-truth sequence 5 mm.
 * **Sample weights** (5.5): every sequence carries the same total weight
   1/K, shared equally by its frames.
 * **Contacts.** A segment's surface is the tracker's primitive
@@ -80,7 +82,16 @@ Choices the thesis leaves open (and why):
   hand removes the between-hands spread, and a sigma recomputed on that
   would make the transferred prior narrower, the opposite of the thesis's
   remark that the heuristic was already too restrictive.
-* **Temporal segmentation** (figure 5.8): see :func:`firm_grasp_frames`.
+* **Temporal segmentation** (figure 5.8): see :func:`firm_grasp_frames`;
+  contacts narrow its runs (a firm frame has some finger segment in contact).
+* **Tracked recordings**: ``hoi track`` writes only the hand; the object's
+  poses then come from a second recording (``hoi track-object``'s result,
+  ``object_path=`` / ``--object``), paired by timestamp. The hand's anatomy:
+  the "hand_anatomy.json" attachment, else fitted to the first frame's
+  /hand/keypoints (core.fitting).
+* **Speed**: the candidate points are made once per mesh (cached), the
+  contacts are tested only on the frames the velocity criterion keeps, and
+  frames repeating an earlier one (10 micrometres) reuse its result.
 
 File format: a versioned ``.npz`` (PRIOR_FORMAT, PRIOR_VERSION) written
 atomically, with the samples, weights, sequence names, the source anatomies
@@ -838,8 +849,8 @@ class HandPrior:
         try:
             data = np.load(path, allow_pickle=False)
             files = set(data.files)
-        except Exception as exc:  # noqa: BLE001 - numpy raises many kinds for a non-npz file
-            raise FileFormatError(f"{path}: not a prior file (.npz from 'hoi prior build'): {exc}") from None
+        except Exception:  # noqa: BLE001 - numpy raises many kinds for a non-npz file
+            raise FileFormatError(f"{path}: not a prior file (a .npz written by 'hoi prior build')") from None
         with data:
             fmt = str(data["format"]) if "format" in files else None
             version = int(data["format_version"]) if "format_version" in files else None
