@@ -20,6 +20,9 @@ consider all warped samples and choose one sample for each hand segment by
 belief propagation", then "local sampling and belief propagation several
 times", the anatomical constraints enforced as during tracking. Here:
 
+0. Repeated prior samples are merged (:func:`compact_prior`: the same
+   densities, fewer kernels; ground truth repeats the held pose in every
+   firmly held frame, 388 rows of seven sequences are seven hands).
 1. The candidates of every segment are the prior's samples (whole observed
    hands, rows of ``HandPrior.samples``), subsampled to
    ``GraspSettings.init_samples`` rows by weight when there are more (weighted
@@ -30,24 +33,35 @@ times", the anatomical constraints enforced as during tracking. Here:
 2. ``levels`` rounds of local sampling: uniform kernels
    (``core.handsampling.sample_around``, the tracker's default half-ranges for
    this hand times ``range_scale``, shrunk by ``level_scale`` each round) at the
-   S' = ``keep`` samples of highest belief of every segment; the best
+   S' = ``keep`` samples of highest belief of every segment, plus
+   ``hand_samples`` whole-hand proposals (:func:`hand_proposals`: the best
+   configuration's joint angles perturbed, so a finger can move as a whole,
+   which independent per-segment kernels rarely propose together); the best
    configuration so far is kept as one candidate of every round, so the
    jointly most probable configuration never gets worse; sum-product for the
-   next round's kernels, max-product for the configuration.
-3. The output is the max-product configuration of the last round (by the
-   kept candidate, also the best of all rounds).
-
-Snapping to a rig: the belief propagation result is 16 independent rigid
-bodies held together only by the soft proximity term, so neighbouring
-segments have small gaps (reported as ``GraspResult.gaps``). A rig needs
-joint angles: ``core.kinematics.inverse_kinematics`` gives the joint angles
-(every relative orientation kept), ``forward_kinematics`` with zero root
-offsets builds the closed hand, and the palm is then moved by the weighted
-least-squares rigid motion (``core.transforms.rigid_fit``) that brings the
-closed hand's 21 keypoints closest to the belief propagation result's (the
-fingertips of the contact segments weighted 4x), which spreads the closed
-chains' drift over the hand instead of piling it up at the fingertips.
-``GraspResult.snap_shift`` is how far each segment's origin moved.
+   next round's kernels, max-product for the configuration. The proximity
+   sigma shrinks geometrically from ``sigma_prox`` (5 mm, the thesis's) in the
+   first round to ``final_sigma_prox`` (1 mm) in the last: the result must be
+   one hand, and with 5 mm to the end its joints kept gaps of up to 4 mm that
+   snapping (below) turned into penetrations.
+3. Snapping to a rig: the belief propagation result is 16 independent rigid
+   bodies held together only by the soft proximity term, so neighbouring
+   segments have small gaps (reported as ``GraspResult.gaps``). A rig needs
+   joint angles: ``core.kinematics.inverse_kinematics`` gives them (every
+   relative orientation kept), ``forward_kinematics`` with zero root offsets
+   builds the closed hand, and the palm is moved by the weighted
+   least-squares rigid motion (``core.transforms.rigid_fit``) that brings the
+   closed hand's 21 keypoints closest to the belief propagation result's (the
+   fingertips of the contact segments weighted 4x), which spreads the closed
+   chains' drift over the hand instead of piling it up at the fingertips.
+   ``GraspResult.snap_shift`` is how far each segment's origin moved.
+4. ``refine_rounds`` rounds of coordinate descent on the closed hand
+   (:func:`refine_closed_hand`; ours, the thesis stops at belief
+   propagation): the palm, then each finger's joints, resampled around the
+   current hand and kept where they lower the closed hand's energy
+   (:func:`closed_hand_energy`: the same V2 + V3 + V4 and angle terms). It
+   repairs what snapping breaks (measured: the penetration of the cure case
+   of the benchmark 1.2-4.2 mm -> 0.1-2.4 mm) and never raises the energy.
 
 Choices the thesis leaves open (with reasons):
 
@@ -86,9 +100,21 @@ Choices the thesis leaves open (with reasons):
   millimetres, the tracker's first-level ranges are sized for a frame's
   motion at 30 Hz.
 
-Speed: per round 16 x (samples + 1) potentials and 15 compatibility
-matrices of that size; the default settings (256 initial rows, 10 rounds of
-64 samples) take well under a second (``benchmarks/bench_grasp.py``).
+* ``contact_weight`` (default 1, the thesis's plain sum) scales V3; 10
+  pulls the distal phalanges 1-2 mm closer to their contacts on a
+  transferred prior but doubles the penetration; kept at 1.
+
+Speed: per round 16 x (samples + hand_samples + 1) potentials and 15
+compatibility matrices of that size, then the refinement; signed distances
+are exact only near the object (a 4 mm distance grid, built once per
+surface, bounds the rest). About 0.6-1.2 s with the defaults on this shared
+2-core machine (``benchmarks/bench_grasp.py``).
+
+Known limit (measured, see the benchmark): the sample cups' tiny handle is
+13 mm wide inside, narrower than any hand's proximal phalanx here (16.6-21
+mm thick); no finger fits through it without penetrating it (the scripted
+tiny grasp itself penetrates 4.4 mm by core.graspmetrics), so "valid" grasps
+of cup_tiny keep their fingers out of the handle.
 """
 
 from __future__ import annotations
@@ -136,6 +162,10 @@ class GraspSettings:
         shrink it geometrically (see the module docstring)
     sigma_angle : angle constraints, radians (thesis 4.3.3: 10 degrees)
     contact_segments : names of the segments with a contact term V3 (the distal phalanges)
+    contact_weight : factor on V3 (1: the thesis's plain sum of the terms)
+    refine_rounds : rounds of coordinate descent on the closed hand after snapping
+        (:func:`refine_closed_hand`)
+    refine_scale : the refinement's first kernel size, relative to the per-segment ranges
     seed : the random generator's seed (results are reproducible)
     """
 
@@ -152,6 +182,8 @@ class GraspSettings:
     sigma_angle: float = float(np.radians(10.0))
     contact_segments: tuple = DISTAL_NAMES
     contact_weight: float = 1.0
+    refine_rounds: int = 6
+    refine_scale: float = 0.3
     seed: int = 0
 
     def __post_init__(self):
@@ -163,6 +195,10 @@ class GraspSettings:
                 or self.hand_samples < 0):
             raise InvalidInputError(f"grasp setting hand_samples must be a whole number >= 0, "
                                     f"not {self.hand_samples!r}")
+        if (not isinstance(self.refine_rounds, (int, np.integer)) or isinstance(self.refine_rounds, bool)
+                or self.refine_rounds < 0):
+            raise InvalidInputError(f"grasp setting refine_rounds must be a whole number >= 0, "
+                                    f"not {self.refine_rounds!r}")
         if not isinstance(self.levels, (int, np.integer)) or isinstance(self.levels, bool) or self.levels < 0:
             raise InvalidInputError(f"grasp setting levels must be a whole number >= 0, not {self.levels!r}")
         if self.keep > self.samples:
@@ -170,7 +206,7 @@ class GraspSettings:
         if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
             raise InvalidInputError(f"grasp setting seed must be a whole number >= 0, not {self.seed!r}")
         for name in ("sigma_inter", "sigma_prox", "final_sigma_prox", "sigma_angle", "range_scale",
-                     "contact_weight"):
+                     "contact_weight", "refine_scale"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float, np.floating)) and np.isfinite(value) and value > 0):
                 raise InvalidInputError(f"grasp setting {name} must be a positive number, not {value!r}")
@@ -443,22 +479,25 @@ def intersection_energy(surface, anatomy: Anatomy, segment: int, poses: np.ndarr
     return (d / sigma_inter) ** 2
 
 
-def hand_energies(prior, surface, anatomy: Anatomy, candidates, settings: "GraspSettings") -> list:
+def hand_energies(prior, surface, anatomy: Anatomy, candidates, settings: "GraspSettings",
+                  only=None) -> list:
     """(V2, V3, V4) of every segment's samples: 16 triples of (N_s,) arrays, nats.
 
     candidates : 16 arrays (N_s, 4, 4) segment -> object. V3 is zero unless the segment is one
-    of ``settings.contact_segments`` with contacts in the prior.
+    of ``settings.contact_segments`` with contacts in the prior. only : segment indices to
+    evaluate (the others' entries are None); default all.
     """
+    segments = range(N_SEGMENTS) if only is None else sorted(only)
     poses = [_check_poses(candidates[s], f"poses of {SEGMENT_NAMES[s]}") for s in range(N_SEGMENTS)]
-    depth = penetration_depths(surface, anatomy, dict(enumerate(poses)))
-    out = []
-    for s in range(N_SEGMENTS):
+    depth = penetration_depths(surface, anatomy, {s: poses[s] for s in segments})
+    out = [None] * N_SEGMENTS
+    for s in segments:
         v2 = prior_energy(prior, s, poses[s])
         if SEGMENT_NAMES[s] in settings.contact_segments:
             v3 = settings.contact_weight * contact_energy(prior, s, poses[s])
         else:
             v3 = np.zeros(len(poses[s]))
-        out.append((v2, v3, (depth[s] / settings.sigma_inter) ** 2))
+        out[s] = (v2, v3, (depth[s] / settings.sigma_inter) ** 2)
     return out
 
 
@@ -469,6 +508,48 @@ def _same_anatomy(a: Anatomy | None, b: Anatomy) -> bool:
     return (a is not None and a.side == b.side
             and np.allclose(a.rest_keypoints, b.rest_keypoints, atol=1e-9)
             and np.allclose(a.thickness, b.thickness, atol=1e-9))
+
+
+def compact_prior(prior, decimals: int = 6):
+    """The same densities with repeated samples merged: a HandPrior (or the prior itself).
+
+    Rows of ``prior.samples`` whose 16 poses agree to ``decimals`` decimals (metres and
+    rotation-matrix entries; 6: a micrometre) become one row with their weights summed, and
+    repeated contact points of a segment one point with their weights summed, so
+    ``log_density`` and ``contact_log_density`` are unchanged (up to the rounding) while
+    costing less. Ground-truth training data repeats the held pose in every firmly held frame
+    (56 rows of a sequence are a handful of distinct hands); tracked data rarely merges.
+    """
+    import dataclasses
+
+    samples = np.asarray(prior.samples, dtype=float)
+    key = np.round(samples.reshape(len(samples), -1), decimals)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    changes = {}
+    if len(first) < len(samples):
+        order = np.argsort(first)                       # keep the rows' original order
+        remap = np.empty_like(order)
+        remap[order] = np.arange(len(order))
+        weights = np.bincount(remap[inverse], np.asarray(prior.weights, dtype=float), minlength=len(first))
+        changes.update(samples=samples[first[order]], weights=weights,
+                       sequence_index=np.asarray(prior.sequence_index)[first[order]])
+    contacts, contact_weights, merged = [], [], False
+    for c, w in zip(prior.contacts, prior.contact_weights):
+        if len(c) == 0:
+            contacts.append(c)
+            contact_weights.append(w)
+            continue
+        _, first_c, inv_c = np.unique(np.round(c, decimals + 2), axis=0, return_index=True, return_inverse=True)
+        inv_c = inv_c.reshape(-1)
+        merged |= len(first_c) < len(c)
+        contacts.append(c[first_c])
+        contact_weights.append(np.bincount(inv_c, np.asarray(w, dtype=float), minlength=len(first_c)))
+    if merged:
+        changes.update(contacts=tuple(contacts), contact_weights=tuple(contact_weights))
+    if not changes or not dataclasses.is_dataclass(prior):
+        return prior
+    return dataclasses.replace(prior, **changes)
 
 
 def _initial_rows(prior, count: int, rng: np.random.Generator) -> np.ndarray:
@@ -494,9 +575,6 @@ def joint_gaps(anatomy: Anatomy, segment_poses: np.ndarray) -> np.ndarray:
     return np.linalg.norm(poses[1:, :3, 3] - attach, axis=1)
 
 
-_SNAP_MODE = ["closed"]
-
-
 def snap_to_hand(anatomy: Anatomy, segment_poses: np.ndarray, tip_segments=()) -> HandPose:
     """The closed hand (joint angles, zero root offsets) nearest to 16 independent segment poses.
 
@@ -508,8 +586,6 @@ def snap_to_hand(anatomy: Anatomy, segment_poses: np.ndarray, tip_segments=()) -
     from .transforms import rigid_fit
 
     ik = inverse_kinematics(anatomy, poses)
-    if _SNAP_MODE[0] == "offsets":
-        return ik
     closed = HandPose(ik.palm, ik.angles)
     target = keypoints_from_segments(anatomy, poses)
     current = keypoints_from_segments(anatomy, forward_kinematics(anatomy, closed))
@@ -555,6 +631,83 @@ def hand_proposals(anatomy: Anatomy, config: np.ndarray, ranges, scale: float, c
     return forward_kinematics(anatomy, HandPose(palm, angles, offsets))
 
 
+def closed_hand_energy(prior, surface, anatomy: Anatomy, segment_poses: np.ndarray, angles: np.ndarray,
+                       settings: "GraspSettings", segments=None) -> np.ndarray:
+    """The energy of closed hands: sum over segments of V2 + V3 + V4 plus the angle terms of the
+    compatibilities (sum of (excess / sigma_angle)^2 over the joints' DoFs; the proximity term
+    of a closed hand is zero). (K,) nats.
+
+    segment_poses : (K, 16, 4, 4) segment -> object; angles : (K, 15, 3) radians
+    segments : the segment indices to count (default all 16); the angle terms of their joints
+    """
+    from .kinematics import limit_excess
+
+    segments = list(range(N_SEGMENTS)) if segments is None else list(segments)
+    k = len(segment_poses)
+    candidates = [segment_poses[:, s] if s in segments else segment_poses[:1, s] for s in range(N_SEGMENTS)]
+    parts = hand_energies(prior, surface, anatomy, candidates, settings, only=segments)
+    total_v = np.zeros(k)
+    for s in segments:
+        total_v += parts[s][0] + parts[s][1] + parts[s][2]
+    joints = [s - 1 for s in segments if s > 0]
+    excess = limit_excess(angles, anatomy.side)[:, joints]
+    total_v += np.sum((excess / settings.sigma_angle) ** 2, axis=(1, 2))
+    total_v[~np.isfinite(total_v)] = np.inf
+    return total_v
+
+
+def refine_closed_hand(prior, surface, anatomy: Anatomy, pose: HandPose, settings: "GraspSettings",
+                       ranges, rng: np.random.Generator):
+    """Coordinate descent on the closed hand; a generator yielding (HandPose, energy) per round.
+
+    Round r (kernel scale ``refine_scale * shrink^r`` of the per-segment ranges): the palm's
+    pose is moved (the whole hand rigidly, joint angles kept) within the palm's kernel,
+    ``samples`` proposals, the best kept if better; then every finger's three joints are
+    moved within their segments' rotation kernels, ``samples`` proposals per finger, each
+    finger's best kept if it lowers that finger's energy (with the palm fixed the fingers'
+    energies are independent: this is max-product on the closed hand's tree). The energy is
+    :func:`closed_hand_energy`. The snapped belief propagation result is the start, so the
+    result is never worse than it in this energy.
+    """
+    from .handmodel import FINGER_SEGMENTS as FINGERS
+    from .transforms import joint_rotation
+
+    n = settings.samples
+    current = HandPose(pose.palm.copy(), pose.angles.copy())
+    poses = forward_kinematics(anatomy, current)[None]
+    energy = closed_hand_energy(prior, surface, anatomy, poses, current.angles[None], settings)[0]
+    for r in range(settings.refine_rounds):
+        scale = settings.refine_scale * settings.shrink ** r
+        # the palm (the whole hand rigidly)
+        d_rot = rng.uniform(-1.0, 1.0, (n, 3)) * np.asarray(ranges[0].rotation) * scale
+        d_t = rng.uniform(-1.0, 1.0, (n, 3)) * np.asarray(ranges[0].translation) * scale
+        palms = np.broadcast_to(current.palm, (n, 4, 4)).copy()
+        palms[:, :3, :3] = current.palm[:3, :3] @ joint_rotation(d_rot)
+        palms[:, :3, 3] = current.palm[:3, 3] + d_t @ current.palm[:3, :3].T
+        angles = np.broadcast_to(current.angles, (n,) + current.angles.shape).copy()
+        trial = forward_kinematics(anatomy, HandPose(palms, angles))
+        values = closed_hand_energy(prior, surface, anatomy, trial, angles, settings)
+        best = int(np.argmin(values))
+        if values[best] < energy:
+            current, energy = HandPose(palms[best], current.angles.copy()), float(values[best])
+        # every finger on its own (the palm fixed)
+        for chain in FINGERS:
+            joints = chain - 1
+            angles = np.broadcast_to(current.angles, (n,) + current.angles.shape).copy()
+            half = np.array([ranges[s].rotation for s in chain]) * scale            # (3, 3)
+            angles[:, joints] += rng.uniform(-1.0, 1.0, (n, 3, 3)) * half
+            angles[0] = current.angles                                                # the current one
+            trial = forward_kinematics(anatomy, HandPose(np.broadcast_to(current.palm, (n, 4, 4)), angles))
+            values = closed_hand_energy(prior, surface, anatomy, trial, angles, settings, segments=chain)
+            best = int(np.argmin(values))
+            if best != 0 and values[best] < values[0]:
+                energy += float(values[best] - values[0])
+                current = HandPose(current.palm, angles[best].copy())
+        yield current, energy
+    if settings.refine_rounds == 0:
+        yield current, energy
+
+
 def iter_synthesize_grasp(prior, anatomy: Anatomy, surface, settings: GraspSettings | None = None):
     """Grasp synthesis as a job: a generator yielding (step, total, label), returning a GraspResult.
 
@@ -571,10 +724,11 @@ def iter_synthesize_grasp(prior, anatomy: Anatomy, surface, settings: GraspSetti
     if not isinstance(anatomy, Anatomy):
         raise InvalidInputError(f"anatomy must be a core.anatomy.Anatomy, not {type(anatomy).__name__}")
     began = time.perf_counter()
-    total = settings.levels + 3
+    total = settings.levels + settings.refine_rounds + 3
     yield 0, total, "preparing the prior"
     if not _same_anatomy(getattr(prior, "anatomy", None), anatomy):
         prior = prior.retargeted(anatomy)
+    prior = compact_prior(prior)
     samples = np.asarray(prior.samples, dtype=float)
     if samples.ndim != 4 or samples.shape[1:] != (N_SEGMENTS, 4, 4) or len(samples) == 0:
         raise InvalidInputError(f"the prior has no usable samples: shape {samples.shape}, expected "
@@ -622,8 +776,13 @@ def iter_synthesize_grasp(prior, anatomy: Anatomy, surface, settings: GraspSetti
         config_parts = [tuple(p[best[s]] for p in parts[s]) for s, p in enumerate(parts)]
         yield 2 + level, total, f"round {level + 1} of {settings.levels}, log p {log_max:.1f}"
 
-    # 3. the closed hand and its metrics
+    # 3. the closed hand, refined as a whole, and its metrics
     pose = snap_to_hand(anatomy, config, tip_segments=[n for n in touched if n in settings.contact_segments])
+    snapped_energy = None
+    for step, (pose, value) in enumerate(refine_closed_hand(prior, surface, anatomy, pose, settings, ranges, rng)):
+        snapped_energy = value if snapped_energy is None else snapped_energy
+        yield 2 + settings.levels + step, total, f"closed-hand refinement {step + 1} of {settings.refine_rounds}, " \
+                                                 f"energy {value:.1f}"
     segment_poses = forward_kinematics(anatomy, pose)
     keypoints = keypoints_from_segments(anatomy, segment_poses)
     from .graspmetrics import grasp_metrics

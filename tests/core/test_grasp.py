@@ -266,3 +266,46 @@ def test_hoi_grasp_bad_inputs_give_one_clear_line(training, tmp_path, capsys):
                  "--seed", "-1", "-o", str(tmp_path / "g.json")])
     assert code == 2
     assert "--seed -1: must be >= 0" in capsys.readouterr().err
+
+
+def test_compact_prior_keeps_the_densities(training):
+    from core.grasp import compact_prior
+
+    prior = training[2]
+    compact = compact_prior(prior)
+    # ground truth holds one pose through the firm grasp: the repeated rows merge
+    assert len(compact.samples) < len(prior.samples)
+    assert compact.weights.sum() == pytest.approx(1.0)
+    query = prior.samples[:, INDEX_DP].copy()
+    query[:, :3, 3] += (0.002, -0.003, 0.004)
+    np.testing.assert_allclose(compact.log_density(INDEX_DP, query), prior.log_density(INDEX_DP, query),
+                               atol=1e-9)
+    points = prior.contacts[INDEX_DP][::7] + 0.001
+    np.testing.assert_allclose(compact.contact_log_density(INDEX_DP, points),
+                               prior.contact_log_density(INDEX_DP, points), atol=1e-9)
+
+
+def test_closed_hand_refinement_never_raises_the_energy(training, cup_surface):
+    from core.grasp import closed_hand_energy, compact_prior, refine_closed_hand, snap_to_hand
+    from core.handsampling import default_ranges
+    from core.kinematics import forward_kinematics
+
+    scenario, sequence, prior = training
+    prior = compact_prior(prior)
+    settings = GraspSettings(samples=16, refine_rounds=3)
+    start = sequence.segments[0].copy()
+    start[SEGMENT_NAMES.index("middle_dp"), :3, 3] += 0.004    # a perturbed observed hand
+    pose = snap_to_hand(scenario.anatomy, start)
+    first = closed_hand_energy(prior, cup_surface, scenario.anatomy,
+                               forward_kinematics(scenario.anatomy, pose)[None], pose.angles[None], settings)[0]
+    ranges = [r.scaled(settings.range_scale) for r in default_ranges(scenario.anatomy)]
+    values = [e for _, e in refine_closed_hand(prior, cup_surface, scenario.anatomy, pose, settings, ranges,
+                                               np.random.default_rng(0))]
+    assert len(values) == 3
+    assert values[0] <= first + 1e-9 and np.all(np.diff(values) <= 1e-9)
+    final, energy = list(refine_closed_hand(prior, cup_surface, scenario.anatomy, pose, settings, ranges,
+                                            np.random.default_rng(0)))[-1]
+    recomputed = closed_hand_energy(prior, cup_surface, scenario.anatomy,
+                                    forward_kinematics(scenario.anatomy, final)[None], final.angles[None],
+                                    settings)[0]
+    assert recomputed == pytest.approx(energy, abs=1e-6)
