@@ -73,7 +73,7 @@ Choices the thesis leaves open (and why):
   Contact points are weighted like the samples: each sequence the same total.
 * **contact_anchor**: the mean observed contact point of a segment in its
   own frame (over every selected frame and every contact point of that
-  frame). Retargeting scales it with the new hand: its Y coordinate keeps its
+  frame; a prior averages its sequences' anchors, each sequence alike). Retargeting scales it with the new hand: its Y coordinate keeps its
   distance from the segment's distal end for distal phalanges (the fingertip
   positions are what retargeting keeps) and scales with the length for the
   others; X and Z scale with the radii. Warping keeps it (it lives in the
