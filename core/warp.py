@@ -38,16 +38,17 @@ instead:
    source edges), else the closest surface point
    (``compute_closest_points``). Normal shooting keeps a vertex on the
    top of a handle on the handle where the closest point would be the wall
-   beside it (cup_big -> cup_tiny: 23 -> 14 visible handle vertices more
+   beside it (cup_big -> cup_tiny: 13 -> 4 visible handle vertices more
    than 1 mm from the wall end up on the target's wall); ``projection=
    "closest"`` gives plain closest points. A visible source vertex never lands
    inside the target: where its projection is deeper than 0.1 mm inside
    another connected part of the target (meshes assembled from parts, like
    the cups' handle ends inside the wall), it is projected again onto the
    triangles without hidden vertices and, if a large triangle still reaches
-   into the other part, pushed out by alternating closest-point projections
-   onto the parts (it ends on the visible surface, at worst on the crease
-   where the parts meet).
+   into the other part, pushed out: alternating closest-point projections
+   onto the parts, and where three rounds do not settle it, the nearest of
+   dense samples (0.3 mm apart) of the visible surface around the creases
+   where the parts meet.
 4. **Relaxation**, ``rounds`` times (default 10): the offset field beyond the
    pairs' least-squares affine map is smoothed over the source mesh's edges
    (``smooth_steps`` uniform-Laplacian steps of weight ``smooth_weight``,
@@ -57,15 +58,15 @@ instead:
    projected again. Projection alone bunches vertices on convex edges of the
    target, leaves concave parts uncovered and drags the wall beside a moving
    handle along; the Laplacian spreads them back along the surface and pulls
-   the wall back (cup_tiny -> cup_big: wall vertices slide at most 14 mm
-   without relaxation, 4 mm after it). Smoothing only the part beyond the
+   the wall back (cup_tiny -> cup_big: wall vertices slide at most 18 mm
+   without relaxation, 6 mm after it). Smoothing only the part beyond the
    affine map keeps affine warps exact (a uniform Laplacian would slide
    vertices of an irregular mesh along the surface even for a pure scaling).
    The last operation is always the projection, so ``source_vertices +
    offsets`` lies on the target surface (to float32 precision of open3d,
    ~1e-8 m); the pairs land within ``report["pair_residual_mm"]`` of their
-   targets (sample cups: at most 1 mm, on the wall just above a handle's
-   attachment; handle pairs under 0.3 mm).
+   targets (sample cups: at most 1 mm, on the wall inside the opening just
+   above cup_tiny's handle; handle pairs under 0.1 mm).
 
 The extrapolating warp field (``warp_points``)
 ----------------------------------------------
@@ -78,14 +79,18 @@ The extrapolating warp field (``warp_points``)
   at random, seeded). Global rather than local (``neighbors=k``): scipy's
   local evaluation solves one small system per query and was 5-10 times
   slower for 10^5 points at equal accuracy; 500 centres are about twice as
-  fast as 1000 and differ from the field of all the cup's 2314 visible
-  vertices by a median 0.1 mm (1000: 0.08 mm; 250: 0.26 mm) within 2 cm of
-  the cup (measured in ``benchmarks/bench_warp.py``). Far from the object the thin plate spline
+  fast as 1000 (0.5 s against 0.9 s for 10^5 points) and differ from the
+  field of all of cup_big's 2314 visible vertices by a median 0.14 mm
+  (1000: 0.11 mm; 250: 0.30 mm) within 2 cm of the cup (measured in
+  ``benchmarks/bench_warp.py``). Far from the object the thin plate spline
   tends to its affine part, the best affine fit of the surface offsets.
 * Near the source surface (closer than ``surface_band``, default 3 mm) the
   field is corrected toward the mesh warp itself: with ``c`` the closest
-  surface point and ``m(c)`` the barycentric interpolation of the vertex
-  offsets on its triangle, ``f(x) = rbf(x) + w(d) (m(c) - rbf(c))`` with
+  (visible) surface point and ``m(c)`` the mesh warp's offset there (the
+  barycentric interpolation of the vertex offsets on its triangle, snapped
+  onto the target's visible surface: across a crease, a triangle's corners
+  land on different sheets and the plain interpolation would cut the
+  corner), ``f(x) = rbf(x) + w(d) (m(c) - rbf(c))`` with
   ``w`` the smoothstep from 1 at distance 0 to 0 at ``surface_band``. So a
   point on the source surface (a contact point) is warped by the mesh warp
   exactly, and the field is continuous off the surface. The band is narrower
@@ -108,10 +113,12 @@ stays proper and orthonormal).
 
 Meshes (``check_object_mesh``)
 ------------------------------
-A mesh used as source or target must be non-empty, finite, watertight (after
-merging duplicate vertices: every edge shared by exactly two triangles; the
-warp's projection and the penetration metrics need an inside), not flat and
-in metres: its bounding-box diagonal within ``MESH_DIAGONAL_RANGE`` =
+A target mesh must be non-empty, finite, watertight (after merging duplicate
+vertices: every edge shared by exactly two triangles; the warp's projection
+and the penetration metrics need an inside), not flat and in metres (a
+source mesh, e.g. a partial in-hand scan, may be open; ``MeshWarp.fit``
+merges duplicate vertices, as in STL files, before building edges): its
+bounding-box diagonal within ``MESH_DIAGONAL_RANGE`` =
 1 cm .. 2 m (hand-held objects); outside it the message names the likely
 unit (10 .. 2000: millimetres, scale by 0.001; 2 .. 10: centimetres, scale
 by 0.01).
@@ -542,6 +549,7 @@ class _Parts:
         self._o3d = o3d
         v = np.asarray(vertices, dtype=float)
         f = np.asarray(faces, dtype=np.int64)
+        self._vertices, self._faces = v, f
         n = len(v)
         graph = coo_matrix((np.ones(2 * len(f)), (np.concatenate([f[:, 0], f[:, 1]]),
                                                    np.concatenate([f[:, 1], f[:, 2]]))), shape=(n, n))
@@ -577,12 +585,14 @@ class _Parts:
         return out
 
 
-    def push_out(self, points, depth: float = 0.0, rounds: int = 8) -> np.ndarray:
-        """(N, 3) points moved out of every component they are deeper than ``depth`` inside.
+    def push_out(self, points, depth: float = 0.0, rounds: int = 3) -> np.ndarray:
+        """(N, 3) points moved out of every component they are deeper than ``depth`` inside,
+        onto the visible surface.
 
-        Alternating projections: a point inside a component goes to that component's
-        closest surface point, which may lie inside another; a few rounds bring it to the
-        visible surface (near a junction of two parts: onto the crease where they meet).
+        First alternating projections (a point inside a component goes to that component's
+        closest surface point, which may lie inside another); points still inside after
+        ``rounds`` go to the nearest of dense samples of the visible surface around the
+        creases where parts meet (``CREASE_SPACING`` apart).
         """
         out = np.array(points, dtype=float)
         for _ in range(rounds):
@@ -595,8 +605,51 @@ class _Parts:
                     out[inside] = scene.compute_closest_points(query)["points"].numpy()
                     moved = True
             if not moved:
-                break
+                return out
+        still = self._inside_any(out, depth)
+        if still.any():
+            samples, tree = self._crease_samples()
+            if len(samples):
+                out[still] = samples[tree.query(out[still])[1]]
         return out
+
+    #: spacing of the visible-surface samples around creases (metres)
+    CREASE_SPACING = 3e-4
+
+    def _inside_any(self, points, depth):
+        out = np.zeros(len(points), dtype=bool)
+        t = self._o3d.core.Tensor(np.asarray(points, dtype=np.float32))
+        for scene in self.scenes.values():
+            out |= scene.compute_signed_distance(t).numpy() < -depth
+        return out
+
+    def _crease_samples(self):
+        """Dense samples of the visible surface on triangles near another part, and a KD-tree."""
+        if getattr(self, "_crease", None) is None:
+            from scipy.spatial import cKDTree
+
+            v, f = self._vertices, self._faces
+            tri = v[f]
+            size = np.max(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2), axis=1)
+            probe = np.concatenate([tri[:, 0], tri[:, 1], tri[:, 2], tri.mean(axis=1)])
+            near = np.zeros(len(f), dtype=bool)
+            t = self._o3d.core.Tensor(probe.astype(np.float32))
+            for c, scene in self.scenes.items():
+                sd = np.abs(scene.compute_signed_distance(t).numpy()).reshape(4, -1).min(axis=0)
+                near |= (self.face_label != c) & (sd < 0.5 * size)
+            rng = np.random.default_rng(0)
+            idx = np.nonzero(near)[0]
+            area = 0.5 * np.linalg.norm(np.cross(tri[idx, 1] - tri[idx, 0], tri[idx, 2] - tri[idx, 0]),
+                                        axis=1)
+            count = np.minimum(np.ceil(2.0 * area / self.CREASE_SPACING ** 2).astype(int) + 3, 20000)
+            which = np.repeat(idx, count)
+            a, b = rng.random((2, len(which), 1))
+            flip = a + b > 1
+            a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
+            pts = tri[which, 0] + a * (tri[which, 1] - tri[which, 0]) + b * (tri[which, 2] - tri[which, 0])
+            pts = pts[~self.inside_other(pts, self.face_label[which], 1e-6)]
+            self._crease = (pts, cKDTree(pts) if len(pts) else None)
+        return self._crease
 
 
 def hidden_vertices(vertices, faces) -> np.ndarray:
@@ -690,6 +743,31 @@ class MeshWarp:
         visible = ~np.all(self.hidden[self.source_faces], axis=1)
         self._surface_faces = self.source_faces[visible]
         self._source_query = _SurfaceQuery(self.source_vertices, self._surface_faces)
+        self._target_query = None
+        self._target_parts = None
+
+    def _onto_target(self, points) -> np.ndarray:
+        """(N, 3) points moved to the target's closest visible surface point."""
+        if self._target_query is None:
+            tv, tf, _ = _merge_duplicates(self.target_vertices, self.target_faces)
+            self._target_query = _SurfaceQuery(tv, tf)
+            self._target_parts = _Parts(tv, tf)
+        out = self._target_query.closest(points)[0]
+        return self._target_parts.push_out(out, 1e-4) if self._target_parts.scenes else out
+
+    def _source_hidden(self, closest, tri) -> np.ndarray:
+        """(N,) bool: source-surface points deeper than 0.1 mm inside another source part."""
+        if getattr(self, "_source_parts", None) is None:
+            sv, sf, inverse = _merge_duplicates(self.source_vertices, self.source_faces)
+            self._source_parts = _Parts(sv, sf)
+            self._source_inverse = inverse
+        parts = self._source_parts
+        if not parts.scenes:
+            return np.zeros(len(closest), dtype=bool)
+        corner = self._surface_faces[tri, 0]
+        if self._source_inverse is not None:
+            corner = self._source_inverse[corner]
+        return parts.inside_other(closest, parts.vertex_label[corner], 1e-4)
 
     # -- fitting ------------------------------------------------------------------
     @classmethod
@@ -821,11 +899,22 @@ class MeshWarp:
 
     # -- applying -------------------------------------------------------------------
     def mesh_offsets(self, points) -> np.ndarray:
-        """(N, 3) offsets of the mesh warp at the closest source-surface point of each point
-        (barycentric interpolation of the vertex offsets), metres."""
+        """(N, 3) offsets of the mesh warp at the closest visible source-surface point ``c`` of
+        each point, metres: ``c`` plus the barycentric interpolation of its triangle's vertex
+        offsets, snapped onto the target's visible surface, minus ``c``."""
         p = _points_array(points, "points")
-        _, tri, bary = self._source_query.closest(p)
-        return np.einsum("nk,nkj->nj", bary, self.offsets[self._surface_faces[tri]])
+        closest, tri, bary = self._source_query.closest(p)
+        return self._mesh_offsets(closest, tri, bary)
+
+    def _mesh_offsets(self, closest, tri, bary):
+        offsets = np.einsum("nk,nkj->nj", bary, self.offsets[self._surface_faces[tri]])
+        # a triangle whose corners land on different sheets (across a crease) interpolates
+        # off the target's surface: the snap puts a contact point back on it (not points
+        # hidden inside another part of the source: they may stay inside)
+        visible = ~self._source_hidden(closest, tri)
+        if visible.any():
+            offsets[visible] = self._onto_target(closest[visible] + offsets[visible]) - closest[visible]
+        return offsets
 
     def warp_points(self, points) -> np.ndarray:
         """Warp points anywhere in space: (N, 3) source frame, metres -> (N, 3) target frame.
@@ -841,7 +930,7 @@ class MeshWarp:
         d = np.linalg.norm(closest - p, axis=1)
         near = np.nonzero(d < self.surface_band)[0]
         if len(near):
-            mesh = np.einsum("nk,nkj->nj", bary[near], self.offsets[self._surface_faces[tri[near]]])
+            mesh = self._mesh_offsets(closest[near], tri[near], bary[near])
             correction = mesh - self._field(closest[near])
             out[near] += _smoothstep_fade(d[near], self.surface_band)[:, None] * correction
         return out

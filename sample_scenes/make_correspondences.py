@@ -4,14 +4,16 @@
 ``sample_scenes/correspondences/<source>_to_<target>.json`` for every ordered
 pair of cup_big, cup_medium and cup_tiny (6 files, ``shared/spec/grasp.md``).
 
-The points are those a person would click (19 pairs, same labels on every
+The points are those a person would click (21 pairs, same labels on every
 cup), computed from each cup's dimensions (``core.objects.make_object(name).info``)
 and snapped onto the committed mesh ``sample_scenes/meshes/<cup>.ply``:
 
-* handle (in the XZ plane, +X): the top and the bottom attachment (the outer
-  surface at 75 degrees above / below the handle's mid height, near the
-  wall), the outermost point, the inner point (the opening's side of the tube
-  at mid height), and the tube's left and right side (-Y, +Y) at mid height;
+* handle (in the XZ plane, +X): the top and the bottom attachment (the
+  crease where the handle's outer surface meets the wall), the outermost
+  point, the inner point (the opening's side of the tube at mid height), the
+  tube's left and right side (-Y, +Y) at mid height, and the handle's top
+  and bottom (its outer surface at 75 degrees above / below mid height, a
+  centimetre or so from the wall);
 * rim: 4 points on top of the rim at 0, 90, 180, 270 degrees around +Z (0 is +X,
   over the handle);
 * bottom: the centre and 4 points at 25 mm from it (same angles);
@@ -44,7 +46,7 @@ AROUND = (0.0, 90.0, 180.0, 270.0)
 
 
 def clicked_points(name: str) -> tuple[list, np.ndarray]:
-    """Labels and (19, 3) approximate points (metres, cup frame) on cup ``name``."""
+    """Labels and (21, 3) approximate points (metres, cup frame) on cup ``name``."""
     info = make_object(name).info
     r, h, w = info["radius"], info["height"], info["wall"]
     t = info["handle_tube_radius"]
@@ -60,12 +62,14 @@ def clicked_points(name: str) -> tuple[list, np.ndarray]:
         th = np.radians(theta_deg)
         return (r + (sx + t) * np.cos(th), 0.0, zc + (sz + t) * np.sin(th))
 
-    add("handle top attachment", outer(75.0))
-    add("handle bottom attachment", outer(-75.0))
+    add("handle top attachment", (r + 0.0005, 0.0, zc + sz + t))
+    add("handle bottom attachment", (r + 0.0005, 0.0, zc - sz - t))
     add("handle outermost point", outer(0.0))
     add("handle inner point", (r + sx - t, 0.0, zc))
     add("handle left side", (r + sx, -t, zc))
     add("handle right side", (r + sx, t, zc))
+    add("handle top", outer(75.0))
+    add("handle bottom", outer(-75.0))
     for a in AROUND:
         c, s = np.cos(np.radians(a)), np.sin(np.radians(a))
         add(f"rim {a:.0f} deg", ((r - 0.5 * w) * c, (r - 0.5 * w) * s, h))

@@ -104,7 +104,7 @@ def test_sample_files_cover_every_ordered_pair_of_cups():
             if s == t:
                 continue
             corr = read_correspondences(PAIRS / f"{s}_to_{t}.json")
-            assert len(corr) == 19
+            assert len(corr) == 21
             assert "handle top attachment" in corr.labels and "bottom centre" in corr.labels
             # the points were snapped onto the meshes: on the analytic surfaces within 0.2 mm
             assert part_distance(make_object(s), corr.source).max() < 2e-4
