@@ -120,8 +120,9 @@ source mesh, e.g. a partial in-hand scan, may be open; ``MeshWarp.fit``
 merges duplicate vertices, as in STL files, before building edges): its
 bounding-box diagonal within ``MESH_DIAGONAL_RANGE`` =
 1 cm .. 2 m (hand-held objects); outside it the message names the likely
-unit (10 .. 2000: millimetres, scale by 0.001; 2 .. 10: centimetres, scale
-by 0.01).
+unit and the size scaling would give (200 .. 2000: millimetres, scale by
+0.001; 10 .. 200: millimetres, or centimetres for objects of 10 cm .. 2 m,
+both named; 2 .. 10: centimetres, scale by 0.01).
 
 Errors: ``FileFormatError`` for an unreadable or malformed correspondence
 file (not JSON, wrong format or version, a pair of the wrong shape, NaN);
@@ -387,10 +388,13 @@ def check_object_mesh(vertices, faces, what: str, watertight: bool = True) -> No
     low, high = MESH_DIAGONAL_RANGE
     if diag < low or diag > high:
         size = f"its bounding-box diagonal is {diag:.6g} m"
-        if 10.0 <= diag <= 2000.0:
-            hint = "it looks like millimetres: scale it by 0.001"
+        if 200.0 < diag <= 2000.0:
+            hint = f"it looks like millimetres: scale it by 0.001 ({diag / 10:.3g} cm across)"
+        elif 10.0 <= diag <= 200.0:
+            hint = (f"it looks like millimetres: scale it by 0.001 ({diag / 10:.3g} cm across); if it "
+                    f"was modelled in centimetres, scale it by 0.01 ({diag:.3g} cm across)")
         elif 2.0 < diag < 10.0:
-            hint = "it looks like centimetres: scale it by 0.01"
+            hint = f"it looks like centimetres: scale it by 0.01 ({diag:.3g} cm across)"
         elif diag > 2000.0:
             hint = "far too large for a hand-held object: check its units and scale it to metres"
         elif diag > 0.0:

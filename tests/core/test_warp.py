@@ -406,8 +406,11 @@ def test_unlabelled_pairs_are_named_by_index(tmp_path):
 @pytest.mark.parametrize("change, message", [
     (lambda v, f: (v[:0], f[:0]), "the mesh is empty (0 vertices, 0 triangles)"),
     (lambda v, f: (v, f[1:]), "the mesh is not watertight (3 open edges)"),
-    (lambda v, f: (v * 1000.0, f), "it looks like millimetres: scale it by 0.001"),
-    (lambda v, f: (v * 40.0, f), "it looks like centimetres: scale it by 0.01"),
+    (lambda v, f: (v * 1000.0, f), "it looks like millimetres: scale it by 0.001 (16 cm across); "
+                                   "if it was modelled in centimetres, scale it by 0.01 (160 cm across)"),
+    (lambda v, f: (v * 10000.0, f), "it looks like millimetres: scale it by 0.001 (160 cm across)"),
+    (lambda v, f: (v * 40.0, f), "it looks like centimetres: scale it by 0.01 (6.4 cm across)"),
+    (lambda v, f: (v * 1e5, f), "far too large for a hand-held object"),
     (lambda v, f: (v * 1e-3, f), "too small for a hand to grasp"),
     (lambda v, f: (v * [1.0, 1.0, 0.0], f), "the mesh is flat"),
     (lambda v, f: (v, f + len(v)), "face indices must lie in 0.."),
@@ -441,3 +444,17 @@ def test_bad_points_and_poses(big_to_medium):
         big_to_medium.warp_poses(np.tile(np.eye(4), (2, 1, 1)), [0.02, 0.0])
     with pytest.raises(InvalidInputError, match=r"poses must be an array \(N, 4, 4\)"):
         big_to_medium.warp_poses(np.eye(4), 0.02)
+
+
+def test_fit_from_files_names_the_files(tmp_path):
+    from core.warp import fit_from_files
+
+    warp = fit_from_files(MESHES / "cup_medium.ply", MESHES / "cup_big.ply",
+                          PAIRS / "cup_medium_to_cup_big.json")
+    assert warp.offsets.shape == warp.source_vertices.shape
+    v, f = cup("cup_big")
+    from core.objects import write_ply
+
+    write_ply(tmp_path / "big_mm.ply", v * 1000.0, f)
+    with pytest.raises(InvalidInputError, match=r"big_mm.ply: .*millimetres"):
+        fit_from_files(MESHES / "cup_medium.ply", tmp_path / "big_mm.ply", PAIRS / "cup_medium_to_cup_big.json")
