@@ -39,7 +39,9 @@ SPEED_S = 2.0
 TOUCH_MM = 1.0
 SEEDS = (0, 1, 2)
 #: (source cup, training person, target cup, target hand person)
-TRANSFERS = (("cup_big", 0, "cup_medium", 2), ("cup_medium", 1, "cup_big", 3))
+TRANSFERS = (("cup_big", 0, "cup_medium", 1), ("cup_medium", 1, "cup_big", 3))
+#: informative: a large hand on the medium handle (two of its fingers do not fit, figure 5.16's cause)
+LARGE_HAND = ("cup_big", 0, "cup_medium", 2)
 IMAGES = ROOT / "docs" / "images"
 
 
@@ -164,6 +166,21 @@ def run():
                      + ", ".join(f"{n} {contacts[n]:.2f}" for n in touched))
         picture(IMAGES / f"grasp_{source}_to_{target}.png", adapted, verdicts[0][2], surface,
                 f"{source} -> {target}: warped prior and synthesized grasp")
+
+    source, person, target, hand_index = LARGE_HAND
+    sequences = training_sequences(source, [people[person]])
+    touched = touched_in_training(sequences)
+    hand = people[hand_index]
+    adapted, surface = transfer(build_prior(sequences), source, target, hand)
+    result, seconds = synthesize(adapted, hand, surface, 0, touched)
+    times.append(seconds)
+    _, text = judge(result, touched)
+    worst = max(touched, key=lambda n: result.metrics["contact_mm"][n])
+    rows.append((f"{source} (person {person}) -> {target}, the large hand of person {hand_index} "
+                 f"({1000 * hand.hand_length:.0f} mm), seed 0", "- (informative)",
+                 f"{text} ({worst}); its index and middle proximal phalanges are "
+                 f"{1000 * (hand.thickness[4] + hand.thickness[7]):.0f} mm thick together, the handle's opening "
+                 "37 mm high: they do not both fit"))
 
     # -- the failure and its cure (figures 5.16, 5.17) ----------------------------------
     from core.anatomy import default_anatomy

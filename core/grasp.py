@@ -6,7 +6,8 @@ compatibilities psi of eqs. 4.5-4.7. For synthesis, a segment sample's
 local potential is phi_s(x_s) = exp(-sum_f V_f(x_s)) with
 
 * V2(x_s) = -log p_prior(x_s | O, H) (eq. 5.2, ``HandPrior.log_density``);
-* V3(x_s), contact attraction of the distal phalanges (eq. 5.7): the negative
+* V3(x_s), contact attraction (eq. 5.7, the distal phalanges; here every
+  phalanx that touched the object in the prior, see below): the negative
   log of a 3D kernel sum over the prior's (warped) contact points of that
   segment (``HandPrior.contact_log_density``);
 * V4(x_s) = d_inter^2 / sigma_inter^2 (eq. 5.8 without its constant Z), the
@@ -91,9 +92,15 @@ Choices the thesis leaves open (with reasons):
   the kernel is over 3D points): the pose applied to
   ``HandPrior.contact_anchor[segment]``, the mean observed contact point in
   the segment's own frame.
-* V3 applies to the distal phalanges that have contacts in the prior
-  (``GraspSettings.contact_segments``; all five by default, thesis 5.5). A
-  segment without contacts in the prior has V3 = 0.
+* V3 applies to every phalanx with contacts in the prior
+  (``GraspSettings.contact_segments``, default all 15 phalanges), not only to
+  the distal phalanges of thesis 5.5 (``DISTAL_NAMES`` restores that). A cup
+  handle rests on the proximal phalanges too; with V3 on the distal ones
+  only, the index's proximal phalanx of a cup_medium prior transferred to
+  cup_big hovered 2.0-2.6 mm off the handle (seeds 0-2), with V3 on all
+  0.2-0.4 mm, penetration and violation unchanged (benchmarks/bench_grasp.py's
+  cases). A segment without contacts in the prior has V3 = 0; the palm
+  collects none.
 * The local sampling's kernels are the hand tracker's defaults
   (``core.handsampling.default_ranges`` for the anatomy) times
   ``range_scale`` = 0.5: a warped prior already places every segment within
@@ -132,6 +139,8 @@ from .kinematics import HandPose, forward_kinematics, inverse_kinematics, keypoi
 
 #: the distal phalanges, whose samples are attracted by contacts (thesis 5.5, eq. 5.7)
 DISTAL_NAMES = tuple(SEGMENT_NAMES[s] for s in FINGER_SEGMENTS[:, 2])
+#: the default contact segments: every phalanx (see the module docstring)
+PHALANX_NAMES = tuple(SEGMENT_NAMES[1:])
 #: thesis 5.5 "sigma_inter ... set to 0.5", read as millimetres (see the module docstring), metres
 SIGMA_INTER = 0.0005
 #: spacing of the intersection test points along a segment's axis and over the palm, metres
@@ -161,7 +170,8 @@ class GraspSettings:
     final_sigma_prox : the proximity constraint of the last round, metres; the rounds between
         shrink it geometrically (see the module docstring)
     sigma_angle : angle constraints, radians (thesis 4.3.3: 10 degrees)
-    contact_segments : names of the segments with a contact term V3 (the distal phalanges)
+    contact_segments : names of the segments with a contact term V3 (default every phalanx;
+        DISTAL_NAMES for the thesis's distal phalanges only)
     contact_weight : factor on V3 (1: the thesis's plain sum of the terms)
     refine_rounds : rounds of coordinate descent on the closed hand after snapping
         (:func:`refine_closed_hand`)
@@ -180,7 +190,7 @@ class GraspSettings:
     sigma_prox: float = 0.005
     final_sigma_prox: float = 0.001
     sigma_angle: float = float(np.radians(10.0))
-    contact_segments: tuple = DISTAL_NAMES
+    contact_segments: tuple = PHALANX_NAMES
     contact_weight: float = 1.0
     refine_rounds: int = 6
     refine_scale: float = 0.3
