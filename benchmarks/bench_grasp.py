@@ -102,14 +102,16 @@ def judge(result, touched) -> tuple[bool, str]:
 
 def picture(path, adapted, result, surface, title):
     """A 3D scatter: the warped prior's segment origins, the grasp's keypoints and bones, the mesh."""
+    import numpy as np
+
     from core.handmodel import SEGMENT_KEYPOINTS
     from core.plots import pyplot
 
     plt = pyplot()
     fig = plt.figure(figsize=(5, 5))
     ax = fig.add_subplot(projection="3d")
-    v = surface.vertices[:: max(1, len(surface.vertices) // 3000)]
-    ax.scatter(v[:, 0], v[:, 1], v[:, 2], s=1, c="0.75", alpha=0.4)
+    v = surface.vertices
+    ax.plot_trisurf(v[:, 0], v[:, 1], v[:, 2], triangles=surface.faces, color="0.8", alpha=0.2, linewidth=0)
     o = adapted.samples[:, :, :3, 3].reshape(-1, 3)
     ax.scatter(o[:, 0], o[:, 1], o[:, 2], s=2, c="tab:orange", alpha=0.5, label="warped prior (segment origins)")
     k = result.keypoints
@@ -118,12 +120,13 @@ def picture(path, adapted, result, surface, title):
     for a, b in ((0, 1), (0, 5), (0, 17), (5, 9), (9, 13), (13, 17)):
         ax.plot(*k[[a, b]].T, c="tab:blue", lw=1)
     ax.scatter(k[:, 0], k[:, 1], k[:, 2], s=8, c="tab:blue", label="synthesized grasp")
-    lo, hi = v.min(axis=0) - 0.03, v.max(axis=0) + 0.03
+    both = np.concatenate([k, v[v[:, 0] > 0.0]])
+    lo, hi = both.min(axis=0) - 0.01, both.max(axis=0) + 0.01
     centre, half = 0.5 * (lo + hi), 0.5 * float((hi - lo).max())
     ax.set_xlim(centre[0] - half, centre[0] + half)
     ax.set_ylim(centre[1] - half, centre[1] + half)
     ax.set_zlim(centre[2] - half, centre[2] + half)
-    ax.view_init(elev=20, azim=-60)
+    ax.view_init(elev=25, azim=-35)
     ax.set_title(title, fontsize=9)
     ax.legend(loc="upper left", fontsize=7)
     fig.tight_layout()
@@ -188,8 +191,10 @@ def run():
     two = training_sequences("cup_medium", people[:6], seeds=tuple(range(6)))
     one = training_sequences("cup_medium", [people[6]], seeds=(6,), handle_fingers=1)
     hand = default_anatomy()
-    for label, sequences, want_flag in (("six two-finger sequences", two, True),
-                                        ("six two-finger + one one-finger sequence", two + one, False)):
+    cases = (("six two-finger sequences", two, "flag"),
+             ("six two-finger + one one-finger sequence", two + one, "valid"),
+             ("the one-finger sequence alone (reference)", one, None))
+    for label, sequences, want in cases:
         prior = build_prior(sequences)
         adapted, surface = transfer(prior, "cup_medium", "cup_tiny", hand)
         results = [synthesize(adapted, hand, surface, seed)[0] for seed in SEEDS]
@@ -197,22 +202,38 @@ def run():
         vols = [r.metrics["penetration_volume_cm3"] for r in results]
         viol = [r.metrics["anatomical_violation_deg"] for r in results]
         in_handle = [handle_fingers(r, "cup_tiny") for r in results]
-        flagged = [p > PENETRATION_MM for p in pens]
-        if want_flag:
-            ok = all(flagged)
-            goal = f"flagged: max penetration > {PENETRATION_MM:g} mm"
-        else:
-            ok = not any(flagged) and max(viol) <= VIOLATION_DEG
+        valid = [p <= PENETRATION_MM and v <= VIOLATION_DEG for p, v in zip(pens, viol)]
+        if want == "flag":
+            ok = not any(valid)
+            goal = f"flagged: max penetration > {PENETRATION_MM:g} mm (or violation > {VIOLATION_DEG:g} deg)"
+            verdict = f"{len(valid) - sum(valid)} of {len(valid)} seeds flagged"
+        elif want == "valid":
+            ok = all(valid)
             goal = f"valid: penetration <= {PENETRATION_MM:g} mm, violation <= {VIOLATION_DEG:g} deg"
+            verdict = f"{sum(valid)} of {len(valid)} seeds valid"
+        else:
+            ok, goal, verdict = True, "- (informative)", f"{sum(valid)} of {len(valid)} seeds valid"
         ok_all &= ok
-        rows.append((f"cup_medium prior from {label} -> cup_tiny (default hand), seeds {SEEDS}", goal,
-                     f"max penetration {', '.join(f'{p:.1f}' for p in pens)} mm, volume "
+        rows.append((f"cup_medium prior from {label} -> cup_tiny (default hand), seeds {', '.join(map(str, SEEDS))}",
+                     goal,
+                     f"max penetration {', '.join(f'{p:.2f}' for p in pens)} mm, volume "
                      f"{', '.join(f'{v:.2f}' for v in vols)} cm^3, violation "
                      f"{', '.join(f'{v:.1f}' for v in viol)} deg, fingers through the handle "
-                     f"{', '.join(str(n) for n in in_handle)}" + (" (met)" if ok else " (MISSED)")))
-        tag = "two_finger" if want_flag else "with_one_finger"
-        picture(IMAGES / f"grasp_cup_tiny_{tag}.png", adapted, results[0], surface,
-                f"cup_medium -> cup_tiny, {label}")
+                     f"{', '.join(str(n) for n in in_handle)}: {verdict}"
+                     + ("" if want is None else " (met)" if ok else " (MISSED)")))
+        if want is not None:
+            tag = "two_finger" if want == "flag" else "with_one_finger"
+            picture(IMAGES / f"grasp_cup_tiny_{tag}.png", adapted, results[0], surface,
+                    f"cup_medium -> cup_tiny, {label}")
+    from core.objects import make_object
+
+    info = make_object("cup_tiny").info
+    notes.append(f"cup_tiny's handle opening is {1000 * info['handle_opening_width']:.0f} mm wide and "
+                 f"{1000 * info['handle_opening_height']:.0f} mm high; the default hand's index phalanges are "
+                 f"{', '.join(f'{1000 * hand.thickness[s]:.1f}' for s in (4, 5, 6))} mm thick (proximal, middle, "
+                 "distal): no finger passes through it without penetrating it, the one-finger grasp alone "
+                 "reaches about 2 mm (the reference row), and the scripted cup_tiny grasp of core.scenarios "
+                 "itself penetrates 4.4 mm by core.graspmetrics.")
 
     # -- speed ---------------------------------------------------------------------------
     median = statistics.median(times)

@@ -61,8 +61,9 @@ times", the anatomical constraints enforced as during tracking. Here:
    propagation): the palm, then each finger's joints, resampled around the
    current hand and kept where they lower the closed hand's energy
    (:func:`closed_hand_energy`: the same V2 + V3 + V4 and angle terms). It
-   repairs what snapping breaks (measured: the penetration of the cure case
-   of the benchmark 1.2-4.2 mm -> 0.1-2.4 mm) and never raises the energy.
+   repairs what snapping breaks and never raises the energy. Measured on the
+   benchmark's cases (seeds 0-2): the cup_tiny grasps' penetration 2.6-4.4 mm
+   without it, 0.3-2.8 mm with it; the transfers' within 0.15 mm either way.
 
 Choices the thesis leaves open (with reasons):
 
