@@ -22,7 +22,9 @@ another hand must name it.
 
 from __future__ import annotations
 
-from .errors import InvalidInputError
+from pathlib import Path
+
+from .errors import ExportError, InvalidInputError
 from .jobs import Progress, drive
 
 
@@ -56,7 +58,10 @@ def grasp_job(prior_path, mesh_path, pairs_path, out_path, hand_path=None, setti
     from .warp import MeshWarp, check_object_mesh, read_correspondences
 
     settings = settings or GraspSettings()
-    steps = 4 + settings.levels + 3
+    folder = Path(out_path).parent
+    if not folder.is_dir():   # before the work, not after it
+        raise ExportError(f"{out_path}: the folder {folder} does not exist; create it or choose another path")
+    steps = 4 + settings.levels + settings.refine_rounds + 3   # loading, warping, retargeting + synthesis
     yield 0, steps, f"loading the prior {prior_path}"
     prior = HandPrior.load(prior_path)
     vertices, faces = read_mesh(mesh_path)
@@ -81,7 +86,7 @@ def grasp_job(prior_path, mesh_path, pairs_path, out_path, hand_path=None, setti
         except StopIteration as stop:
             result = stop.value
             break
-        yield 3 + step, steps, label
+        yield min(3 + step, steps - 1), steps, label
     write_grasp(out_path, anatomy, result.segment_poses, result.metrics)
     yield steps, steps, f"written {out_path}"
     return result, anatomy
