@@ -309,3 +309,40 @@ def test_closed_hand_refinement_never_raises_the_energy(training, cup_surface):
                                     forward_kinematics(scenario.anatomy, final)[None], final.angles[None],
                                     settings)[0]
     assert recomputed == pytest.approx(energy, abs=1e-6)
+
+
+def test_hand_proposals_are_closed_hands_around_the_configuration(training):
+    from core.grasp import hand_proposals, joint_gaps
+    from core.handsampling import default_ranges
+    from core.kinematics import forward_kinematics, inverse_kinematics
+
+    scenario, sequence, _ = training
+    anatomy = scenario.anatomy
+    config = sequence.segments[0]
+    ranges = default_ranges(anatomy)
+    hands = hand_proposals(anatomy, config, ranges, 0.5, 8, np.random.default_rng(1))
+    assert hands.shape == (8, 16, 4, 4)
+    base = inverse_kinematics(anatomy, config)
+    for k, hand in enumerate(hands):
+        # the configuration's own root offsets are kept, the fingers stay closed chains
+        np.testing.assert_allclose(joint_gaps(anatomy, hand), joint_gaps(anatomy, forward_kinematics(
+            anatomy, inverse_kinematics(anatomy, hand))), atol=1e-9)
+        moved = inverse_kinematics(anatomy, hand)
+        limit = np.array([r.rotation for r in ranges[1:]]) * 0.5
+        assert np.all(np.abs(moved.angles - base.angles) <= limit + 1e-9)
+        palm_still = np.allclose(hand[0], config[0])
+        assert palm_still == (k % 4 != 0)
+    assert len(hand_proposals(anatomy, config, ranges, 0.5, 0, np.random.default_rng(1))) == 0
+
+
+def test_initial_rows_are_drawn_by_weight():
+    from types import SimpleNamespace
+
+    from core.grasp import _initial_rows
+
+    weights = np.array([0.0, 0.5, 0.2, 0.0, 0.3])
+    prior = SimpleNamespace(weights=weights)
+    rows = _initial_rows(prior, 2, np.random.default_rng(0))
+    assert len(rows) == 2 and np.all(np.diff(rows) > 0) and np.all(weights[rows] > 0)
+    np.testing.assert_array_equal(_initial_rows(prior, 3, np.random.default_rng(0)), [1, 2, 4])
+    np.testing.assert_array_equal(_initial_rows(prior, 9, np.random.default_rng(0)), np.arange(5))
