@@ -165,13 +165,11 @@ class HandPCA:
     @classmethod
     def from_dict(cls, data: dict, source: str = "hand PCA") -> "HandPCA":
         try:
-            mean = np.asarray(data["mean"], dtype=float)
-            comp = np.asarray(data["components"], dtype=float).reshape(-1, len(mean))
+            mean = np.asarray(data["mean"], dtype=float).reshape(-1)
             expl = np.asarray(data["explained"], dtype=float).reshape(-1)
+            comp = np.asarray(data["components"], dtype=float).reshape(len(expl), len(mean))
         except (KeyError, TypeError, ValueError) as exc:
             raise FileFormatError(f"{source}: malformed PCA (mean, components, explained): {exc}") from None
-        if mean.ndim != 1 or len(expl) != len(comp):
-            raise FileFormatError(f"{source}: PCA has {len(comp)} components but {len(expl)} explained values")
         return cls(mean, comp, expl)
 
 
@@ -471,7 +469,7 @@ class HandStates:
                                   "train the object again with this version")
         try:
             pca = HandPCA.from_dict(data["pca"], source)
-            coords = np.asarray(data["coords"], float).reshape(-1, pca.n_components)
+            coords = np.asarray(data["coords"], float).reshape(len(data["coords"]), pca.n_components)
             return cls(float(data["fps"]), pca, coords, np.asarray(data["speed"], float).reshape(-1),
                        tuple(float(x) for x in data["thresholds"]),
                        [HandTransition.from_dict(t) for t in data["transitions"]],

@@ -137,6 +137,28 @@ def test_phone_thumb_push_found_at_the_lid_transition():
     assert thumb > np.radians(3) and thumb > 5 * change[3:].max()
 
 
+def test_cup_grasp_closes_before_the_cup_moves():
+    """The cup (6.4): the grasp must be firm before the cup moves; the closing interval ends at the
+    script's grasp and is timed before the lift's midpoint, the release after the put-down's."""
+    s = make_scenario("cup")
+    speed = np.linalg.norm(np.diff(s.object_pose[:, :3, 3], axis=0), axis=1)
+    moving = np.flatnonzero(speed > 1e-7)
+    top0, top1 = s.events["top"]
+    lift = Transition(float(moving.min()), float(top0), 0.5 * (moving.min() + top0), 0, 1, "motion")
+    down = Transition(float(top1), float(moving.max() + 1), 0.5 * (top1 + moving.max() + 1), 1, 0, "motion")
+    r = hand_states(s.hand.angles, s.fps, [lift, down])
+    grasp, release = s.events["grasp"]
+    (close,) = r.for_object_transition(0)
+    (open_,) = r.for_object_transition(1)
+    assert abs(close.end - grasp) <= 1.0 and close.end <= lift.start
+    assert close.end_offset < 0
+    assert abs(open_.start - release) <= 1.0 and open_.start_offset > 0
+    # the held grasp is one state, and it is the scripted grasp
+    held = r.states[close.after]
+    assert held.start == pytest.approx(close.end) and held.end == pytest.approx(open_.start)
+    assert np.allclose(held.angles, s.hand.angles[grasp + 5], atol=1e-9)
+
+
 def test_assign_to_objects_window_and_ties():
     tr = [Transition(30, 50, 40.0, 0, 1, "articulation"), Transition(100, 120, 110.0, 1, 0, "articulation")]
     intervals = [(8, 25), (31, 52), (80, 97), (200, 210), (60, 90)]
@@ -200,6 +222,8 @@ def test_bad_input(camera):
     # a single observed frame (the pestle of figure 6.10): one state, no transition
     one = hand_states(camera.hand.angles[:1], 30.0)
     assert one.transitions == [] and len(one.states) == 1
+    back = HandStates.from_dict(json.loads(json.dumps(one.to_dict())))
+    assert back.coords.shape == (1, 0) and np.array_equal(back.states[0].angles, camera.hand.angles[0])
 
 
 def test_recording_without_hand(tmp_path):
