@@ -43,6 +43,7 @@ TRANSFERS = (("cup_big", 0, "cup_medium", 1), ("cup_medium", 1, "cup_big", 3))
 #: informative: a large hand on the medium handle (two of its fingers do not fit, figure 5.16's cause)
 LARGE_HAND = ("cup_big", 0, "cup_medium", 2)
 IMAGES = ROOT / "docs" / "images"
+CPU_SECONDS = []
 
 
 def mesh(name):
@@ -82,9 +83,10 @@ def synthesize(adapted, hand, surface, seed=0, contact_segments=None):
     from core.grasp import GraspSettings, synthesize_grasp
     from core.graspmetrics import grasp_metrics
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     result = synthesize_grasp(adapted, hand, surface, GraspSettings(seed=seed))
     seconds = time.perf_counter() - start
+    CPU_SECONDS.append(time.process_time() - cpu)
     if contact_segments:
         result.metrics["contact_mm"].update(
             grasp_metrics(hand, result.segment_poses, surface, contact_segments=contact_segments)["contact_mm"])
@@ -240,9 +242,13 @@ def run():
     ok_all &= median <= SPEED_S
     rows.append(("grasp synthesis (one grasp, metrics included)", f"<= {SPEED_S:g} s (thesis about 30 s on a GPU)",
                  summary(times, "s", 2) + (" (met)" if median <= SPEED_S else " (MISSED)")))
-    notes.insert(0, "Default GraspSettings (256 initial rows, 10 rounds of 64 samples per segment); "
-                    "timings of synthesize_grasp over the transfer runs, warping and retargeting excluded "
-                    "(they are the prior's). Pictures: docs/images/grasp_*.png.")
+    notes.insert(0, "Default GraspSettings (256 initial rows, 10 rounds of 64 + 32 whole-hand samples per "
+                    "segment, 6 rounds of closed-hand refinement); wall-clock time of synthesize_grasp over the "
+                    "transfer runs (the first run of a surface includes its distance grid, about 0.2 s), "
+                    "warping and retargeting excluded (they are the prior's); CPU time "
+                    f"{summary(CPU_SECONDS[:len(times)], 's', 2)} (open3d and BLAS use both cores). The "
+                    "machine is shared: the wall time varies 0.6-1.8 s with the load. Pictures: "
+                    "docs/images/grasp_*.png.")
     return {"title": "Grasp synthesis (transfer, failure and cure, speed)", "rows": rows, "notes": notes,
             "ok": bool(ok_all)}
 

@@ -673,8 +673,8 @@ def refine_closed_hand(prior, surface, anatomy: Anatomy, pose: HandPose, setting
 
     Round r (kernel scale ``refine_scale * shrink^r`` of the per-segment ranges): the palm's
     pose is moved (the whole hand rigidly, joint angles kept) within the palm's kernel,
-    ``samples`` proposals, the best kept if better; then every finger's three joints are
-    moved within their segments' rotation kernels, ``samples`` proposals per finger, each
+    ``samples / 2`` proposals, the best kept if better; then every finger's three joints are
+    moved within their segments' rotation kernels, ``samples / 2`` proposals per finger, each
     finger's best kept if it lowers that finger's energy (with the palm fixed the fingers'
     energies are independent: this is max-product on the closed hand's tree). The energy is
     :func:`closed_hand_energy`. The snapped belief propagation result is the start, so the
@@ -683,7 +683,7 @@ def refine_closed_hand(prior, surface, anatomy: Anatomy, pose: HandPose, setting
     from .handmodel import FINGER_SEGMENTS as FINGERS
     from .transforms import joint_rotation
 
-    n = settings.samples
+    n = max(settings.samples // 2, 2)
     current = HandPose(pose.palm.copy(), pose.angles.copy())
     poses = forward_kinematics(anatomy, current)[None]
     energy = closed_hand_energy(prior, surface, anatomy, poses, current.angles[None], settings)[0]
