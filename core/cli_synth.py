@@ -85,7 +85,8 @@ def add_commands(sub) -> None:
                    help="sensor model: a preset (default, none, clean, high) then key=value overrides, "
                         "e.g. 'default,noise_mm=2,motion_artefacts=off' (see core/sensor.py)")
     p.add_argument("--occlusion-level", type=str, default="0", metavar="0..6",
-                   help="occluder over the fingers in the occlusion scenario: 0 none .. 6 full")
+                   help="occluder over the fingers: occlusion scenario 0 none .. 6 full; cup scenario 1-3 "
+                        "(the fingers in the handle: 1 middle distal phalanx, 2 both distal, 3 also middle phalanges)")
     p.add_argument("--anatomy", metavar="ANATOMY.json", help="the hand's anatomy (hoi anatomy, fit-anatomy)")
     p.add_argument("--person", type=str, default=None, metavar="K",
                    help="person K's hand (core.scenarios.persons; 0 the average hand)")

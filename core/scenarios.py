@@ -21,6 +21,11 @@ scenarios below script those motions for our synthetic captures:
   ``grip_variation=True`` varies the held grip per ``seed`` (a slide along the
   handle by up to 3 mm, a swivel about its outer bar by up to 5 degrees;
   ``cup_grip_variation``), so that several sequences of one person differ.
+  ``occlusion_level`` 1-3 puts a thin box between the camera and the fingers
+  in the handle (``CUP_OCCLUDED_SEGMENTS``: 1 the middle finger's distal
+  phalanx, 2 both distal phalanges in the handle, 3 also their middle
+  phalanges), following them in the image on every frame: the occluded
+  cup sequence of thesis figures 5.10 and 5.11.
 * ``phone`` (``digits=`` the number to dial, default 6 random digits from
   ``seed``): hold the closed phone, push the lid up at its side with the
   thumb and flick it open, dial (the thumb tip on each key's centre, lifted
@@ -374,7 +379,12 @@ def make_scenario(name: str, frames: int | None = None, anatomy: Anatomy | None 
         scenario = _fist(frames, work, rng)
     elif name == "occlusion":
         scenario = _occlusion(frames, work, rng, occlusion_level)
+    elif name == "cup":
+        scenario = _cup_scenario(frames, work, rng, occlusion_level=occlusion_level, **options)
     else:
+        if occlusion_level:
+            raise InvalidInputError(f"scenario {name!r} has no occlusion levels (the occlusion and cup "
+                                    f"scenarios have)")
         scenario = _OBJECT_SCENARIOS[name](frames, work, rng, **options)
     if left:
         scenario = _mirror(scenario, anatomy)
@@ -608,8 +618,44 @@ def cup_grip_variation(cup, rng) -> np.ndarray:
     return turn @ spin
 
 
+#: the segments an occluder covers at each occlusion level of the cup scenario
+CUP_OCCLUDED_SEGMENTS = {1: ("middle_dp",), 2: ("index_dp", "middle_dp"),
+                         3: ("index_ip", "index_dp", "middle_ip", "middle_dp")}
+
+
+def _segment_occluder(anatomy: Anatomy, hand: HandPose, segments, margin: float = 0.004):
+    """A thin box between camera and hand that follows ``segments`` (names) on every frame.
+
+    Per frame the segments' bones (8 points each) are projected to normalised image coordinates
+    (x/z, y/z); the box, parallel to the image at ``OCCLUDER_GAP`` in front of the nearest of
+    them, is moved (translated only) so that it covers their bounding box. Its size is the
+    largest such box over the frames, grown by ``margin`` metres. Returns (vertices, faces,
+    poses (F, 4, 4)) like the occlusion scenario's occluder.
+    """
+    from .handmodel import SEGMENT_KEYPOINTS
+    from .kinematics import pose_keypoints
+    from .objects import box
+
+    kp = pose_keypoints(anatomy, hand)                                     # (F, 21, 3)
+    t = np.linspace(0.0, 1.0, 8)[:, None]
+    pts = np.concatenate([kp[:, None, a] + t * (kp[:, None, b] - kp[:, None, a])
+                          for a, b in (SEGMENT_KEYPOINTS[SEGMENT_NAMES.index(n)] for n in segments)],
+                         axis=1)                                           # (F, P, 3)
+    u, v = pts[..., 0] / pts[..., 2], pts[..., 1] / pts[..., 2]
+    depth = pts[..., 2].min(axis=1) - OCCLUDER_GAP                         # (F,) the box's front face
+    width = (u.max(axis=1) - u.min(axis=1)) * depth
+    height = (v.max(axis=1) - v.min(axis=1)) * depth
+    grow = 2.0 * margin * depth / pts[..., 2].min(axis=1)
+    centres = np.stack([0.5 * (u.max(axis=1) + u.min(axis=1)) * depth,
+                        0.5 * (v.max(axis=1) + v.min(axis=1)) * depth, depth + 0.0025], axis=1)
+    vertices, faces = box((float((width + grow).max()), float((height + grow).max()), 0.005), (0.0, 0.0, 0.0))
+    poses = np.broadcast_to(np.eye(4), (len(hand), 4, 4)).copy()
+    poses[:, :3, 3] = centres
+    return vertices, faces, poses
+
+
 def _cup_scenario(frames, anatomy, rng, cup="cup_big", color=None, handle_fingers=None,
-                  grip_variation=False):
+                  grip_variation=False, occlusion_level=0):
     from .objects import CUP_SPECS, make_object
 
     if cup not in CUP_SPECS:
@@ -644,8 +690,16 @@ def _cup_scenario(frames, anatomy, rng, cup="cup_big", color=None, handle_finger
               "grasp_result": grasp}
     if grip_variation:
         events["grip_variation"] = variation     # object frame: held palm = variation @ grasp palm
-    return Scenario("cup", FPS, anatomy, anatomy.side, HandPose(palm, angles), object=model,
-                    object_pose=object_pose, articulation=None, events=events)
+    hand = HandPose(palm, angles)
+    occluders = []
+    if occlusion_level:
+        if occlusion_level not in CUP_OCCLUDED_SEGMENTS:
+            raise InvalidInputError(f"the cup scenario has occlusion levels 0-{max(CUP_OCCLUDED_SEGMENTS)}, "
+                                    f"not {occlusion_level!r}")
+        occluders.append(_segment_occluder(anatomy, hand, CUP_OCCLUDED_SEGMENTS[occlusion_level]))
+        events["level"] = int(occlusion_level)
+    return Scenario("cup", FPS, anatomy, anatomy.side, hand, object=model, object_pose=object_pose,
+                    articulation=None, occluders=occluders, events=events)
 
 
 def _thumb_ik(anatomy, obj, grip_palm, grip_angles, target, articulation=None, start=None,

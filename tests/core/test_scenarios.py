@@ -380,3 +380,51 @@ def test_pestle_crushes_in_the_mortar():
     grip = s.events["grip_result"]
     assert grip.penetration <= 0.0025
     assert sum(v <= 0.002 for v in grip.contact_distance.values()) >= 4
+
+
+def _hidden_behind(box_vertices, box_pose, points):
+    """(N,) bool: the camera ray to each point (camera frame) passes through the box (slab test
+    in the box's own frame, where it is axis-aligned) before reaching the point."""
+    from core.transforms import invert_transform, transform_points
+
+    inv = invert_transform(box_pose)
+    o = transform_points(inv, np.zeros((1, 3)))[0]
+    p = transform_points(inv, points)
+    lo, hi = box_vertices.min(axis=0), box_vertices.max(axis=0)
+    d = p - o
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0, t1 = (lo - o) / d, (hi - o) / d
+    near = np.nanmax(np.minimum(t0, t1), axis=1)
+    far = np.nanmin(np.maximum(t0, t1), axis=1)
+    return (near <= far) & (far > 0) & (near < 1)
+
+
+def test_cup_occlusion_levels_hide_the_fingers_in_the_handle():
+    from core.handmodel import SEGMENT_KEYPOINTS, SEGMENT_NAMES
+    from core.kinematics import pose_keypoints
+    from core.scenarios import CUP_OCCLUDED_SEGMENTS
+
+    plain = make_scenario("cup", frames=60)
+    assert plain.occluders == []
+    for level in (1, 3):
+        s = make_scenario("cup", frames=60, occlusion_level=level)
+        assert np.allclose(s.hand.angles, plain.hand.angles) and len(s.occluders) == 1
+        vertices, _, poses = s.occluders[0]
+        a, b = s.events["grasp"]
+        kp = pose_keypoints(s.anatomy, s.hand)
+        t = np.linspace(0.1, 0.9, 5)[:, None]
+        for name in SEGMENT_NAMES[1:]:
+            i, j = SEGMENT_KEYPOINTS[SEGMENT_NAMES.index(name)]
+            hidden = np.mean([_hidden_behind(vertices, poses[f], kp[f, i] + t * (kp[f, j] - kp[f, i])).mean()
+                              for f in range(a, b + 1)])
+            if name in CUP_OCCLUDED_SEGMENTS[level]:
+                assert hidden > 0.9, (level, name, hidden)       # held the whole grasp, also while lifted
+            elif name in ("palm", "thumb_pp", "thumb_dp", "ring_dp", "little_dp"):
+                assert hidden < 0.3, (level, name, hidden)       # the rest of the hand stays in view
+        # a thin box well in front of the hand
+        assert np.ptp(vertices[:, 2]) == pytest.approx(0.005)
+        assert np.all(poses[:, 2, 3] < kp[:, :, 2].min(axis=1) - 0.1)
+    with pytest.raises(InvalidInputError, match="cup scenario has occlusion levels 0-3"):
+        make_scenario("cup", frames=60, occlusion_level=4)
+    with pytest.raises(InvalidInputError, match="'phone' has no occlusion levels"):
+        make_scenario("phone", occlusion_level=1)
