@@ -115,14 +115,24 @@ Choices the thesis leaves open (with reasons):
 Speed: per round 16 x (samples + hand_samples + 1) potentials and 15
 compatibility matrices of that size, then the refinement; signed distances
 are exact only near the object (a 4 mm distance grid, built once per
-surface, bounds the rest). About 0.6-1.2 s with the defaults on this shared
-2-core machine (``benchmarks/bench_grasp.py``).
+surface, bounds the rest). About 0.8 s of CPU, 0.6-1.8 s wall-clock with
+the defaults on this shared 2-core machine (``benchmarks/bench_grasp.py``).
 
-Known limit (measured, see the benchmark): the sample cups' tiny handle is
-13 mm wide inside, narrower than any hand's proximal phalanx here (16.6-21
-mm thick); no finger fits through it without penetrating it (the scripted
-tiny grasp itself penetrates 4.4 mm by core.graspmetrics), so "valid" grasps
-of cup_tiny keep their fingers out of the handle.
+Known limits (measured, see the benchmark):
+
+* The sample cups' tiny handle is 13 mm wide inside, narrower than any
+  hand's proximal phalanx here (16.6-21 mm thick); no finger fits through it
+  without penetrating it (the scripted tiny grasp itself penetrates 4.4 mm by
+  core.graspmetrics; a prior of the one-finger sequence alone gives 2.0-2.1
+  mm), so "valid" grasps of cup_tiny keep their fingers out of the handle.
+* Figure 5.17's cure (a one-finger sequence added to six two-finger ones)
+  does not resolve here: the segments are independent in eq. 5.1 and the
+  contacts are pooled over the sequences, so the middle finger's prior and
+  contact terms are six-sevenths two-finger, and under this energy the
+  middle finger wedged in the tiny handle (about 2.5 mm) scores better than
+  the one-finger grasp. Choosing per sequence (a mixture of whole hands)
+  would pick the one-finger grasp (measured), but HandPrior pools the
+  contacts without their sequence.
 """
 
 from __future__ import annotations
