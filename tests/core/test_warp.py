@@ -406,10 +406,10 @@ def test_unlabelled_pairs_are_named_by_index(tmp_path):
 @pytest.mark.parametrize("change, message", [
     (lambda v, f: (v[:0], f[:0]), "the mesh is empty (0 vertices, 0 triangles)"),
     (lambda v, f: (v, f[1:]), "the mesh is not watertight (3 open edges)"),
-    (lambda v, f: (v * 1000.0, f), "it looks like millimetres: scale it by 0.001 (16 cm across); "
-                                   "if it was modelled in centimetres, scale it by 0.01 (160 cm across)"),
-    (lambda v, f: (v * 10000.0, f), "it looks like millimetres: scale it by 0.001 (160 cm across)"),
-    (lambda v, f: (v * 40.0, f), "it looks like centimetres: scale it by 0.01 (6.4 cm across)"),
+    (lambda v, f: (v * 1000.0, f), "it looks like millimetres: scale it by 0.001 (16.4 cm across); "
+                                   "if it was modelled in centimetres, scale it by 0.01 (164 cm across)"),
+    (lambda v, f: (v * 10000.0, f), "it looks like millimetres: scale it by 0.001 (164 cm across)"),
+    (lambda v, f: (v * 40.0, f), "it looks like centimetres: scale it by 0.01 (6.56 cm across)"),
     (lambda v, f: (v * 1e5, f), "far too large for a hand-held object"),
     (lambda v, f: (v * 1e-3, f), "too small for a hand to grasp"),
     (lambda v, f: (v * [1.0, 1.0, 0.0], f), "the mesh is flat"),
