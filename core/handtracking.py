@@ -98,6 +98,8 @@ from .kinematics import forward_kinematics, inverse_kinematics, keypoints_from_s
 
 #: the segments with an observation model (all phalanges; the palm has none, thesis 4.3.1)
 PHALANGES = np.arange(1, N_SEGMENTS)
+#: the five fingertips' keypoints (hand-model.md order: thumb_tip, index_tip, ..., little_tip)
+FINGERTIP_KEYPOINTS = np.array([4, 8, 12, 16, 20])
 
 
 @dataclass(frozen=True)
@@ -137,10 +139,12 @@ class HandTrackSettings:
         non-skin (their p(skin|c) is below 0.02, 0.02 and 0.17 at 5 % false positives)
     prior_weight : with a hand pose prior (thesis 5.5, ``hoi track --prior``), the factor of its
         term V2 = -log p_prior(x_s) in every segment's log phi (1: the thesis's eq. 5.5)
-    prior_gate : the prior acts on a frame only while the predicted palm lies within this many of
-        the prior's palm kernel widths (sigma, 6D) of one of its palm samples: the prior describes
-        the hand holding the object (its frames are the firmly held ones, 5.3) and would drag an
-        approaching or leaving hand onto the grasp
+    prior_gate : metres; the prior acts on a frame only while a fingertip of the predicted hand
+        lies within this distance of the object's mesh (the prior's, on the object's pose): the
+        prior describes the hand holding the object (its frames are the firmly held ones, 5.3) and
+        would drag an approaching or leaving hand onto the grasp. (A gate on the palm's distance
+        to the prior's palms fails across objects and persons: the scripted palms of one person on
+        the big and the medium cup lie 27 mm apart.)
     seed : the random generator's seed (results are reproducible)
     """
 
@@ -166,7 +170,7 @@ class HandTrackSettings:
     motion_sigma: tuple = (0.01, float(np.radians(20.0)))
     skin_theta: float = 0.15
     prior_weight: float = 1.0
-    prior_gate: float = 3.0
+    prior_gate: float = 0.02
     seed: int = 0
 
     def __post_init__(self):
@@ -346,6 +350,13 @@ class HandTracker:
         self.first = True
         self.prior = prior
         self.prior_used = []            # per step: whether the prior acted (the gate)
+        self._prior_mesh = None         # KD-tree of the prior's object surface points (the gate)
+        if prior is not None and len(prior.mesh_vertices) >= 4:
+            from scipy.spatial import cKDTree
+
+            from .prior import contact_candidates
+
+            self._prior_mesh = cKDTree(contact_candidates(prior.mesh_vertices, prior.mesh_faces))
 
     # -- dynamics ------------------------------------------------------------
     def predict(self, observation) -> np.ndarray:
@@ -553,13 +564,11 @@ class HandTracker:
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise InvalidInputError(f"the object pose must be a finite (4, 4) transform, not {T.shape}")
         to_object = invert_transform(T)
-        palm = to_object @ predicted[0]
-        # the log density's peak value at a sample is -3 log(2 pi sigma^2) + log(weight); within
-        # ``prior_gate`` kernel widths of a sample it is at most gate^2 / 2 below that
-        floor = -3.0 * np.log(2.0 * np.pi * self.prior.sigma[0] ** 2) + np.log(self.prior.weights.min())
-        if self.prior.log_density(0, palm[None])[0] < floor - 0.5 * self.settings.prior_gate ** 2:
-            return None
-        return to_object
+        if self._prior_mesh is None:
+            return to_object                  # a prior without a mesh acts on every frame
+        tips = keypoints_from_segments(self.anatomy, to_object @ predicted)[FINGERTIP_KEYPOINTS]
+        distance, _ = self._prior_mesh.query(tips)
+        return to_object if distance.min() <= self.settings.prior_gate else None
 
     def _scores(self, observation, segments: np.ndarray, poses: np.ndarray):
         """PatchScores of (M,) samples: their model pixels (``render_sparse``, no dense patches)

@@ -248,8 +248,11 @@ def _blue_with_object_pose(fist, tmp_path, object_pose=True):
 
 def test_a_prior_pulls_segments_without_evidence(fist, tmp_path):
     """No skin from frame 2: without a prior the hand stays put; with a prior 20 mm to the side (in
-    the object's frame, here the camera's) it moves toward the prior, and only while the gate lets it."""
-    from core.handtracking import initial_state
+    the object's frame, here the camera's) it moves toward the prior, and only while the gate lets it
+    (a fingertip within 2 cm of the prior's object)."""
+    from core.handtracking import FINGERTIP_KEYPOINTS, initial_state
+    from core.kinematics import keypoints_from_segments
+    from core.objects import box
     from core.prior import TrainingSequence, build_prior
 
     path = _blue_with_object_pose(fist, tmp_path)
@@ -257,10 +260,14 @@ def test_a_prior_pulls_segments_without_evidence(fist, tmp_path):
         anatomy, segments = initial_state(rec.frame(0).hand_keypoints, rec.hand_side)
     empty = tuple(np.zeros((0, 3)) for _ in range(16))
 
+    tip = keypoints_from_segments(anatomy, segments)[FINGERTIP_KEYPOINTS[1]]
+
     def prior(shift):
         poses = _prior_at(segments, shift)
+        # the "object": a 1 cm box 12 mm beside the index fingertip, or with the far prior half a metre off
+        where = tip + np.array([0.012, 0.0, 0.0]) + (shift if np.linalg.norm(shift) > 0.1 else 0.0)
         return build_prior([TrainingSequence("held", anatomy, poses, np.arange(5), empty)],
-                           mesh=(np.zeros((3, 3)), np.array([[0, 1, 2]])))
+                           mesh=box((0.01, 0.01, 0.01), where))
 
     settings = HandTrackSettings(samples=32, levels=6, velocity=0.0)
     plain = run(track_recording(path, settings, stop=5)).segment_array()
