@@ -28,53 +28,71 @@ Choices the thesis leaves open, and why:
 * Scans. A frame's scan is its depth points (``core.scanning.valid_depth_mask``:
   in range, not beside a depth jump) that are not skin (``core.handtracking.frame_skin``
   with ``skin_theta`` 0.15: the samples' pale synthetic hands have p(skin|c) 0.2-0.4,
-  the objects below 0.05 (measured on the samples' frame 30), skin grown by
+  the objects below 0.05, measured on frame 30 of the samples; skin grown by
   ``skin_dilate_px`` 2 pixels for mixed edge pixels as ``core.scanning`` does),
   mapped into the object's frame by the frame's object pose and kept inside the
   object mesh's bounding box grown by ``margin`` 30 mm (more than the camera's
-  20 mm lens travel and the phone's lid radius is covered by its rest box only
-  when closed: the box is taken over the mesh's rest vertices, so the opened
-  lid is kept by the margin only near the hinge; its far part leaves the box,
-  which makes the open state differ all the more). At most ``max_points`` 400
-  points per scan, a uniform random subset seeded by the frame's index (the
-  same frame gives the same scan in every range of frames).
+  20 mm lens travel; the box is the attached rest mesh's, the closed phone, so
+  the opened lid is kept only near its hinge, which still tells the states
+  apart: a 100 mm margin that keeps the whole lid moved the phone's midpoints by
+  under a frame). Each scan keeps at most ``max_tree_points`` 5000 points (the
+  side searched for nearest points, so the distances are not inflated by
+  sparse sampling: with 400-point scans on both sides, sampled camera clouds
+  had 7-8 mm between frames of one state against 10 mm between states) and
+  queries from ``max_points`` 200 of them, uniform random subsets seeded by the
+  frame's index (a frame gives the same scan in every range of frames). On
+  phone.mcap 100 / 200 / 400 / 800 query points gave the same midpoints within
+  0.6 frames, in 3.3 / 5.4 / 11.4 / 12.2 s.
 * Alignment (``align``). "pairwise": point-to-point ICP of every pair (Kabsch
   in numpy, correspondences from scipy's cKDTree within ``icp_max_distance``
   10 mm, ``icp_iterations`` 10), from the identity since the object pose has
   aligned the scans already. "reference" (default): every scan is aligned once
-  to a reference scan (the frame with the most points) and the pairs are then
-  compared without ICP: F instead of F^2/2 ICPs, and all queries against one
-  scan in one vectorised call; measured on camera.mcap (150 frames): see
-  ``benchmarks/bench_objectstates.py`` and the report in the tests' docstring.
-  "none": the object poses alone. Pairwise ICP pulls the scans of different
-  states together (it is free to slide a lens into its ring), reference ICP
-  aligns only the fixed body to one scan; both gave the same transitions
-  within a frame on the samples.
+  to a reference scan (the frame with the most points), then each scan's tree
+  answers every other scan's query points in one vectorised cKDTree call: F
+  instead of F^2/2 ICPs. Measured (``benchmarks/bench_objectstates.py``, 400
+  query points): camera.mcap 150 frames 0.8 s reference, 6.0 s pairwise;
+  phone.mcap 240 frames 11.5 s reference (5.4 s with the default 200), 79 s
+  pairwise; phone midpoint errors 1.9 (reference), 2.9 (pairwise), 3.5 frames
+  (``none``: the object poses alone). Sampled camera clouds with 1 mm / 0.5
+  degree pose errors: reference and pairwise within 1 frame of the truth,
+  ``none`` lost the second transition.
+* Visibility (``visibility``, off). A point of S1 counts only where the other
+  frame could have seen it (projected into that frame, not on its skin
+  pixels). Meant against the hand's occlusion; it moved the phone's
+  midpoints by under 0.3 frames at 40 % more time, so it is off.
 * Measure (``measure``). The thesis sums; "mean" (default) divides each sum by
-  its scan's point count: scans have different sizes (the hand hides more or
-  less of the object, 60-400 points on the samples), and a sum makes a frame
-  with many points far from every other one. "sum" is equation 6.1 exactly.
+  its point count: scans have different sizes (the hand hides more or less of
+  the object: 37-80 points on camera.mcap, 476-1270 on phone.mcap), and a sum
+  makes a frame with many points far from every other one. "sum" is equation
+  6.1 exactly (with the fixed 200 query points the two differ by that factor
+  only where a scan has fewer points).
 * Segmentation. k-medoids (``states`` 2, the binary states of the thesis)
   on the distance matrix, started from the two frames farthest apart (k > 2: then
-  farthest-first). Per frame the relative distance r = d_A / (d_A + d_B) to the
-  nearest medoid A and the second nearest B; a frame is in state A where r <
-  ``state_band`` 0.3, otherwise in transition (-1). The column standard
-  deviation of figure 6.4b is computed and plotted as in the thesis but not
+  farthest-first). Per frame, with A its nearest medoid and B the second
+  nearest, the progress p = (1 + (d_A - d_B) / d(A, B)) / 2 (0 at A, 1/2
+  half way to B; the noise floor, which d_A and d_B share, cancels: the plain
+  ratio d_A / (d_A + d_B) stayed above 0.4 on noisy sampled clouds); a frame
+  is in state A where p < ``state_band`` 0.3, otherwise in transition (-1). The
+  column standard deviation of figure 6.4b is computed and plotted as in the
+  thesis (on phone.mcap 5.7 mm in the states, 4.4 mm in between) but not
   thresholded: it depends on how many frames each state has (a state seen for
-  a few frames has a low deviation all along), the medoid ratio does not.
-  Runs shorter than ``min_run_frames`` 3 count as transition; two runs of the
-  same state with transition frames between them are one run (the object went
+  a few frames has a low deviation all along), the medoids do not. Runs
+  shorter than ``min_run_frames`` 3 count as transition; two runs of the same
+  state with only transition frames between them are one run (the object went
   part-way and back); leading and trailing transition frames take the state
   of the run beside them.
 * Transitions: between two stable runs of different states A -> B, start = the
-  last frame of A, end = the first frame of B, midpoint = where r_AB = d_A /
-  (d_A + d_B) crosses 1/2 (linear interpolation between frames; float frames of
-  the recording). For articulation values s in [0, 1] (normalised by the
-  recording's extremes) the same machinery runs with d_A = |s - 0|, d_B = |s - 1|,
-  so the midpoint is where the articulation crosses half its range, and stable
-  means within ``articulation_band`` 0.1 of an extreme. Several articulations:
-  one state per combination of extremes (bit i = articulation i at its
-  maximum), d = the sum of the per-articulation distances.
+  last frame of A, end = the first frame of B, midpoint = where p_AB crosses
+  1/2 (linear interpolation between frames; float frames of the recording).
+  For articulation values s in [0, 1] (normalised by the recording's extremes)
+  the same machinery runs with d_A = s, d_B = 1 - s, d(A, B) = 1, so p = s: the
+  midpoint is where the articulation crosses half its range, and stable means
+  within ``articulation_band`` 0.1 of an extreme. Several articulations: one
+  state per combination of extremes (bit i = articulation i at its maximum),
+  distances summed over the articulations. The scans' midpoints depend on how
+  the visible surface changes, not on the articulation value: on phone.mcap
+  they lie 1.0-1.9 frames from the lid's mid crossings (the lid swings from 10
+  to 90 % of its travel in 8 frames).
 * Agreement: scan clusters are named by the articulation state most of their
   stable frames have; reported are the share of frames stable in both with the
   same state, and per articulation transition the nearest scan transition of
@@ -84,12 +102,24 @@ Choices the thesis leaves open, and why:
   re-orthonormalised by SVD), velocities by central differences over the
   frames' timestamps; a frame moves where the speed exceeds ``speed_threshold``
   0.03 m/s or the angular speed ``angular_threshold`` 0.6 rad/s (core.prior's
-  firm-grasp thresholds, measured there on the tracked cup sample), and every
-  moving run is extended while the speed stays above ``onset_fraction`` 0.25 of
-  those (hysteresis: the onset of an eased start). Runs shorter than
-  ``min_motion_s`` 0.1 s are dropped. A start of motion is the transition from
-  the first moving frame (start) to the first frame above the full thresholds
-  (end), a stop the reverse; midpoint = their mean.
+  firm-grasp thresholds, measured there on the tracked cup sample; the held
+  phone and camera sway at under 0.02 m/s), and every moving run is extended
+  while the speed stays above ``onset_fraction`` 0.25 of those (hysteresis: the
+  onset of an eased start). Runs shorter than ``min_motion_s`` 0.1 s are
+  dropped; pauses shorter than ``min_still_s`` 0.3 s between two motions are
+  part of the motion (cup.mcap rests 0.13 s at the top of its lift, still held).
+  A start of motion is the transition from the first moving frame (start) to
+  the first frame above the full thresholds (end), a stop the reverse;
+  midpoint = their mean. cup.mcap: moving 78-132 against the script's lifted
+  80-130. An abrupt start is widened by about 5 frames (the smoothing).
+* Unseen frames: a scan with fewer than ``min_points`` 20 points has NaN
+  distances; its distances to the states are interpolated over time for the
+  segmentation. Fewer than half the frames seen is an error (wrong pose, mesh
+  or skin threshold). The camera sample (camera.mcap) is such a limit: from
+  its script's viewpoint no pixel of the lens is in view (its 37-80 non-skin
+  points per frame lie on the camera's base and its -X end), so its scans
+  cannot show the lens's states (their medoids follow the hand's occlusion);
+  its articulation values can.
 * Which segmentation is :attr:`ObjectStates.state`: the articulation's where the
   recording has one (the tracked state meshes are the thesis's registration,
   6.2.1), else the scans' where they were computed (``scans=True``), else the
@@ -124,7 +154,7 @@ class StateSettings:
     skin_theta: float = 0.15
     skin_dilate_px: int = 2
     margin: float = 0.03
-    max_points: int = 400             # query points per scan
+    max_points: int = 200             # query points per scan
     max_tree_points: int = 5000       # points per scan searched (the nearest-point side)
     min_points: int = 20              # a scan with fewer object points is "unseen"
     visibility: bool = False          # count a point only where the other frame could see it
@@ -795,7 +825,8 @@ def iter_object_states(path, object_path=None, mesh=None, start: int = 0, stop: 
         has_art = bool(rec.channels.get(ARTICULATION)) or bool(arts_by_t)
         want_scans = has_art if scans is None else bool(scans)
         fps = rec.fps
-        frames, times, poses, arts, clouds = [], [], [], [], []
+        frames, times, poses, arts, clouds, hidden = [], [], [], [], [], []
+        K = rec.calibration.K
         total_read = len(indices)
         for n, frame in enumerate(rec.iter_frames(start, stop, step)):
             t = frame.timestamp_ns
@@ -815,7 +846,10 @@ def iter_object_states(path, object_path=None, mesh=None, start: int = 0, stop: 
             poses.append(pose)
             arts.append(art)
             if want_scans:
-                clouds.append(frame_scan(frame, rec.calibration, bounds, settings, pose))
+                cloud, hide = frame_scan(frame, rec.calibration, bounds, settings, pose, with_hidden=True)
+                clouds.append(cloud)
+                if settings.visibility:
+                    hidden.append(hide)
             yield n + 1, total_read + 2, f"frame {frame.index}: " + (
                 f"{len(clouds[-1])} object points" if want_scans else "pose")
     seconds["read"] = time.perf_counter() - t0
@@ -862,7 +896,8 @@ def iter_object_states(path, object_path=None, mesh=None, start: int = 0, stop: 
                 f"(not skin, within {settings.margin * 1000:.0f} mm of the object's box at its pose); check "
                 "the object's pose (/object/pose, hoi track-object), its mesh, or the skin threshold")
         t1 = time.perf_counter()
-        job = iter_distance_matrix(clouds, settings)
+        views = Views(K, poses, np.stack(hidden)) if settings.visibility else None
+        job = iter_distance_matrix(clouds, settings, views)
         while True:
             try:
                 s, tot, label = next(job)

@@ -3,10 +3,11 @@ against the scripted truth: the committed sample recordings' ground-truth /objec
 core.scenarios' events ("lens_mid" of the camera, "lifted" of the cup) and point clouds sampled
 from core.objects' camera mesh with the camera script's lens travel.
 
-Measured with the defaults (reference ICP, mean measure), 2-core machine:
-phone.mcap 240 frames: scan midpoints 51.6 / 212.0 against the lid's mid crossings 50.3 / 213.9
-(1.3 and 1.9 frames), frame agreement with the articulation 1.0, about 13 s (10 s of it the
-distance matrix); camera.mcap: articulation midpoints 40.0 / 112.0 = the script's lens_mid.
+Measured with the defaults (reference ICP, mean measure, 200 query points), 2-core machine:
+phone.mcap 240 frames: scan midpoints 51.3 / 212.6 against the lid's mid crossings 50.3 / 213.9
+(1.0 and 1.3 frames), frame agreement with the articulation 1.0 (217 frames stable in both),
+9 s (5.6 s of it the distance matrix); camera.mcap: articulation midpoints 40.0 / 112.0 = the
+script's lens_mid; its 150-frame distance matrix 0.7 s.
 camera.mcap's scans cannot show the lens: from the script's viewpoint no pixel of the
 lens is in view (every non-skin point near the camera lies on its base and its -X end), so
 its scan-based states are checked on sampled clouds instead.
@@ -153,6 +154,16 @@ def test_camera_lens_states_from_sampled_scans(camera_script, align, step):
     assert np.allclose([t.midpoint for t in found], camera_script.events["lens_mid"], atol=2.0)
     out = lens[frames] > 0.5 * lens.max()
     assert np.all(state[out & (state >= 0)] == found[0].after)
+
+
+def test_sum_measure_and_visibility(camera_script):
+    clouds = _camera_clouds(camera_script.articulation["lens"][::10], points=800)
+    mean = distance_matrix(clouds, StateSettings())
+    total = distance_matrix(clouds, StateSettings(measure="sum"))
+    assert np.allclose(total, 200 * mean)        # every scan has more than the 200 query points
+    st = object_states(f"{REC}/camera.mcap", stop=30, scans=True, settings=StateSettings(visibility=True))
+    assert np.allclose(st.distances, st.distances.T, equal_nan=True) and np.all(np.diag(st.distances) == 0)
+    assert np.all(st.distances[np.triu_indices(30, 1)] > 0)
 
 
 def test_cup_moving_flag():
