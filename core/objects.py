@@ -75,9 +75,9 @@ CUP_SPECS = {
                 "opening_width": 0.026, "tube": 0.0055},
     "cup_medium": {"thesis": "cup 3", "color": "blue", "opening_height": 0.037,
                    "opening_width": 0.021, "tube": 0.005},
-    # the tiny handle takes one finger (proximal and middle phalanges 14-19 mm thick, front to
+    # the tiny handle takes one finger (middle and distal phalanges 14-17 mm thick and broad, front to
     # back, across the persons of core.scenarios) and not two (30 mm and more)
-    "cup_tiny": {"thesis": "cup 2", "color": "green", "opening_height": 0.024,
+    "cup_tiny": {"thesis": "cup 2", "color": "green", "opening_height": 0.020,
                  "opening_width": 0.018, "tube": 0.0045},
 }
 CUP_RADIUS = 0.040

@@ -89,7 +89,7 @@ def test_handle_openings_big_medium_tiny():
     widths = {k: v[1] for k, v in sizes.items()}
     assert heights["cup_big"] > heights["cup_medium"] > heights["cup_tiny"]
     assert widths["cup_big"] > widths["cup_medium"] > widths["cup_tiny"]
-    for name, target in (("cup_big", 0.045), ("cup_medium", 0.037), ("cup_tiny", 0.024)):
+    for name, target in (("cup_big", 0.045), ("cup_medium", 0.037), ("cup_tiny", 0.020)):
         assert abs(heights[name] - target) < 0.0015, (name, heights[name])
         assert abs(make_object(name).info["handle_opening_height"] - heights[name]) < 0.0015
     # one finger (about 15-19 mm) fits the tiny handle, two do not
