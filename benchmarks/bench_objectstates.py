@@ -70,7 +70,7 @@ def run():
                 what = f"{len(found)} transitions (truth: {len(truth)})"
             rows.append((f"{name}.mcap: distance matrix, {align}, {F * (F - 1) // 2} pairs",
                          f"<= {GOAL_S:.0f} s" if align == "reference" else "-", f"{seconds:.2f} s; {what}"))
-    notes.append("One run each, one process; 400 query points per scan against up to 5000 points of the "
+    notes.append("One run each, one process; 200 query points per scan against up to 5000 points of the "
                  "other scan; ICP: 10 point-to-point iterations, pairs within 10 mm.")
     return {"title": "Object states: distance matrix of eq. 6.1 (thesis 6.2.2)", "rows": rows, "notes": notes}
 

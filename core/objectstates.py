@@ -49,13 +49,13 @@ Choices the thesis leaves open, and why:
   aligned the scans already. "reference" (default): every scan is aligned once
   to a reference scan (the frame with the most points), then each scan's tree
   answers every other scan's query points in one vectorised cKDTree call: F
-  instead of F^2/2 ICPs. Measured (``benchmarks/bench_objectstates.py``, 400
-  query points): camera.mcap 150 frames 0.8 s reference, 6.0 s pairwise;
-  phone.mcap 240 frames 11.5 s reference (5.4 s with the default 200), 79 s
-  pairwise; phone midpoint errors 1.9 (reference), 2.9 (pairwise), 3.5 frames
-  (``none``: the object poses alone). Sampled camera clouds with 1 mm / 0.5
-  degree pose errors: reference and pairwise within 1 frame of the truth,
-  ``none`` lost the second transition.
+  instead of F^2/2 ICPs. Measured (``benchmarks/bench_objectstates.py``, 200
+  query points, 2 cores): camera.mcap 150 frames 0.8 s reference, 6.9 s
+  pairwise; phone.mcap 240 frames 5.1 s reference, 53 s pairwise, 4.5 s
+  ``none`` (the object poses alone); the phone's worst midpoint error 1.3
+  (reference), 2.9 (pairwise), 3.6 frames (none). Sampled camera clouds with
+  1 mm / 0.5 degree pose errors: reference and pairwise within 1 frame of the
+  truth, ``none`` lost the second transition.
 * Visibility (``visibility``, off). A point of S1 counts only where the other
   frame could have seen it (projected into that frame, not on its skin
   pixels). Meant against the hand's occlusion; it moved the phone's

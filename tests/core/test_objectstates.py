@@ -20,7 +20,7 @@ import pytest
 
 from core.errors import FileFormatError, InvalidInputError
 from core.objectstates import (ObjectStates, StateSettings, Transition, column_std, distance_matrix,
-                               k_medoids, motion, object_states, plot_column_std, plot_distance_matrix,
+                               iter_object_states, k_medoids, motion, object_states, plot_column_std, plot_distance_matrix,
                                segment)
 from core.recording import open_recording
 
@@ -170,7 +170,16 @@ def test_cup_moving_flag():
     from core.scenarios import make_scenario
 
     lifted = make_scenario("cup", frames=180).events["lifted"]
-    st = object_states(f"{REC}/cup.mcap")
+    job = iter_object_states(f"{REC}/cup.mcap")
+    steps = []
+    while True:
+        try:
+            steps.append(next(job))
+        except StopIteration as stop:
+            st = stop.value
+            break
+    assert all(0 < a <= b for a, b, _ in steps) and steps[-1][0] == steps[-1][1]
+    assert [a for a, _, _ in steps] == sorted(a for a, _, _ in steps)
     assert st.source == "motion" and st.distances is None and st.articulation is None
     run = np.flatnonzero(st.moving)
     assert len(run) and np.all(np.diff(run) == 1)          # one motion: lifted, carried, put back
