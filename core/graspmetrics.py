@@ -15,9 +15,10 @@ against the object's closed mesh:
     -sdf_hand, 0)``. The second term (object vertices inside the hand mesh;
     only those within the hand's bounding box are tested) catches thin object
     features that pass between hand vertices (median hand edge 2.5 mm): in
-    the authored medium-cup grasp of ``core.scenarios.cup_grasp`` the cup's
-    rim lies 7.9 mm deep in the thumb's pad (confirmed by the generalized
-    winding number) while no hand vertex is deeper than 2.0 mm in the cup.
+    the medium-cup grasp of ``core.scenarios.cup_grasp`` as first authored,
+    the cup's rim lay 7.9 mm deep in the thumb's pad (confirmed by the
+    generalized winding number) while no hand vertex was deeper than 2.0 mm
+    in the cup (it has been re-authored since: 0.25 mm).
     Both terms are vertex samples: a face of one crossing a face of the other
     between vertices can still be under-estimated by a fraction of the
     edge lengths.
