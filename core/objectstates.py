@@ -98,20 +98,24 @@ Choices the thesis leaves open, and why:
   same state, and per articulation transition the nearest scan transition of
   the same kind and its midpoint difference (frames).
 * Motion (every object; the rigid objects' state). Positions and rotation
-  matrices are smoothed by a Gaussian of ``smooth_s`` 0.1 s (rotations
-  re-orthonormalised by SVD), velocities by central differences over the
+  matrices are smoothed by a Gaussian of ``smooth_s`` 0.15 s (rotations
+  re-orthonormalised by SVD; core.prior's smoothing, robust there to 4 mm /
+  4 degree tracking noise), velocities by central differences over the
   frames' timestamps; a frame moves where the speed exceeds ``speed_threshold``
   0.03 m/s or the angular speed ``angular_threshold`` 0.6 rad/s (core.prior's
   firm-grasp thresholds, measured there on the tracked cup sample; the held
   phone and camera sway at under 0.02 m/s), and every moving run is extended
-  while the speed stays above ``onset_fraction`` 0.25 of those (hysteresis: the
+  while the speed stays above ``onset_fraction`` 0.5 of those (hysteresis: the
   onset of an eased start). Runs shorter than ``min_motion_s`` 0.1 s are
   dropped; pauses shorter than ``min_still_s`` 0.3 s between two motions are
   part of the motion (cup.mcap rests 0.13 s at the top of its lift, still held).
   A start of motion is the transition from the first moving frame (start) to
   the first frame above the full thresholds (end), a stop the reverse;
-  midpoint = their mean. cup.mcap: moving 78-132 against the script's lifted
-  80-130. An abrupt start is widened by about 5 frames (the smoothing).
+  midpoint = their mean. The cup script's poses (lifted 80-130): moving 77-133
+  clean, 76-133 to 77-133 with 2 or 4 mm / degree noise per frame (one of
+  three 4 mm seeds also found a spurious motion at the end); 0.1 s smoothing
+  gave 78-132 clean but every frame moving at 4 mm noise. An abrupt start is
+  widened by about 1.7 sigma (the smoothing).
 * Unseen frames: a scan with fewer than ``min_points`` 20 points has NaN
   distances; its distances to the states are interpolated over time for the
   segmentation. Fewer than half the frames seen is an error (wrong pose, mesh
@@ -168,8 +172,8 @@ class StateSettings:
     min_run_frames: int = 3
     speed_threshold: float = 0.03     # m/s
     angular_threshold: float = 0.6    # rad/s
-    onset_fraction: float = 0.25
-    smooth_s: float = 0.1
+    onset_fraction: float = 0.5
+    smooth_s: float = 0.15
     min_motion_s: float = 0.1
     min_still_s: float = 0.3
 

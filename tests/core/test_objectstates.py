@@ -194,25 +194,42 @@ def test_cup_moving_flag():
     assert st.speed.max() > 0.1 and st.speed[:60].max() < 0.005
 
 
+def test_motion_with_tracking_noise():
+    from scipy.spatial.transform import Rotation
+
+    from core.scenarios import make_scenario
+
+    script = make_scenario("cup", frames=180)
+    lifted = script.events["lifted"]
+    rng = np.random.default_rng(7)
+    poses = script.object_pose.copy()
+    poses[:, :3, 3] += rng.normal(0, 0.002, (180, 3))               # 2 mm, 2 degrees per frame
+    poses[:, :3, :3] = Rotation.from_rotvec(rng.normal(0, np.radians(2.0), (180, 3))).as_matrix() @ poses[:, :3, :3]
+    moving, _, _, trans = motion(poses, np.arange(180) / script.fps, StateSettings())
+    run = np.flatnonzero(moving)
+    assert np.all(np.diff(run) == 1) and len(trans) == 2
+    assert abs(run[0] - lifted[0]) <= 4 and abs(run[-1] - lifted[1]) <= 4
+
+
 def test_motion_thresholds_on_a_known_trajectory():
-    # a 10 cm slide at a constant 0.2 m/s between frames 30 and 45 of 90 at 30 fps
-    t = np.arange(90) / 30.0
-    x = np.clip((np.arange(90) - 30) / 15.0, 0, 1) * 0.1
-    poses = np.tile(np.eye(4), (90, 1, 1))
+    # a 20 cm slide at a constant 0.2 m/s between frames 30 and 60 of 120 at 30 fps
+    t = np.arange(120) / 30.0
+    x = np.clip((np.arange(120) - 30) / 30.0, 0, 1) * 0.2
+    poses = np.tile(np.eye(4), (120, 1, 1))
     poses[:, 0, 3] = x
     moving, speed, angular, trans = motion(poses, t, StateSettings())
-    assert np.allclose(speed[36:40], 0.2, atol=0.01) and np.all(angular < 1e-9)
+    assert np.allclose(speed[40:50], 0.2, atol=0.004) and np.all(angular < 1e-9)
     run = np.flatnonzero(moving)
-    # an abrupt start and stop: the 0.1 s smoothing and the onset hysteresis widen the run
-    # by about 1.7 sigma (5 frames) either side (the cup's eased motions: 2 frames)
-    assert 24 <= run[0] <= 30 and 45 <= run[-1] <= 51
+    # an abrupt start and stop: the 0.15 s smoothing and the onset hysteresis widen the run
+    # by up to 1.7 sigma (8 frames) either side (the cup's eased motions: 3 frames)
+    assert 22 <= run[0] <= 30 and 60 <= run[-1] <= 68
     assert [(tr.before, tr.after) for tr in trans] == [(0, 1), (1, 0)]
     # a turn at 2 rad/s is motion too, a 0.3 rad/s turn is not
     for rate, expect in ((2.0, True), (0.3, False)):
         from scipy.spatial.transform import Rotation
 
-        turn = np.tile(np.eye(4), (90, 1, 1))
-        angle = np.clip(np.arange(90) - 30, 0, 30) / 30.0 * rate
+        turn = np.tile(np.eye(4), (120, 1, 1))
+        angle = np.clip(np.arange(120) - 30, 0, 30) / 30.0 * rate
         turn[:, :3, :3] = Rotation.from_rotvec(angle[:, None] * [0, 0, 1]).as_matrix()
         assert motion(turn, t, StateSettings())[0].any() == expect
 
