@@ -190,7 +190,8 @@ class StateSettings:
         for name in ("state_band", "articulation_band", "onset_fraction"):
             value = getattr(self, name)
             if not (0 < value < 0.5 or (name == "onset_fraction" and 0 < value <= 1)):
-                raise InvalidInputError(f"{name}={value!r}: must lie in (0, 0.5)")
+                raise InvalidInputError(f"{name}={value!r}: must lie in "
+                                        + ("(0, 1]" if name == "onset_fraction" else "(0, 0.5)"))
         if int(self.states) < 2:
             raise InvalidInputError(f"states={self.states!r}: an object has at least 2 states")
         if int(self.max_points) < 3 or int(self.min_points) < 1:
