@@ -187,6 +187,8 @@ class GraspSettings:
     refine_rounds : rounds of coordinate descent on the closed hand after snapping
         (:func:`refine_closed_hand`)
     refine_scale : the refinement's first kernel size, relative to the per-segment ranges
+    finger_overlap : the closed-hand refinement keeps the fingers from sharing space
+        (:func:`finger_overlap`; ours, the thesis has no finger-finger term)
     seed : the random generator's seed (results are reproducible)
     """
 
@@ -205,6 +207,7 @@ class GraspSettings:
     contact_weight: float = 1.0
     refine_rounds: int = 6
     refine_scale: float = 0.3
+    finger_overlap: bool = True
     seed: int = 0
 
     def __post_init__(self):
@@ -652,11 +655,45 @@ def hand_proposals(anatomy: Anatomy, config: np.ndarray, ranges, scale: float, c
     return forward_kinematics(anatomy, HandPose(palm, angles, offsets))
 
 
+#: the segments whose swept spheres must not enter another finger's (the middle and distal
+#: phalanges and the thumb's two distal segments: the proximal phalanges touch at the knuckles)
+OVERLAP_SEGMENTS = (2, 3, 5, 6, 8, 9, 11, 12, 14, 15)
+
+
+def finger_overlap(anatomy: Anatomy, segment_poses: np.ndarray, chain=None) -> np.ndarray:
+    """(K,) metres: the deepest overlap between the swept spheres (:func:`hand_volume`) of two
+    different fingers, over OVERLAP_SEGMENTS; with ``chain`` (a finger's three segment indices)
+    only the overlaps of that finger with the others. 0 where no two fingers overlap.
+
+    segment_poses : (K, 16, 4, 4) segment -> object (any common frame), metres
+    """
+    from .handmodel import FINGER_SEGMENTS as FINGERS
+
+    volume = hand_volume(anatomy)
+    finger_of = {int(s): f for f, c in enumerate(FINGERS) for s in c}
+    pts, rad, fin = [], [], []
+    for s in OVERLAP_SEGMENTS:
+        local, radii = volume[s]
+        T = segment_poses[:, s]
+        pts.append(np.einsum("kij,pj->kpi", T[:, :3, :3], local) + T[:, None, :3, 3])
+        rad.append(radii)
+        fin.append(np.full(len(radii), finger_of[s]))
+    pts, rad, fin = np.concatenate(pts, axis=1), np.concatenate(rad), np.concatenate(fin)
+    rows = np.arange(len(fin)) if chain is None else np.flatnonzero(fin == finger_of[int(list(chain)[0])])
+    other = fin[rows][:, None] != fin[None, :]
+    d = np.linalg.norm(pts[:, rows, None, :] - pts[:, None, :, :], axis=-1)        # (K, R, P)
+    depth = (rad[rows][:, None] + rad[None, :]) - d
+    depth = np.where(other[None], depth, -np.inf)
+    return np.maximum(depth.max(axis=(1, 2)), 0.0)
+
+
 def closed_hand_energy(prior, surface, anatomy: Anatomy, segment_poses: np.ndarray, angles: np.ndarray,
                        settings: "GraspSettings", segments=None) -> np.ndarray:
     """The energy of closed hands: sum over segments of V2 + V3 + V4 plus the angle terms of the
     compatibilities (sum of (excess / sigma_angle)^2 over the joints' DoFs; the proximity term
-    of a closed hand is zero). (K,) nats.
+    of a closed hand is zero), plus (overlap / sigma_inter)^2 with ``finger_overlap``: on the
+    closed hand, unlike in the tree of belief propagation, two fingers can be kept from sharing
+    space (the thesis leaves it out of its tree, 4.3.3). (K,) nats.
 
     segment_poses : (K, 16, 4, 4) segment -> object; angles : (K, 15, 3) radians
     segments : the segment indices to count (default all 16); the angle terms of their joints
@@ -673,6 +710,11 @@ def closed_hand_energy(prior, surface, anatomy: Anatomy, segment_poses: np.ndarr
     joints = [s - 1 for s in segments if s > 0]
     excess = limit_excess(angles, anatomy.side)[:, joints]
     total_v += np.sum((excess / settings.sigma_angle) ** 2, axis=(1, 2))
+    if settings.finger_overlap:
+        fingers = [s for s in segments if s > 0]
+        chain = None if len(segments) == N_SEGMENTS or not fingers else fingers
+        if chain is None or any(s in OVERLAP_SEGMENTS for s in chain):
+            total_v += (finger_overlap(anatomy, segment_poses, chain) / settings.sigma_inter) ** 2
     total_v[~np.isfinite(total_v)] = np.inf
     return total_v
 

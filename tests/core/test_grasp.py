@@ -346,3 +346,22 @@ def test_initial_rows_are_drawn_by_weight():
     assert len(rows) == 2 and np.all(np.diff(rows) > 0) and np.all(weights[rows] > 0)
     np.testing.assert_array_equal(_initial_rows(prior, 3, np.random.default_rng(0)), [1, 2, 4])
     np.testing.assert_array_equal(_initial_rows(prior, 9, np.random.default_rng(0)), np.arange(5))
+
+
+def test_finger_overlap_measures_fingers_sharing_space():
+    """Two fingers on top of each other overlap by about a finger's diameter; a flat hand barely
+    (its neighbouring middle phalanges almost touch); a chain only counts its own overlaps."""
+    from core.anatomy import default_anatomy
+    from core.grasp import finger_overlap
+    from core.handmodel import FINGER_SEGMENTS
+    from core.kinematics import HandPose, forward_kinematics
+
+    hand = default_anatomy()
+    flat = forward_kinematics(hand, HandPose(np.eye(4), np.zeros((15, 3))))
+    assert finger_overlap(hand, flat[None])[0] < 0.001
+    stacked = flat.copy()
+    stacked[FINGER_SEGMENTS[1]] = flat[FINGER_SEGMENTS[2]]          # index where the middle finger is
+    depth = finger_overlap(hand, stacked[None])[0]
+    assert depth == pytest.approx(0.5 * (hand.thickness[5] + hand.thickness[8]), abs=0.002)
+    assert finger_overlap(hand, stacked[None], chain=FINGER_SEGMENTS[4])[0] < 0.001   # the little finger is clear
+    assert finger_overlap(hand, stacked[None], chain=FINGER_SEGMENTS[1])[0] == pytest.approx(depth)
