@@ -233,9 +233,8 @@ def run():
     notes.append(f"cup_tiny's handle opening is {1000 * info['handle_opening_width']:.0f} mm wide and "
                  f"{1000 * info['handle_opening_height']:.0f} mm high; the default hand's index phalanges are "
                  f"{', '.join(f'{1000 * hand.thickness[s]:.1f}' for s in (4, 5, 6))} mm thick (proximal, middle, "
-                 "distal): no finger passes through it without penetrating it, the one-finger grasp alone "
-                 "reaches about 2 mm (the reference row), and the scripted cup_tiny grasp of core.scenarios "
-                 "itself penetrates 4.4 mm by core.graspmetrics.")
+                 "distal): one finger's middle and distal phalanges pass, two fingers do not (unless they "
+                 "overlap each other, which the closed-hand refinement's finger_overlap term forbids).")
 
     # -- speed ---------------------------------------------------------------------------
     median = statistics.median(times)

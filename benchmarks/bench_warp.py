@@ -184,7 +184,7 @@ def run():
                  "not inside another part (the handle's ends inside the wall are hidden and are "
                  "not checked against the analytic shape, which differs from the mesh there).")
     notes.append("On the opening side of a handle, the space between handle and wall changes "
-                 "with the handle (cup_big's opening is 26 mm wide, cup_tiny's 13 mm): a point 5 mm "
+                 "with the handle (cup_big's opening is 26 mm wide, cup_tiny's 18 mm): a point 5 mm "
                  "from the handle there cannot stay 5 mm from everything; the distance is to the "
                  "nearest surface, wall included.")
     notes.append("The extrapolating field is exact at its centres and corrected to the mesh warp "

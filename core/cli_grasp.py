@@ -99,7 +99,7 @@ def cmd_grasp(args) -> int:
                              samples=_int_at_least("--samples", 1)(args.samples),
                              levels=_int_at_least("--levels", 0)(args.levels))
     job = grasp_job(args.prior, args.mesh, args.correspondences, args.output, args.hand, settings)
-    result, anatomy = drive(job, None if args.quiet else Progress("grasp"))
+    result, anatomy = drive(job, None if args.quiet else Progress("grasp", unit=None))
     m = result.metrics
     contacts = ", ".join(f"{name} {mm:.1f}" for name, mm in m.get("contact_mm", {}).items()) or "none"
     print(f"grasp -> {args.output} ({result.seconds:.2f} s synthesis, hand length "

@@ -23,8 +23,9 @@ def run(job):
 class Progress:
     """Terminal progress of a job: one rewritten line on a terminal, a line every few seconds otherwise."""
 
-    def __init__(self, name: str, stream=None, interval: float = 2.0):
-        self.name, self.stream = name, stream or sys.stderr
+    def __init__(self, name: str, stream=None, interval: float = 2.0, unit: str | None = "frames"):
+        """unit : what the job's steps are, for the rate ("frames" -> "12.3 frames/s"); None: no rate"""
+        self.name, self.stream, self.unit = name, stream or sys.stderr, unit
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self.interval = 0.1 if self.tty else interval
         self.start = time.monotonic()
@@ -41,8 +42,8 @@ class Progress:
             elapsed = now - self.start
             rate = step / elapsed if elapsed > 0 and step else 0.0
             text = f"{self.name}: [{step:>{len(str(total))}}/{total}] {100 * step / total:3.0f}% {label}"
-            if rate:
-                text += f", {rate:.1f} frames/s"
+            if rate and self.unit:
+                text += f", {rate:.1f} {self.unit}/s"
         else:
             text = f"{self.name}: {label}"
         if self.tty:

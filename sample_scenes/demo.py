@@ -116,6 +116,46 @@ def track_sample(out: Path, frames: int) -> dict:
     return {"track": track_path, "plot": plot_path, "blend": blend_path, "fbx": fbx_path}
 
 
+def grasp_sample(out: Path) -> dict:
+    """Learn a prior from the cup sample's ground truth and synthesize a grasp of another cup."""
+    import bpy
+
+    from hoi_animator.core.anatomy import default_anatomy
+    from hoi_animator.core.jobs import Progress, drive
+    from hoi_animator.core.prior import iter_build_prior
+    from hoi_animator.core.scanning import read_mesh
+    from hoi_animator.core.warp import MeshWarp, read_correspondences
+    from hoi_animator.core.graspmetrics import ObjectSurface, write_grasp
+    from hoi_animator.core.grasp import synthesize_grasp
+    from hoi_animator.hoi_addon.actions import write_pose_action
+    from hoi_animator.hoi_addon.rig import build_hand
+
+    here = Path(__file__).resolve().parent
+    capture = here / "recordings" / "cup.mcap"
+    prior_path, grasp_path, blend_path = out / "cup_prior.npz", out / "cup_medium_grasp.json", out / "grasp.blend"
+    prior = drive(iter_build_prior([str(capture)]), Progress("demo: prior", unit="sequences"))
+    prior.save(prior_path)
+    target = here / "meshes" / "cup_medium.ply"
+    vertices, faces = read_mesh(target)
+    warp = MeshWarp.fit(prior.mesh_vertices, prior.mesh_faces, vertices, faces,
+                        read_correspondences(here / "correspondences" / "cup_big_to_cup_medium.json"))
+    hand = default_anatomy()
+    grasp = synthesize_grasp(prior.retargeted(hand).warped(warp), hand, ObjectSurface(vertices, faces, str(target)))
+    write_grasp(grasp_path, hand, grasp.segment_poses, grasp.metrics)
+    m = grasp.metrics
+    print(f"demo: a prior from {capture.name} ({len(prior.samples)} held frames of the big cup) gave a grasp "
+          f"of the medium cup in {grasp.seconds:.2f} s: penetration {m['max_penetration_mm']:.2f} mm, "
+          f"anatomical violation {m['anatomical_violation_deg']:.1f} deg")
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.hoi.import_scan(filepath=str(target))
+    rig, _ = build_hand(bpy.context, hand, name="HOI Hand")
+    write_pose_action(rig, grasp.pose, frame_start=1, name="HOI_grasp")
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend_path))
+    print(f"demo: the grasp on the medium cup in {blend_path}")
+    return {"prior": prior_path, "grasp": grasp_path, "blend": blend_path}
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
@@ -171,6 +211,7 @@ def main(argv=None):
     print(f"demo: saved {blend_path}")
 
     tracked = track_sample(out, args.track_frames) if args.track_frames > 0 else None
+    grasped = grasp_sample(out)
 
     print(f"\nHOI Animator demo finished in {time.perf_counter() - started:.1f} s. Outputs:")
     print(f"  FBX (rigged hand, fist animation, Rigify bone names): {fbx_path}")
@@ -182,6 +223,9 @@ def main(argv=None):
         print(f"  Tracking error curve (thesis fig. 4.10):             {tracked['plot']}")
         print(f"  Tracked scene (camera, depth points, animated rig):  {tracked['blend']}")
         print(f"  Tracked hand FBX:                                    {tracked['fbx']}")
+    print(f"  Hand pose prior (cup sample, thesis 5.2):            {grasped['prior']}")
+    print(f"  Grasp of the medium cup (shared/spec/grasp.md):      {grasped['grasp']}")
+    print(f"  Grasp scene (cup and posed hand):                    {grasped['blend']}")
     addon.unregister()
     return 0
 

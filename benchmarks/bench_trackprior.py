@@ -1,0 +1,126 @@
+"""Benchmark: hand tracking with an object-dependent prior (thesis 5.5, 5.6.1, figures 5.10, 5.11).
+
+Issue 5 asks: on an occluded cup sequence where tracking without the prior loses the middle
+finger's distal phalanx (error > 10 mm), tracking with a prior from another person and another
+cup keeps it under 3 mm; print and plot both error curves.
+
+The sequences: the cup scenario (``core.scenarios``) on the big cup (the thesis's cup 1) with
+person 2 (a large hand, as the thesis's person 2), blue, 320x240, default sensor noise, with the
+cup scenario's occluder over the fingers in the handle at levels 1-3 (1: the middle finger's
+distal phalanx, 2: both distal phalanges in the handle, 3: also their middle phalanges). Tracked
+over the held frames (the script's ``events["grasp"]``, the thesis's figure 5.11 covers the lift),
+initialised from the first of them. The priors come from the scripts' ground truth (no rendering):
+
+* "another person, another cup": person 5 on the medium cup (the thesis's cup 3 and person 5),
+  warped onto the big cup with the committed correspondences (core.warp) and retargeted to the
+  tracked hand when tracking starts (core.prior);
+* "another person, same cup" (informative): person 5 on the big cup.
+
+The error of a segment is thesis 4.4.1's: the mean distance of its two end points from the
+ground truth's.
+"""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from common import ROOT, bench_main  # noqa: E402
+
+LEVELS = (1, 2, 3)
+PERSON_TRACKED = 2
+PERSON_PRIOR = 5
+LOST_MM = 10.0
+GOAL_MM = 3.0
+PLOT = ROOT / "docs" / "images" / "trackprior_middle_dp.png"
+
+
+def _track(path, start, stop, prior):
+    import numpy as np
+
+    from core.handmetrics import keypoint_endpoints, segment_endpoints, segment_errors
+    from core.handtracking import HandTrackSettings, track_recording
+    from core.jobs import run
+    from core.recording import open_recording
+
+    result = run(track_recording(path, HandTrackSettings(), start=start, stop=stop, prior=prior))
+    with open_recording(path) as recording:
+        truth = np.array([recording.frame(i).hand_keypoints for i in range(start, stop)])
+    errors = segment_errors(segment_endpoints(result.segment_array(), result.anatomy.segment_lengths),
+                            keypoint_endpoints(truth))
+    return 1e3 * errors, result
+
+
+def run():
+    import tempfile
+
+    import numpy as np
+
+    from core.handmodel import SEGMENT_NAMES
+    from core.jobs import run as run_job
+    from core.plots import pyplot
+    from core.prior import build_prior, training_sequences
+    from core.scenarios import make_scenario
+    from core.synth import person_anatomy, synth_capture
+    from core.warp import fit_from_files
+
+    middle = SEGMENT_NAMES.index("middle_dp")
+    meshes = ROOT / "sample_scenes" / "meshes"
+    pairs = ROOT / "sample_scenes" / "correspondences" / "cup_medium_to_cup_big.json"
+    priors = {
+        "person 5, cup_medium (warped)": build_prior(training_sequences("cup_medium", [PERSON_PRIOR])).warped(
+            fit_from_files(meshes / "cup_medium.ply", meshes / "cup_big.ply", pairs)),
+        "person 5, cup_big": build_prior(training_sequences("cup_big", [PERSON_PRIOR])),
+    }
+    start, end = make_scenario("cup", anatomy=person_anatomy(PERSON_TRACKED)).events["grasp"]
+    stop = end + 1
+    rows, notes, curves = [], [], {}
+    with tempfile.TemporaryDirectory() as folder:
+        for level in LEVELS:
+            path = Path(folder) / f"cup_occluded_{level}.mcap"
+            run_job(synth_capture("cup", path, resolution=(320, 240), noise="default", occlusion_level=level,
+                                  person=PERSON_TRACKED, options={"cup": "cup_big", "color": "blue"}))
+            plain, _ = _track(path, start, stop, None)
+            curves[(level, "no prior")] = plain[:, middle]
+            lost = plain[:, middle].max()
+            rows.append((f"occlusion level {level}, no prior: middle_dp error (mean / max)",
+                         f"lost (max > {LOST_MM:.0f} mm)",
+                         f"{plain[:, middle].mean():.1f} / {lost:.1f} mm, frame error {plain.mean():.1f} mm "
+                         f"({'lost' if lost > LOST_MM else 'NOT lost'})"))
+            for name, prior in priors.items():
+                errors, result = _track(path, start, stop, prior)
+                curves[(level, name)] = errors[:, middle]
+                worst = errors[:, middle].max()
+                cross = "cup_medium" in name
+                goal = f"max < {GOAL_MM:.0f} mm" if cross else "- (informative)"
+                verdict = (" (met)" if worst < GOAL_MM else " (MISSED)") if cross else ""
+                rows.append((f"occlusion level {level}, prior {name}: middle_dp error (mean / max)", goal,
+                             f"{errors[:, middle].mean():.1f} / {worst:.1f} mm, frame error {errors.mean():.1f} mm, "
+                             f"palm {errors[:, 0].mean():.1f} mm, prior on {sum(result.prior_used)} of "
+                             f"{len(result)} frames{verdict}"))
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(LEVELS), figsize=(4.2 * len(LEVELS), 3.4), sharey=True)
+    frames = np.arange(start, stop)
+    for ax, level in zip(axes, LEVELS):
+        for (lv, name), curve in curves.items():
+            if lv == level:
+                ax.plot(frames, curve, label=name)
+        ax.axhline(GOAL_MM, color="grey", lw=0.8, ls="--")
+        ax.set_title(f"occlusion level {level}")
+        ax.set_xlabel("frame")
+    axes[0].set_ylabel("middle_dp error (mm)")
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Tracking the occluded middle finger with and without a prior (thesis figure 5.11)")
+    fig.tight_layout()
+    PLOT.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(PLOT, dpi=110)
+    plt.close(fig)
+    notes.append(f"cup_big, person {PERSON_TRACKED}, blue, 320x240, default sensor noise, frames "
+                 f"{start}-{end} (the held frames), N 64, 10 levels; priors from the scripts' ground truth "
+                 f"of person {PERSON_PRIOR}; curves: {PLOT.relative_to(ROOT)}")
+    return {"title": "Tracking with the prior (thesis figures 5.10, 5.11)", "rows": rows, "notes": notes}
+
+
+if __name__ == "__main__":
+    bench_main("trackprior", run)
