@@ -61,7 +61,14 @@ times", the anatomical constraints enforced as during tracking. Here:
    propagation): the palm, then each finger's joints, resampled around the
    current hand and kept where they lower the closed hand's energy
    (:func:`closed_hand_energy`: the same V2 + V3 + V4 and angle terms). It
-   repairs what snapping breaks and never raises the energy. Measured on the
+   repairs what snapping breaks and never raises the energy. It runs twice: from the snapped
+   belief propagation result and from the prior's row (an observed hand, closed) of lowest
+   energy, and the lower result wins (:func:`_best_observed`; ours): belief propagation picks
+   every segment's sample on its own, and a mix of rows from different demonstrations can be
+   worse than one of them. Measured (benchmarks/bench_grasp.py): the cure of figure 5.17 (six
+   two-finger and one one-finger demonstrations, the tiny handle) went from 0 to 3 valid seeds
+   of 3, the result's energy on seed 0 from +220 to -309 nats (the one-finger row alone: -274).
+   The closed-hand energy also keeps fingers from sharing space (:func:`finger_overlap`). Measured on the
    benchmark's cases (seeds 0-2): the cup_tiny grasps' penetration 2.6-4.4 mm
    without it, 0.3-2.8 mm with it; the transfers' within 0.15 mm either way.
 
@@ -839,13 +846,26 @@ def iter_synthesize_grasp(prior, anatomy: Anatomy, surface, settings: GraspSetti
         config_parts = [tuple(p[best[s]] for p in parts[s]) for s, p in enumerate(parts)]
         yield 2 + level, total, f"round {level + 1} of {settings.levels}, log p {log_max:.1f}"
 
-    # 3. the closed hand, refined as a whole, and its metrics
+    # 3. the closed hand, refined as a whole, and its metrics. Two starts: the snapped belief
+    # propagation result, and the observed hand (a prior row, closed) of lowest closed-hand
+    # energy; the refined one of lower energy wins. Belief propagation picks each segment's
+    # sample, and mixing rows of different demonstrations can be worse than any one of them
+    # (the one-finger grasp of a tiny handle among two-finger demonstrations, figure 5.17)
     pose = snap_to_hand(anatomy, config, tip_segments=[n for n in touched if n in settings.contact_segments])
-    snapped_energy = None
-    for step, (pose, value) in enumerate(refine_closed_hand(prior, surface, anatomy, pose, settings, ranges, rng)):
-        snapped_energy = value if snapped_energy is None else snapped_energy
-        yield 2 + settings.levels + step, total, f"closed-hand refinement {step + 1} of {settings.refine_rounds}, " \
-                                                 f"energy {value:.1f}"
+    starts = [pose]
+    observed = _best_observed(prior, surface, anatomy, settings, rng)
+    if observed is not None:
+        starts.append(observed)
+    best_value = np.inf
+    for k, start in enumerate(starts):
+        value, refined = np.inf, start
+        for step, (refined, value) in enumerate(refine_closed_hand(prior, surface, anatomy, start, settings,
+                                                                   ranges, rng)):
+            yield 2 + settings.levels + step, total, \
+                f"closed-hand refinement {step + 1} of {settings.refine_rounds} (start {k + 1} of " \
+                f"{len(starts)}), energy {value:.1f}"
+        if value < best_value:
+            best_value, pose = value, refined
     segment_poses = forward_kinematics(anatomy, pose)
     keypoints = keypoints_from_segments(anatomy, segment_poses)
     from .graspmetrics import grasp_metrics
@@ -861,6 +881,24 @@ def iter_synthesize_grasp(prior, anatomy: Anatomy, surface, settings: GraspSetti
         energies=energies, contact_segments=touched, seconds=time.perf_counter() - began)
     yield total, total, "grasp synthesized"
     return result
+
+
+def _best_observed(prior, surface, anatomy: Anatomy, settings: "GraspSettings", rng) -> HandPose | None:
+    """The prior's row (an observed hand, closed by inverse and forward kinematics) of lowest
+    :func:`closed_hand_energy`; at most ``init_samples`` rows, drawn by weight when there are more."""
+    from .kinematics import inverse_kinematics
+
+    rows = np.arange(len(prior.samples))
+    if len(rows) > settings.init_samples:
+        w = np.asarray(prior.weights, dtype=float)
+        rows = rng.choice(rows, size=settings.init_samples, replace=False, p=w / w.sum())
+    observed = inverse_kinematics(anatomy, np.asarray(prior.samples, dtype=float)[rows])
+    hands = forward_kinematics(anatomy, HandPose(observed.palm, observed.angles))
+    energy = closed_hand_energy(prior, surface, anatomy, hands, observed.angles, settings)
+    if not np.any(np.isfinite(energy)):
+        return None
+    best = int(np.argmin(energy))
+    return HandPose(observed.palm[best].copy(), observed.angles[best].copy())
 
 
 def synthesize_grasp(prior, anatomy: Anatomy, surface, settings: GraspSettings | None = None,

@@ -71,6 +71,12 @@ Choices the thesis leaves open (and why):
   a factor): the points are about CONTACT_SPACING apart, so sigma_c is a few
   millimetres, the size of the warp's residual error the term exists to fix.
   Contact points are weighted like the samples: each sequence the same total.
+* **contact_presence**: the share of the sequences in which a segment touched the object. The
+  contact density is the mixture ``pi * kernel sum + (1 - pi) * u``, u uniform over the object's
+  bounding box grown by CONTACT_FREE_MARGIN (3 cm): every sequence counts equally, also those in
+  which the segment touched nothing. Pooling only the observed points (the thesis's wording)
+  lets six two-finger demonstrations penalise a middle finger kept out of a tiny handle as if
+  no demonstration had done so.
 * **contact_anchor**: the mean observed contact point of a segment in its
   own frame (over every selected frame and every contact point of that
   frame; a prior averages its sequences' anchors, each sequence alike). Retargeting scales it with the new hand: its Y coordinate keeps its
@@ -128,6 +134,7 @@ CONTACT_THRESHOLD = 0.003      # metres
 CONTACT_SPACING = 0.0015       # metres between the object's contact candidate points
 CONTACT_SIGMA_FACTOR = 2.0
 MIN_CONTACT_SIGMA = 0.001      # metres
+CONTACT_FREE_MARGIN = 0.03     # metres around the object: where a hand that touches nothing goes
 
 #: temporal segmentation thresholds (firm_grasp_frames)
 SMOOTH_S = 0.15                # Gaussian smoothing of the trajectories, seconds (sigma)
@@ -627,6 +634,9 @@ class HandPrior:
     sigma : (16,) 6D kernel width per segment (metres, rotation scaled by rotation_scale)
     contact_sigma : (16,) metres (NaN where no contacts)
     rotation_scale : float, metres per radian in the 6D distance
+    contact_presence : (16,) float in 0..1, the share of the sequences (by weight) in which the
+        segment touched the object (None: 1 for every segment with contacts); see
+        :meth:`contact_log_density`
     """
 
     samples: np.ndarray
@@ -643,6 +653,7 @@ class HandPrior:
     sigma: np.ndarray
     contact_sigma: np.ndarray
     rotation_scale: float = ROTATION_SCALE
+    contact_presence: np.ndarray | None = None
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
@@ -670,6 +681,11 @@ class HandPrior:
         self.sigma = np.asarray(self.sigma, float).reshape(N_SEGMENTS)
         self.contact_sigma = np.asarray(self.contact_sigma, float).reshape(N_SEGMENTS)
         self.rotation_scale = float(self.rotation_scale)
+        if self.contact_presence is None:
+            self.contact_presence = np.array([1.0 if len(c) else 0.0 for c in self.contacts])
+        self.contact_presence = np.asarray(self.contact_presence, float).reshape(N_SEGMENTS)
+        if not np.all((self.contact_presence >= 0) & (self.contact_presence <= 1)):
+            raise InvalidInputError("prior: contact_presence must lie in 0..1")
 
     # -- densities --------------------------------------------------------------
     def _segment(self, segment) -> int:
@@ -713,6 +729,13 @@ class HandPrior:
         """log of eq. 5.7's kernel sum over segment ``segment``'s contact points.
 
         points : (N, 3) object frame, metres. Returns (N,) float; -inf for a segment without contacts.
+
+        Where only some of the training sequences saw the segment touch the object (its
+        ``contact_presence`` pi < 1), the density is the mixture pi * kernel sum + (1 - pi) * u,
+        u uniform over the object's bounding box grown by CONTACT_FREE_MARGIN: every sequence
+        counts equally (5.5), also the ones in which this segment touched nothing. The thesis
+        pools the observed contact points, which lets six two-finger demonstrations outvote
+        the one that keeps the middle finger out of a tiny handle whatever it costs (figure 5.17).
         """
         s = self._segment(segment)
         p = np.asarray(points, float)
@@ -732,7 +755,19 @@ class HandPrior:
         for a in range(0, len(p), chunk):
             d2 = np.maximum(p2[a:a + chunk, None] + c2[None, :] - 2.0 * p[a:a + chunk] @ c.T, 0.0)
             out[a:a + chunk] = logsumexp(logw[None, :] - d2 / (2.0 * sc ** 2), axis=1)
-        return out - 1.5 * np.log(2.0 * np.pi * sc ** 2)
+        out -= 1.5 * np.log(2.0 * np.pi * sc ** 2)
+        presence = float(self.contact_presence[s])
+        if presence < 1.0:
+            out = np.logaddexp(np.log(max(presence, 1e-300)) + out,
+                               np.log1p(-presence) - np.log(self._free_volume()))
+        return out
+
+    def _free_volume(self) -> float:
+        """m^3: the volume of the uniform "touched nothing" part of the contact density."""
+        if len(self.mesh_vertices) == 0:
+            return 1.0
+        extent = np.ptp(self.mesh_vertices, axis=0) + 2.0 * CONTACT_FREE_MARGIN
+        return float(np.prod(extent))
 
     # -- info -----------------------------------------------------------------------
     @property
@@ -751,7 +786,7 @@ class HandPrior:
         fields = {k: getattr(self, k) for k in (
             "samples", "weights", "sequence_index", "sequence_names", "anatomies", "anatomy", "contacts",
             "contact_weights", "contact_anchor", "mesh_vertices", "mesh_faces", "sigma", "contact_sigma",
-            "rotation_scale")}
+            "rotation_scale", "contact_presence")}
         fields.update(changes)
         return HandPrior(**fields)
 
@@ -822,7 +857,7 @@ class HandPrior:
             "contact_weights": np.concatenate([np.zeros(0), *self.contact_weights]),
             "contact_anchor": self.contact_anchor, "mesh_vertices": self.mesh_vertices,
             "mesh_faces": self.mesh_faces, "sigma": self.sigma, "contact_sigma": self.contact_sigma,
-            "rotation_scale": np.array(self.rotation_scale),
+            "rotation_scale": np.array(self.rotation_scale), "contact_presence": self.contact_presence,
         }
         folder = path.parent if str(path.parent) else Path(".")
         if not folder.is_dir():
@@ -871,7 +906,8 @@ class HandPrior:
                     contact_weights=tuple(np.split(data["contact_weights"], cuts)),
                     contact_anchor=data["contact_anchor"], mesh_vertices=data["mesh_vertices"],
                     mesh_faces=data["mesh_faces"], sigma=data["sigma"], contact_sigma=data["contact_sigma"],
-                    rotation_scale=float(data["rotation_scale"]))
+                    rotation_scale=float(data["rotation_scale"]),
+                    contact_presence=data["contact_presence"] if "contact_presence" in files else None)
             except (KeyError, ValueError, TypeError) as exc:
                 raise FileFormatError(f"{path}: corrupt prior file ({exc}); rebuild it with 'hoi prior build'") \
                     from None
@@ -946,9 +982,10 @@ def build_prior(sequences, sigma_factor: float = SIGMA_FACTOR, rotation_scale: f
         mesh = (sequences[0].mesh_vertices, sequences[0].mesh_faces)
     vertices = np.zeros((0, 3)) if mesh[0] is None else np.asarray(mesh[0], float)
     faces = np.zeros((0, 3), np.int64) if mesh[1] is None else np.asarray(mesh[1], np.int64)
+    presence = np.array([sum(1 for q in sequences if len(q.contacts[s])) / k for s in range(N_SEGMENTS)])
     return HandPrior(samples, weights, index, [s.name for s in sequences], [s.anatomy for s in sequences],
                      None, tuple(contacts), tuple(cweights), anchor, vertices, faces, sigma, csigma,
-                     rotation_scale)
+                     rotation_scale, presence)
 
 
 def iter_build_prior(paths, mesh=None, frames=None, contact_threshold: float = CONTACT_THRESHOLD,

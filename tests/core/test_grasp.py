@@ -365,3 +365,22 @@ def test_finger_overlap_measures_fingers_sharing_space():
     assert depth == pytest.approx(0.5 * (hand.thickness[5] + hand.thickness[8]), abs=0.002)
     assert finger_overlap(hand, stacked[None], chain=FINGER_SEGMENTS[4])[0] < 0.001   # the little finger is clear
     assert finger_overlap(hand, stacked[None], chain=FINGER_SEGMENTS[1])[0] == pytest.approx(depth)
+
+
+def test_the_grasp_is_never_worse_than_the_best_observed_hand(training, cup_surface):
+    """The refinement also starts from the prior's best closed row (an observed hand), so the
+    synthesized hand's energy is at most that row's (figure 5.17: mixing rows of different
+    demonstrations can be worse than any one of them)."""
+    from core.grasp import closed_hand_energy, compact_prior
+    from core.kinematics import forward_kinematics, inverse_kinematics
+
+    scenario, _, prior = training
+    prior = compact_prior(prior)
+    settings = GraspSettings(samples=16, hand_samples=8, levels=2, refine_rounds=2)
+    result = synthesize_grasp(prior, scenario.anatomy, cup_surface, settings)
+    observed = inverse_kinematics(scenario.anatomy, prior.samples)
+    rows = closed_hand_energy(prior, cup_surface, scenario.anatomy,
+                              forward_kinematics(scenario.anatomy, observed), observed.angles, settings)
+    final = closed_hand_energy(prior, cup_surface, scenario.anatomy, result.segment_poses[None],
+                               result.pose.angles[None], settings)[0]
+    assert final <= rows.min() + 1e-6

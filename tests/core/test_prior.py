@@ -389,3 +389,25 @@ def test_training_sequences_names_and_seeds(two_sequences):
     assert [s.name for s in two_sequences] == ["cup_big:person0:seed1", "cup_big:person0:seed2"]
     with pytest.raises(InvalidInputError, match="2 seeds for 1 persons"):
         training_sequences("cup_big", [0], seeds=[1, 2])
+
+
+def test_contact_density_counts_the_sequences_that_touched_nothing(tmp_path):
+    """Two sequences, one touching with segment 3: the density is half the kernel sum plus half a
+    uniform over the object's box grown by 3 cm, so far from the contacts it stays at that floor."""
+    from core.objects import box
+    from core.prior import CONTACT_FREE_MARGIN
+
+    pts = [[0.0, 0.0, 0.0], [0.002, 0.0, 0.0]]
+    mesh = box((0.04, 0.04, 0.04), (0.0, 0.0, 0.0))
+    touched = synthetic_sequence("touched", [[0, 0, 0]], contacts=pts)
+    free = synthetic_sequence("free", [[0.01, 0, 0]])
+    alone = build_prior([touched], mesh=mesh)
+    both = build_prior([touched, free], mesh=mesh)
+    assert both.contact_presence[3] == 0.5 and alone.contact_presence[3] == 1.0 and both.contact_presence[4] == 0.0
+    q = np.array([[0.001, 0.0, 0.0], [0.0, 0.0, 0.05]])
+    volume = (0.04 + 2 * CONTACT_FREE_MARGIN) ** 3
+    expected = np.logaddexp(np.log(0.5) + alone.contact_log_density(3, q), np.log(0.5) - np.log(volume))
+    assert both.contact_log_density(3, q) == pytest.approx(expected)
+    assert both.contact_log_density(3, q)[1] > np.log(0.5 / volume) - 1e-9 > alone.contact_log_density(3, q)[1]
+    both.save(tmp_path / "p.npz")
+    assert np.array_equal(HandPrior.load(tmp_path / "p.npz").contact_presence, both.contact_presence)
