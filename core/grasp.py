@@ -152,7 +152,9 @@ import numpy as np
 
 from .anatomy import Anatomy
 from .errors import InvalidInputError
-from .handmodel import FINGER_SEGMENTS, N_SEGMENTS, SEGMENT_KEYPOINTS, SEGMENT_NAMES, SEGMENT_PARENT, TIP_KEYPOINTS
+from .handmodel import (
+    FINGER_SEGMENTS, JOINT_HAS_DOF, N_SEGMENTS, SEGMENT_KEYPOINTS, SEGMENT_NAMES, SEGMENT_PARENT, TIP_KEYPOINTS,
+)
 from .kinematics import HandPose, forward_kinematics, inverse_kinematics, keypoints_from_segments
 
 #: the distal phalanges, whose samples are attracted by contacts (thesis 5.5, eq. 5.7)
@@ -617,7 +619,10 @@ def snap_to_hand(anatomy: Anatomy, segment_poses: np.ndarray, tip_segments=()) -
     from .transforms import rigid_fit
 
     ik = inverse_kinematics(anatomy, poses)
-    closed = HandPose(ik.palm, ik.angles)
+    # the rig's state space (thesis 6.3.1): hinge joints have no abduction (hand-model.md), so
+    # what the independent bodies' relative rotation has of it is dropped, as the grasp file's
+    # joint angles (named DoFs only) would drop it anyway
+    closed = HandPose(ik.palm, np.where(JOINT_HAS_DOF, ik.angles, 0.0))
     target = keypoints_from_segments(anatomy, poses)
     current = keypoints_from_segments(anatomy, forward_kinematics(anatomy, closed))
     weights = np.ones(len(target))
@@ -765,7 +770,7 @@ def refine_closed_hand(prior, surface, anatomy: Anatomy, pose: HandPose, setting
             joints = chain - 1
             angles = np.broadcast_to(current.angles, (n,) + current.angles.shape).copy()
             half = np.array([ranges[s].rotation for s in chain]) * scale            # (3, 3)
-            angles[:, joints] += rng.uniform(-1.0, 1.0, (n, 3, 3)) * half
+            angles[:, joints] += rng.uniform(-1.0, 1.0, (n, 3, 3)) * half * JOINT_HAS_DOF[joints]
             angles[0] = current.angles                                                # the current one
             trial = forward_kinematics(anatomy, HandPose(np.broadcast_to(current.palm, (n, 4, 4)), angles))
             values = closed_hand_energy(prior, surface, anatomy, trial, angles, settings, segments=chain)
@@ -893,7 +898,8 @@ def _best_observed(prior, surface, anatomy: Anatomy, settings: "GraspSettings", 
         w = np.asarray(prior.weights, dtype=float)
         rows = rng.choice(rows, size=settings.init_samples, replace=False, p=w / w.sum())
     observed = inverse_kinematics(anatomy, np.asarray(prior.samples, dtype=float)[rows])
-    hands = forward_kinematics(anatomy, HandPose(observed.palm, observed.angles))
+    observed = HandPose(observed.palm, np.where(JOINT_HAS_DOF, observed.angles, 0.0))
+    hands = forward_kinematics(anatomy, observed)
     energy = closed_hand_energy(prior, surface, anatomy, hands, observed.angles, settings)
     if not np.any(np.isfinite(energy)):
         return None
