@@ -125,21 +125,13 @@ are exact only near the object (a 4 mm distance grid, built once per
 surface, bounds the rest). About 0.8 s of CPU, 0.6-1.8 s wall-clock with
 the defaults on this shared 2-core machine (``benchmarks/bench_grasp.py``).
 
-Known limits (measured, see the benchmark):
+Known limits (measured, see the benchmark and docs/grasp.md):
 
-* The sample cups' tiny handle is 13 mm wide inside, narrower than any
-  hand's proximal phalanx here (16.6-21 mm thick); no finger fits through it
-  without penetrating it (the scripted tiny grasp itself penetrates 4.4 mm by
-  core.graspmetrics; a prior of the one-finger sequence alone gives 2.0-2.1
-  mm), so "valid" grasps of cup_tiny keep their fingers out of the handle.
-* Figure 5.17's cure (a one-finger sequence added to six two-finger ones)
-  does not resolve here: the segments are independent in eq. 5.1 and the
-  contacts are pooled over the sequences, so the middle finger's prior and
-  contact terms are six-sevenths two-finger, and under this energy the
-  middle finger wedged in the tiny handle (about 2.5 mm) scores better than
-  the one-finger grasp. Choosing per sequence (a mixture of whole hands)
-  would pick the one-finger grasp (measured), but HandPrior pools the
-  contacts without their sequence.
+* Transfers keep penetration under 2 mm and the violation under 10 degrees, but a phalanx that
+  touched the source handle can end 2-3.5 mm from the target's (the index finger's middle
+  phalanx from the medium onto the big handle, while its distal phalanx hooks the bar).
+* On the tiny handle a two-finger prior usually penetrates 6 mm (flagged); one seed of three
+  kept 1.96 mm with 0.3 cm^3 of the hand inside the handle.
 """
 
 from __future__ import annotations
