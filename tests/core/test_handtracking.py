@@ -313,3 +313,24 @@ def test_hoi_track_with_a_prior(fist, tmp_path):
     refused = hoi("track", path, "--prior", tmp_path / "prior.npz", "--correspondences", tmp_path / "none.json",
                   "-o", out)
     assert refused.returncode == 2 and "none.json: correspondence file not found" in refused.stderr
+
+
+def test_hoi_track_prior_bad_arguments(fist, tmp_path):
+    missing = hoi("track", fist, "--prior", tmp_path / "none.npz", "-o", tmp_path / "t.mcap")
+    assert missing.returncode == 2 and "none.npz: prior not found" in missing.stderr
+    path = _blue_with_object_pose(fist, tmp_path)
+    from core.handtracking import initial_state
+    from core.prior import TrainingSequence, build_prior
+
+    with open_recording(path) as rec:
+        anatomy, segments = initial_state(rec.frame(0).hand_keypoints, rec.hand_side)
+    empty = tuple(np.zeros((0, 3)) for _ in range(16))
+    build_prior([TrainingSequence("held", anatomy, _prior_at(segments, (0, 0, 0)), np.arange(5), empty)],
+                mesh=(np.zeros((3, 3)), np.array([[0, 1, 2]]))).save(tmp_path / "prior.npz")
+    no_pairs = hoi("track", path, "--prior", tmp_path / "prior.npz", "--mesh", tmp_path / "m.ply", "-o", tmp_path / "t.mcap")
+    assert no_pairs.returncode == 2 and "give --correspondences PAIRS.json too" in no_pairs.stderr
+    pairs = tmp_path / "pairs.json"
+    pairs.write_text("{}")
+    no_mesh = hoi("track", path, "--prior", tmp_path / "prior.npz", "--correspondences", pairs, "-o", tmp_path / "t.mcap")
+    assert no_mesh.returncode == 2 and "carries no object mesh (attachment object.ply)" in no_mesh.stderr
+    assert not (tmp_path / "t.mcap").exists()

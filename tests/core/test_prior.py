@@ -411,3 +411,33 @@ def test_contact_density_counts_the_sequences_that_touched_nothing(tmp_path):
     assert both.contact_log_density(3, q)[1] > np.log(0.5 / volume) - 1e-9 > alone.contact_log_density(3, q)[1]
     both.save(tmp_path / "p.npz")
     assert np.array_equal(HandPrior.load(tmp_path / "p.npz").contact_presence, both.contact_presence)
+
+
+def test_cli_build_refuses_bad_arguments(tmp_path, capsys):
+    """Each refused before any work, one line on stderr, status 2, no prior written."""
+    from core.cli import main
+
+    out = tmp_path / "p.npz"
+    cases = [
+        (["--object", str(CUP_MCAP), "--object", str(CUP_MCAP)],
+         "2 object recordings for 1 hand recordings; give one --object per recording, in the same order"),
+        (["--sigma-factor", "-1"], "--sigma-factor -1.0: expected a positive number"),
+        (["--contact-threshold", "0"], "--contact-threshold 0.0: expected a positive number of mm"),
+    ]
+    for extra, message in cases:
+        assert main(["prior", "build", str(CUP_MCAP), "-o", str(out)] + extra) == 2
+        assert message in capsys.readouterr().err
+    assert main(["prior", "build", str(CUP_MCAP), "-o", str(tmp_path / "p.txt")]) == 2
+    assert "choose a .npz file name for the prior" in capsys.readouterr().err
+    assert main(["prior", "build", str(tmp_path / "none.mcap"), "-o", str(out)]) == 2
+    assert "none.mcap: recording not found" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_left_and_a_right_hand_do_not_pool():
+    from core.scenarios import make_scenario
+
+    right = sequence_from_scenario(make_scenario("cup", frames=40), name="right")
+    left = TrainingSequence("left", right.anatomy.mirrored(), right.segments, right.frames, right.contacts)
+    with pytest.raises(InvalidInputError, match="'left' is a left hand, 'right' a right one; mirror one first"):
+        build_prior([right, left])
