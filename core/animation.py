@@ -789,7 +789,7 @@ def iter_train_object(hand_paths, object_paths=None, mesh=None, name: str | None
     model = TrainedObject(name or first.name, vertices, faces, art_names, states, transitions, first.anatomy,
                           float(first.fps), [a.demonstration.path or a.demonstration.name for a in analyses],
                           analyses)
-    yield total, total, (f"{len(transitions)} transitions: " + "; ".join(
+    yield total, total, (f"{len(transitions)} transitions" + (": " if transitions else "") + "; ".join(
         f"{states[t.before].name} -> {states[t.after].name}: hand {t.hand_start_s:+.2f}..{t.hand_end_s:+.2f} s"
         for t in transitions))
     return model
