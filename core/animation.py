@@ -580,8 +580,6 @@ def _iter_analyse(demo: Demonstration, scans, state_settings, hand_options, star
         names, source = list(ostates.state_names), ostates.source
         trans = _local(ostates.transitions, demo.first_frame)
         art = ostates.articulation
-        if source == "scans":       # no articulation values: the scans' states are not named
-            source = "scans"
     else:
         state, names, trans, source, art = states_from_arrays(demo.object_pose, demo.timestamps_ns * 1e-9,
                                                               demo.articulation, state_settings)
@@ -604,7 +602,7 @@ def _mean_pose(poses: np.ndarray) -> np.ndarray:
     return out
 
 
-def _state_key(analysis: Analysis, s: int, names_art: list):
+def _state_key(analysis: Analysis, s: int):
     if analysis.source == "articulation":
         return ("articulation", int(s))
     if analysis.source == "motion":
@@ -721,14 +719,14 @@ def iter_train_object(hand_paths, object_paths=None, mesh=None, name: str | None
         raise InvalidInputError("the object mesh is empty or malformed: vertices (V, 3), faces (T, 3) needed")
 
     # states
-    keys = sorted({_state_key(a, s, art_names) for a in analyses for s in np.unique(a.state) if s >= 0})
+    keys = sorted({_state_key(a, s) for a in analyses for s in np.unique(a.state) if s >= 0})
     index = {k: i for i, k in enumerate(keys)}
     states = []
     for k in keys:
         seqs, means, palms, arts, count = [], [], [], {n: [] for n in art_names}, 0
         for a in analyses:
             d = a.demonstration
-            sel = np.flatnonzero([(s >= 0 and _state_key(a, s, art_names) == k) for s in a.state])
+            sel = np.flatnonzero([(s >= 0 and _state_key(a, s) == k) for s in a.state])
             if not len(sel):
                 continue
             count += len(sel)
@@ -763,8 +761,8 @@ def iter_train_object(hand_paths, object_paths=None, mesh=None, name: str | None
         d = a.demonstration
         F = len(d.segments)
         for j, tr in enumerate(a.transitions):
-            kb = index[_state_key(a, tr.before, art_names)]
-            ka = index[_state_key(a, tr.after, art_names)]
+            kb = index[_state_key(a, tr.before)]
+            ka = index[_state_key(a, tr.after)]
             hand = a.hand_states.for_object_transition(j) if a.hand_states is not None else []
             if hand:
                 h0, h1 = min(t.start for t in hand), max(t.end for t in hand)
