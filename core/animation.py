@@ -45,6 +45,12 @@ Choices the thesis leaves open, and why:
   lower median for an even count: the first of two), so one hesitant demonstration sets neither;
   the replay and the offsets come from the same observation so they agree. Every observation's
   offsets are kept (``observed_offsets_s``).
+* **Doubtful: hand intervals after the object's change.** ``core.handstates`` assigns every hand
+  interval within 1 s of a midpoint to it; on phone.mcap the move to the first key (frames
+  68.7-85, the key pressed at 77) joins the lid's opening (midpoint 50.3), so that transition's
+  hand interval ends 1.16 s after the midpoint. Dropping intervals that start after the object
+  transition's end would also drop the cup's release (it starts 0.9 frames after the cup
+  stops), so the union is kept; synthesis cuts the replay where a contact key pose follows.
 * **Replay frames**: the recording's frames floor(start) .. ceil(end) of the hand interval (as
   ``core.handstates``); ``replay_first_s`` is the time of ``replay_angles[0]`` relative to the
   object transition's midpoint (replay[i] at replay_first_s + i / fps), up to a frame before
@@ -193,6 +199,10 @@ class TrainedObject:
                     raise InvalidInputError(f"object {self.name!r}: articulation {n} is not finite ({v})")
                 cost += np.abs(values - v) / (span if span > 0 else 1.0)
             return int(np.argmin(cost))
+        if any(s.moving is None for s in self.states):
+            raise InvalidInputError(f"object {self.name!r} was trained without articulation values (states from "
+                                    "scans): its states cannot be chosen by articulation or motion; train it on "
+                                    "recordings with /object/articulation (hoi track-object with state meshes)")
         if moving is None:
             raise InvalidInputError(f"object {self.name!r} is rigid: its states are still/moving; say "
                                     "whether it moves (moving=True or False)")
@@ -627,7 +637,8 @@ def iter_train_object(hand_paths, object_paths=None, mesh=None, name: str | None
     mesh : (vertices (V, 3), faces (T, 3)) object frame, metres; default the first demonstration's
         mesh ("object.ply" attachment)
     name : the object's name (default: the mesh's source or the first demonstration's name)
-    frames : (start, stop) frames of every recording (stop exclusive, None = to the end)
+    frames : (start, stop) frames of every recording (stop exclusive, None = to the end); a
+        Demonstration item is used as it is (choose its frames when making it)
     single_state : allow a model with one state when no transition is found (the pestle)
     scans : compute the distance matrix (equation 6.1) for recordings; None: where the
         recording has articulation values (core.objectstates' default)
@@ -699,6 +710,10 @@ def iter_train_object(hand_paths, object_paths=None, mesh=None, name: str | None
         raise InvalidInputError(f"the demonstrations disagree on the object's states ({', '.join(sorted(sources))}): "
                                 "train articulated and rigid demonstrations of one object separately")
     kind = sources.pop()
+    short = [a.demonstration.name for a in analyses if a.source == "single"]
+    if kind != "single" and short:
+        raise InvalidInputError(f"{short[0]}: fewer than 3 frames, too short to find the object's states, while "
+                                f"the other demonstrations have {kind} states; leave it out or give more frames")
     art_names = sorted(analyses[0].demonstration.articulation or {}) if kind == "articulation" else []
     if kind == "articulation":
         for a in analyses:
@@ -710,6 +725,13 @@ def iter_train_object(hand_paths, object_paths=None, mesh=None, name: str | None
     first = analyses[0].demonstration
     if mesh is None:
         mesh = first.mesh
+        for a in analyses[1:]:
+            other = a.demonstration.mesh
+            if mesh is not None and other is not None and (
+                    np.shape(other[0]) != np.shape(mesh[0]) or not np.allclose(other[0], mesh[0], atol=1e-6)):
+                raise InvalidInputError(f"{a.demonstration.path or a.demonstration.name}: its object mesh differs "
+                                        f"from {first.path or first.name}'s; a model is for one object: train "
+                                        "one per object, or give the mesh they share (--mesh MESH.ply)")
     if mesh is None:
         raise InvalidInputError(f"{first.path or first.name}: no object mesh: the recording has no 'object.ply' "
                                 "attachment; give the mesh (mesh=(vertices, faces), --mesh MESH.ply)")
@@ -739,7 +761,6 @@ def iter_train_object(hand_paths, object_paths=None, mesh=None, name: str | None
                 arts[n].append(float(d.articulation[n][sel].mean()))
         prior = build_prior(seqs, mesh=(vertices, faces), **(prior_options or {}))
         palm = _mean_pose(np.stack(palms))
-        palm[:3, 3] = np.mean([p[:3, 3] for p in palms], axis=0)
         art = {n: float(np.mean(v)) for n, v in arts.items()}
         if k[0] == "articulation":
             label = ", ".join(f"{n}={v:.3f}" for n, v in art.items())

@@ -274,3 +274,18 @@ def test_cli_train(tmp_path, capsys):
     assert "2 --object recordings for 1 hand recordings" in capsys.readouterr().err
     assert main(["train", str(REC / "cup.mcap"), "-o", str(tmp_path / "nope" / "m.hoimodel")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_scenario_demonstrations_agree_with_the_recording(cup_model):
+    """The ground truth of the cup script (no rendering) gives the recording's timing."""
+    m = train_object([demonstration_from_scenario(make_scenario("cup", frames=180))])
+    assert [s.name for s in m.states] == ["still", "moving"]
+    for t in cup_model.transitions:
+        u = m.transition(t.before, t.after)
+        assert abs(u.hand_start_s - t.hand_start_s) < 0.5 / m.fps and abs(u.hand_end_s - t.hand_end_s) < 0.5 / m.fps
+    with pytest.raises(InvalidInputError, match="disagree on the object's states"):
+        train_object([demonstration_from_scenario(make_scenario("camera", frames=150)),
+                      demonstration_from_scenario(make_scenario("cup", frames=180))])
+    with pytest.raises(InvalidInputError, match="its object mesh differs"):
+        train_object([demonstration_from_scenario(make_scenario("cup", frames=180)),
+                      demonstration_from_scenario(make_scenario("cup", cup="cup_medium", frames=180))])
