@@ -289,3 +289,15 @@ def test_scenario_demonstrations_agree_with_the_recording(cup_model):
     with pytest.raises(InvalidInputError, match="its object mesh differs"):
         train_object([demonstration_from_scenario(make_scenario("cup", frames=180)),
                       demonstration_from_scenario(make_scenario("cup", cup="cup_medium", frames=180))])
+
+
+def test_a_frame_range_keeps_the_recordings_frame_numbers(cup_model):
+    m = train_object([REC / "cup.mcap"], frames=(60, 150))
+    for t in m.transitions:
+        full = cup_model.transition(t.before, t.after)
+        assert t.source == full.source                                    # "cup:78.0", "cup:132.0"
+    lift = m.transition(0, 1)
+    assert np.isclose(lift.hand_end_s, cup_model.transition(0, 1).hand_end_s, atol=0.2 / m.fps)
+    assert np.isclose(lift.replay_first_s, (60 - 78.0) / m.fps)              # the range's first frame
+    with pytest.raises(InvalidInputError, match="expected 0 <= start < stop"):
+        train_object([REC / "cup.mcap"], frames=(50, 40))
