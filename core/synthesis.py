@@ -47,9 +47,12 @@ Choices the thesis leaves open (with reasons):
   time (f - mid) / (k fps) after the midpoint (``replay_first_s``: the replay's first frame),
   linear between the observed frames: core.interpolation.stretch's resampling, but starting
   at a fractional replay frame, which the clipped and rounded hand start needs.
-* **Blend target.** The frame after a hand transition is the next contact key's pose when
-  a key starts right there, otherwise the retargeted mean pose of the state after the
-  transition (6.3.2's state pose); ``blended_transition`` makes the replay end near it.
+* **Blend target.** A hand transition is blended into the next contact key's pose when a
+  contact key follows it (before the next hand transition), the frames between then hold
+  that pose; otherwise into the retargeted mean pose of the state after the transition
+  (6.3.2's state pose). ``blended_transition`` makes the replay end near it. (Blending into
+  the mean pose and then interpolating to a key by eq. 6.2 put a 5.1 degree step after the
+  replay: eq. 6.2's first step is the largest.)
 * **The palm during a replay** (the thesis blends joint angles only): the replay's palm in
   object coordinates (``replay_palm``), stretched like the angles, is corrected by a rigid
   motion interpolated (linear translation, slerp) from C0 = P_start R_0^-1 to
@@ -735,7 +738,7 @@ class Synthesizer:
             else:
                 replay, src, after = payload
                 nxt = items[n_item + 1] if n_item + 1 < len(items) else None
-                if nxt is not None and nxt[2] == "contact" and nxt[0] == b + 1:
+                if nxt is not None and nxt[2] == "contact":
                     target = nxt[3]
                 else:
                     target = self.rest_pose(after)

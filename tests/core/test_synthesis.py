@@ -202,3 +202,24 @@ def test_bad_input(camera):
                         [ContactWish("thumb_dp", np.ones(4, bool), np.zeros(3))])
     with pytest.raises(InvalidInputError, match="time_scale"):
         SynthesisSettings(time_scale="fast")
+
+
+def test_rigid_cup_held_while_it_moves():
+    """The cup (rigid: still / moving states): no wishes; the grasp replayed before the lift is held
+    in object coordinates while the cup moves, as the script holds it."""
+    from core.transforms import invert_transform
+
+    scenario = make_scenario("cup")
+    model = train_object([demonstration_from_scenario(scenario)])
+    hand = synthesize_hand(model, animation_of(scenario), scenario.anatomy)
+    assert [(t.kind, t.before, t.after) for t in hand.transitions] == [("motion", 0, 1), ("motion", 1, 0)]
+    lift, down = scenario.events["lifted"]
+    assert hand.transitions[0].midpoint <= lift and hand.transitions[1].midpoint >= down
+    held = np.arange(lift, down + 1)
+    rel = hand.palm_object[held]
+    assert np.abs(rel - rel[0]).max() < 1e-9
+    assert np.abs(hand.palm[held] - scenario.object_pose[held] @ rel[0]).max() < 1e-9
+    moved = np.linalg.norm(scenario.object_pose[held, :3, 3] - scenario.object_pose[lift, :3, 3], axis=1).max()
+    assert moved > 0.03
+    truth = invert_transform(scenario.object_pose[held]) @ scenario.hand.palm[held]
+    assert np.linalg.norm(rel[:, :3, 3] - truth[:, :3, 3], axis=1).max() < 0.003
