@@ -824,30 +824,82 @@ def train_object(hand_paths, object_paths=None, mesh=None, **options) -> Trained
 # =====================================================================================
 # pictures
 # =====================================================================================
+def plot_state_poses(model: TrainedObject, state: int, path, max_poses: int = 40) -> None:
+    """PNG of the hand poses observed in one object state, in object coordinates (figure 6.9):
+    up to ``max_poses`` of the state prior's samples (evenly spaced) as stick skeletons over
+    points of the object mesh's surface (at most 4000), in three views (object x-y, x-z, y-z), metres -> millimetres."""
+    from .kinematics import keypoints_from_segments
+    from .plots import check_png_path, pyplot, save_png
+
+    if not isinstance(model, TrainedObject):
+        raise InvalidInputError(f"plot_state_poses needs a TrainedObject, not {type(model).__name__}")
+    if not (isinstance(state, (int, np.integer)) and 0 <= state < len(model.states)):
+        raise InvalidInputError(f"state {state!r}: object {model.name!r} has states 0..{len(model.states) - 1}")
+    check_png_path(path)
+    s = model.states[state]
+    samples = s.prior.samples
+    pick = np.unique(np.linspace(0, len(samples) - 1, min(max_poses, len(samples))).round().astype(int))
+    anatomies = s.prior.anatomies
+    kps = np.stack([keypoints_from_segments(anatomies[int(s.prior.sequence_index[i])], samples[i])
+                    for i in pick]) * 1000.0                       # (n, 21, 3) mm
+    from .prior import contact_candidates
+
+    verts = contact_candidates(model.mesh_vertices, model.mesh_faces) * 1000.0      # surface points, mm
+    if len(verts) > 4000:
+        verts = verts[np.random.default_rng(0).choice(len(verts), 4000, replace=False)]
+    chains = [[0, 1 + 4 * f, 2 + 4 * f, 3 + 4 * f, 4 + 4 * f] for f in range(5)] + [[1, 5, 9, 13, 17]]
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(11, 4), dpi=100)
+    colours = plt.get_cmap("viridis")
+    for ax, (a, b) in zip(axes, ((0, 1), (0, 2), (1, 2))):
+        ax.scatter(verts[:, a], verts[:, b], s=1, color="0.7", lw=0)
+        for n, kp in enumerate(kps):
+            c = colours(n / max(len(kps) - 1, 1))
+            for chain in chains:
+                ax.plot(kp[chain, a], kp[chain, b], color=c, lw=0.7, alpha=0.7)
+        ax.set_xlabel("xyz"[a] + " (mm)")
+        ax.set_ylabel("xyz"[b] + " (mm)")
+        ax.set_aspect("equal", adjustable="datalim")
+    fig.suptitle(f"{model.name}: hand poses observed in state {s.name!r} ({len(pick)} of {len(samples)}, "
+                 "object coordinates, fig. 6.9; colour: time)", fontsize=9)
+    fig.tight_layout()
+    save_png(fig, path)
+
+
 def plot_training(model_or_analysis, folder) -> list:
-    """PNGs of a training run into ``folder`` (created if its parent exists): per demonstration
-    the distance matrix (figure 6.4a, where scans were computed), the column deviation (figure
-    6.4b; without scans the object's speed) and the hand's PCA curve with its intervals (figure
-    6.6). model_or_analysis : a TrainedObject fresh from training, an Analysis or a list of them.
-    Returns the paths written."""
+    """PNGs of a training run into ``folder`` (created if its parent exists): per state of a
+    model the observed hand poses in object coordinates (figure 6.9, ``NAME_stateI_poses.png``);
+    per demonstration of the training run the distance matrix (figure 6.4a, where scans were
+    computed, ``DEMO_distance_matrix.png``), the column deviation (figure 6.4b,
+    ``DEMO_column_std.png``; without scans the object's speed, ``DEMO_object_speed.png``) and
+    the hand's PCA curve with its intervals (figure 6.6, ``DEMO_hand_states.png``).
+    model_or_analysis : a TrainedObject (a model read from a file has no run: its state plots
+    only), an Analysis or a list of them. Returns the paths written."""
     from .handstates import plot_hand_states
     from .objectstates import plot_column_std, plot_distance_matrix
 
-    if isinstance(model_or_analysis, TrainedObject):
-        analyses = model_or_analysis.analysis
+    model = model_or_analysis if isinstance(model_or_analysis, TrainedObject) else None
+    if model is not None:
+        analyses = model.analysis
     elif isinstance(model_or_analysis, Analysis):
         analyses = [model_or_analysis]
     else:
         analyses = list(model_or_analysis)
-    if not analyses:
-        raise InvalidInputError("no training analysis to plot: a model read from a file keeps none; train the "
-                                "object again with plots (hoi train ... --plots DIR)")
+        if not all(isinstance(a, Analysis) for a in analyses):
+            raise InvalidInputError("plot_training takes a TrainedObject, an Analysis or a list of Analysis")
+    if not analyses and model is None:
+        raise InvalidInputError("no training analysis to plot")
     folder = Path(folder)
     if not folder.is_dir():
         if not folder.parent.is_dir():
             raise InvalidInputError(f"{folder}: its folder {folder.parent} does not exist; create it first")
         folder.mkdir()
     out = []
+    if model is not None:
+        for s in model.states:
+            p = folder / f"{model.name}_state{s.index}_poses.png"
+            plot_state_poses(model, s.index, p)
+            out.append(p)
     for n, a in enumerate(analyses):
         stem = a.demonstration.name if sum(x.demonstration.name == a.demonstration.name for x in analyses) == 1 \
             else f"{a.demonstration.name}_{n}"
@@ -856,7 +908,8 @@ def plot_training(model_or_analysis, folder) -> list:
                 p = folder / f"{stem}_distance_matrix.png"
                 plot_distance_matrix(a.object_states, p)
                 out.append(p)
-            p = folder / f"{stem}_column_std.png"
+            p = folder / (f"{stem}_column_std.png" if a.object_states.column_std is not None
+                          else f"{stem}_object_speed.png")
             plot_column_std(a.object_states, p)
             out.append(p)
         if a.hand_states is not None:
@@ -869,4 +922,4 @@ def plot_training(model_or_analysis, folder) -> list:
 
 __all__ = ["MODEL_FORMAT", "MODEL_VERSION", "MODEL_SUFFIX", "StateModel", "TransitionModel", "TrainedObject",
            "Demonstration", "Analysis", "demonstration_from_scenario", "states_from_arrays", "iter_train_object",
-           "train_object", "plot_training"]
+           "train_object", "plot_state_poses", "plot_training"]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from core.animation import (MODEL_FORMAT, MODEL_VERSION, TrainedObject, demonstration_from_scenario,
-                            plot_training, train_object)
+                            plot_state_poses, plot_training, train_object)
 from core.errors import FileFormatError, InvalidInputError
 from core.handmodel import SEGMENT_NAMES
 from core.scenarios import CAMERA_DELAY_FRAMES, CAMERA_LENS_FRAMES, make_scenario
@@ -184,8 +184,9 @@ def test_save_and_load_round_trip(tmp_path, camera_model):
                (b.before, b.after, b.kind, b.hand_start_s, b.hand_end_s, b.replay_first_s)
         assert np.array_equal(a.replay_angles, b.replay_angles) and np.array_equal(a.replay_palm, b.replay_palm)
         assert np.array_equal(a.hand_intervals_s, b.hand_intervals_s)
-    with pytest.raises(InvalidInputError, match="keeps none"):
-        plot_training(back, tmp_path / "plots")
+    # a model read back has no training run: only its states' poses (figure 6.9) are plotted
+    assert sorted(p.name for p in plot_training(back, tmp_path / "plots")) == [
+        "camera_state0_poses.png", "camera_state1_poses.png"]
 
 
 def test_load_refuses_other_files(tmp_path):
@@ -214,9 +215,15 @@ def test_load_refuses_other_files(tmp_path):
 def test_plots(tmp_path, camera_model, cup_model):
     cam = plot_training(camera_model, tmp_path / "camera")
     assert sorted(p.name for p in cam) == ["camera_column_std.png", "camera_distance_matrix.png",
-                                          "camera_hand_states.png"]
+                                          "camera_hand_states.png", "camera_state0_poses.png",
+                                          "camera_state1_poses.png"]
     cup = plot_training(cup_model, tmp_path / "cup")                          # no scans: no distance matrix
-    assert sorted(p.name for p in cup) == ["cup_column_std.png", "cup_hand_states.png"]
+    assert sorted(p.name for p in cup) == ["cup_hand_states.png", "cup_object_speed.png",
+                                          "cup_state0_poses.png", "cup_state1_poses.png"]
+    with pytest.raises(InvalidInputError, match="has states 0..1"):
+        plot_state_poses(cup_model, 2, tmp_path / "x.png")
+    with pytest.raises(InvalidInputError, match="does not exist; create it first"):
+        plot_training(cup_model, tmp_path / "no" / "such")
     for p in cam + cup:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000
 
