@@ -67,7 +67,8 @@ def add_commands(sub) -> None:
     p.add_argument("--mesh", metavar="MESH.ply",
                    help="the object's mesh (object frame, metres); default the recording's object.ply")
     p.add_argument("-o", "--output", metavar="MODEL.hoimodel", required=True)
-    p.add_argument("--plots", metavar="DIR", help="write PNGs: per state the observed hand poses (fig. 6.9); per recording the distance "
+    p.add_argument("--plots", metavar="DIR",
+                   help="write PNGs: per state the observed hand poses (fig. 6.9); per recording the distance "
                         "matrix and column deviation (fig. 6.4) or the object speed, the hand states (fig. 6.6)")
     p.add_argument("--frames", metavar="A:B", help="use frames A to B-1 of every recording")
     p.add_argument("--single-state", action="store_true",
