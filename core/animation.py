@@ -697,6 +697,11 @@ def iter_train_object(hand_paths, object_paths=None, mesh=None, name: str | None
                     f"{first.demonstration.path or first.demonstration.name}: no state change found: the object "
                     "never moves (a rigid object that is only held still teaches no transition); record it being "
                     "moved, or learn a single state (single_state=True, --single-state)")
+            if first.source == "single":
+                raise InvalidInputError(
+                    f"{first.demonstration.path or first.demonstration.name}: only {len(first.state)} frames, too "
+                    "few to find a state change (at least 3); give more frames, or learn a single state "
+                    "(single_state=True, --single-state)")
             raise InvalidInputError(
                 f"{first.demonstration.path or first.demonstration.name}: no state change found "
                 f"(states from {first.source}); record the object changing state, or learn a single state "

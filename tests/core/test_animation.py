@@ -136,6 +136,8 @@ def test_pestle_from_a_single_frame():
     demo = demonstration_from_scenario(scenario, frames=(30, 31))
     m = train_object([demo], single_state=True)
     assert len(m.states) == 1 and m.transitions == [] and m.state_for({}, None) == 0
+    with pytest.raises(InvalidInputError, match="only 1 frames, too few to find a state change"):
+        train_object([demo])
     assert len(m.states[0].prior.samples) == 1
     want = invert_transform(scenario.object_pose[30]) @ scenario.hand.palm[30]
     assert np.allclose(m.states[0].palm, want, atol=1e-9)
