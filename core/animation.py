@@ -636,7 +636,7 @@ def iter_train_object(hand_paths, object_paths=None, mesh=None, name: str | None
         the hand recording's own /object/pose)
     mesh : (vertices (V, 3), faces (T, 3)) object frame, metres; default the first demonstration's
         mesh ("object.ply" attachment)
-    name : the object's name (default: the mesh's source or the first demonstration's name)
+    name : the object's name (default: the first demonstration's name, e.g. the recording's stem)
     frames : (start, stop) frames of every recording (stop exclusive, None = to the end); a
         Demonstration item is used as it is (choose its frames when making it)
     single_state : allow a model with one state when no transition is found (the pestle)
