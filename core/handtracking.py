@@ -122,6 +122,9 @@ class HandTrackSettings:
         or "segment" (every segment's own camera-frame motion at ``velocity``, then the ICP)
     icp : predict the global motion by ICP (4.3.4): data to data, then data to model
     icp_data : include the data-to-data step
+    data_icp_margin : metres; the data-to-data step uses the skin points of the palm only, from
+        the wrist to this far beyond the knuckles (None: every hand point). Measured (clean
+        640x480 fist, 40 frames): 6.7 -> 3.6 mm; the cup sample, 80 frames: 7.8 -> 6.6 mm
     icp_distance : ICP correspondence distance, metres
     max_distance : cap on a model pixel's distance d_u, metres, or None for the thesis's plain
         mean. The synthetic captures' structured-light artefacts on fast finger motion (thesis
@@ -164,6 +167,7 @@ class HandTrackSettings:
     prediction: str = "chain"
     icp: bool = True
     icp_data: bool = True
+    data_icp_margin: float | None = 0.01
     icp_distance: float = 0.02
     region_margin: float = 0.04
     max_distance: float | None = 0.01
@@ -190,6 +194,10 @@ class HandTrackSettings:
                 raise InvalidInputError(f"tracker setting {name} must be a positive number, not {value!r}")
         if not 0.0 <= self.velocity <= 1.0:
             raise InvalidInputError(f"tracker setting velocity must lie in 0..1, not {self.velocity!r}")
+        if self.data_icp_margin is not None and not (np.isfinite(self.data_icp_margin)
+                                                     and self.data_icp_margin >= 0):
+            raise InvalidInputError(f"tracker setting data_icp_margin must be >= 0 metres or None, "
+                                    f"not {self.data_icp_margin!r}")
         if self.prediction not in ("chain", "segment"):
             raise InvalidInputError(f"tracker setting prediction must be \"chain\" or \"segment\", "
                                     f"not {self.prediction!r}")
@@ -413,7 +421,23 @@ class HandTracker:
 
     def _data_motion(self, old: np.ndarray, new: np.ndarray):
         """(4, 4) camera-frame motion taking the last frame's skin points ``old`` (P, 3) onto
-        this frame's ``new`` (Q, 3) by point-to-point ICP, or None with too little data."""
+        this frame's ``new`` (Q, 3) by point-to-point ICP, or None with too little data.
+
+        Only the palm's points take part (between the wrist and ``data_icp_margin`` beyond the
+        knuckles, in the last estimate's palm frame): the global motion is the palm's, and the
+        fingers' points move with the articulation, not rigidly. With all the hand's points a
+        closing fist's fingers, their points sweeping toward the palm, dragged the rigid fit
+        (and the hand) toward the wrist by up to 15 mm."""
+        margin = self.settings.data_icp_margin
+        if margin is not None:
+            palm = self.current[0]
+            top = float(np.min(self.anatomy.rest_keypoints[[5, 9, 13, 17], 1])) + margin
+
+            def palm_region(points):
+                y = (points - palm[:3, 3]) @ palm[:3, 1]
+                return points[(y >= 0.0) & (y <= top)]
+
+            old, new = palm_region(old), palm_region(new)
         return self._icp(old, new, iterations=20)
 
     def _icp(self, source: np.ndarray, target: np.ndarray, iterations: int):
