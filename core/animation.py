@@ -73,8 +73,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -82,6 +80,7 @@ import numpy as np
 
 from .anatomy import Anatomy
 from .errors import FileFormatError, InvalidInputError
+from .files import write_atomic
 from .handmodel import N_JOINTS
 from .transforms import invert_transform
 
@@ -252,18 +251,7 @@ class TrainedObject:
             arrays[f"transition{i}_replay_palm"] = np.asarray(t.replay_palm, float)
             arrays[f"transition{i}_hand_intervals_s"] = np.asarray(t.hand_intervals_s, float).reshape(-1, 2)
             arrays[f"transition{i}_observed_offsets_s"] = np.asarray(t.observed_offsets_s, float).reshape(-1, 2)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, **arrays)
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(tmp, 0o666 & ~umask)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        write_atomic(path, lambda fh: np.savez(fh, **arrays))
 
     @classmethod
     def load(cls, path) -> "TrainedObject":

@@ -905,11 +905,6 @@ def synthesize_grasp(prior, anatomy: Anatomy, surface, settings: GraspSettings |
 
     progress : optional callable(step, total, label) called after every round
     """
-    job = iter_synthesize_grasp(prior, anatomy, surface, settings)
-    while True:
-        try:
-            step = next(job)
-        except StopIteration as stop:
-            return stop.value
-        if progress is not None:
-            progress(*step)
+    from .jobs import run_with
+
+    return run_with(iter_synthesize_grasp(prior, anatomy, surface, settings), progress)

@@ -99,14 +99,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from .anatomy import Anatomy
-from .errors import ExportError, FileFormatError, InvalidInputError
+from .errors import FileFormatError, InvalidInputError
+from .files import write_atomic
 from .handmodel import N_SEGMENTS, SEGMENT_NAMES, angles_from_dict, angles_to_dict, check_side
 
 GRASP_FORMAT = "hoi.grasp"
@@ -516,23 +515,11 @@ def write_grasp(path, anatomy: Anatomy, segment_poses, metrics: dict, hand_side:
     Raises ExportError when the folder does not exist or the file cannot be written.
     """
     data = grasp_dict(anatomy, segment_poses, metrics, hand_side)
-    target = Path(path)
-    if not target.parent.is_dir():
-        raise ExportError(f"{path}: the folder {target.parent} does not exist; create it or choose "
-                          f"another path")
-    tmp = None
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(data, fh, indent=1)
-            fh.write("\n")
-        os.replace(tmp, target)
-        tmp = None
-    except OSError as exc:
-        raise ExportError(f"{path}: cannot be written ({exc.strerror or exc})") from None
-    finally:
-        if tmp is not None and os.path.exists(tmp):
-            os.unlink(tmp)
+    def dump(fh):
+        json.dump(data, fh, indent=1)
+        fh.write("\n")
+
+    write_atomic(path, dump, mode="w")
 
 
 def read_grasp(path) -> dict:

@@ -59,6 +59,18 @@ class Progress:
             self.stream.flush()
 
 
+def run_with(job, callback=None):
+    """Step a job generator to its end, calling ``callback(step, total, label)`` (if given)
+    after every step; return its result."""
+    while True:
+        try:
+            step = next(job)
+        except StopIteration as stop:
+            return stop.value
+        if callback is not None:
+            callback(*step)
+
+
 def drive(job, progress: Progress | None):
     """Step a job generator to its end, reporting progress; return its result."""
     try:

@@ -107,8 +107,6 @@ atomically, with the samples, weights, sequence names, the source anatomies
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -119,6 +117,7 @@ from scipy.special import logsumexp
 
 from .anatomy import Anatomy
 from .errors import FileFormatError, InvalidInputError
+from .files import write_atomic
 from .handmodel import FINGER_SEGMENTS, N_SEGMENTS, SEGMENT_NAMES
 from .transforms import invert_transform
 
@@ -859,21 +858,7 @@ class HandPrior:
             "mesh_faces": self.mesh_faces, "sigma": self.sigma, "contact_sigma": self.contact_sigma,
             "rotation_scale": np.array(self.rotation_scale), "contact_presence": self.contact_presence,
         }
-        folder = path.parent if str(path.parent) else Path(".")
-        if not folder.is_dir():
-            raise InvalidInputError(f"{path}: folder {folder} does not exist")
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, **arrays)
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(tmp, 0o666 & ~umask)          # mkstemp's 0600 -> the user's usual mode
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        write_atomic(path, lambda fh: np.savez(fh, **arrays))
 
     @classmethod
     def load(cls, path) -> "HandPrior":

@@ -105,6 +105,7 @@ from .errors import InvalidInputError
 from .grasp import GraspSettings, hand_volume, penetration_depth, penetration_depths, synthesize_grasp
 from .handmodel import FINGER_SEGMENTS, JOINT_HAS_DOF, N_JOINTS, SEGMENT_NAMES
 from .interpolation import blended_transition, sqrt_interpolation, sqrt_pose_interpolation
+from .jobs import run_with
 from .kinematics import HandPose, forward_kinematics, limit_excess
 from .objectstates import StateSettings, Transition, motion
 
@@ -765,7 +766,7 @@ class Synthesizer:
                              transitions=transitions)
 
     def synthesize(self, animation: ObjectAnimation, progress=None) -> HandAnimation:
-        return _drive(self.iter_synthesize(animation), progress)
+        return run_with(self.iter_synthesize(animation), progress)
 
 
 def _resample(values: np.ndarray, src: np.ndarray) -> np.ndarray:
@@ -791,14 +792,6 @@ def _resample_poses(poses: np.ndarray, src: np.ndarray) -> np.ndarray:
     return out
 
 
-def _drive(job, progress):
-    while True:
-        try:
-            step = next(job)
-        except StopIteration as stop:
-            return stop.value
-        if progress is not None:
-            progress(*step)
 
 
 def iter_synthesize_hand(model, animation: ObjectAnimation, anatomy, settings: SynthesisSettings | None = None,
@@ -815,7 +808,7 @@ def iter_synthesize_hand(model, animation: ObjectAnimation, anatomy, settings: S
 def synthesize_hand(model, animation: ObjectAnimation, anatomy, settings: SynthesisSettings | None = None,
                     progress=None, synthesizer: Synthesizer | None = None) -> HandAnimation:
     """:func:`iter_synthesize_hand` run to its end; progress: optional callable(step, total, label)."""
-    return _drive(iter_synthesize_hand(model, animation, anatomy, settings, synthesizer), progress)
+    return run_with(iter_synthesize_hand(model, animation, anatomy, settings, synthesizer), progress)
 
 
 __all__ = ["ContactWish", "ObjectAnimation", "SynthesisSettings", "HandAnimation", "Synthesizer",

@@ -1,0 +1,43 @@
+"""Writing files atomically: a temporary file in the target's folder, then a rename.
+
+Learned data (priors, object models, grasps) is written this way (design.md, issue #7's safety
+rules), so an interrupted write never leaves a half file under the user's name and an existing
+file is replaced only by a complete one.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+from .errors import ExportError
+
+
+def write_atomic(path, write, mode: str = "wb") -> Path:
+    """Write ``path`` through ``write(file)`` into a temporary file beside it, then rename.
+
+    mode : "wb" (binary) or "w" (UTF-8 text). The file gets the user's usual permissions
+    (mkstemp's 0600 widened by the umask). Raises ExportError when the folder does not exist or
+    the file cannot be written; the temporary file is removed on any failure.
+    """
+    target = Path(path)
+    folder = target.parent if str(target.parent) else Path(".")
+    if not folder.is_dir():
+        raise ExportError(f"{path}: the folder {folder} does not exist; create it or choose another path")
+    tmp = None
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=folder)
+        with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as fh:
+            write(fh)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, target)
+        tmp = None
+    except OSError as exc:
+        raise ExportError(f"{path}: cannot be written ({exc.strerror or exc})") from None
+    finally:
+        if tmp is not None and os.path.exists(tmp):
+            os.unlink(tmp)
+    return target
