@@ -1,0 +1,97 @@
+"""Synthesize Hand (``hoi.synthesize_hand``): the hand's animation from the keyed object (thesis 6.3.3).
+
+Thin: the pairing and the object's animation come from
+``hoi_addon.scene_input`` (``shared/spec/scene.md``: ``hoi_model``, the keyed
+pose, ``hoi_articulation_<name>``, contact Empties), over the scene's frame
+range; the trained model is ``core.animation.TrainedObject.load``; the job is
+``core.synthesis.iter_synthesize_hand`` with the rig's own anatomy. The palm
+(world) is mapped into the rig's armature space by the inverse of the rig
+object's world matrix (at the current frame) and keyed with the joint angles
+as a NEW Action ``HOI_<object>_<n>`` (the first free n) on the hand, one key
+per frame; the previous Action keeps a fake user.
+
+From a button the job runs modally (progress bar, Esc cancels and leaves the
+scene unchanged); in ``blender --background`` and from scripts it runs
+synchronously. Errors are reported and change nothing.
+"""
+
+import bpy
+import numpy as np
+
+from ..core.errors import SceneError
+from ..core.kinematics import HandPose
+from ..hoi_addon.actions import ACTION_PREFIX, free_action_name, write_pose_action
+from ..hoi_addon.rig import anatomy_of, find_hands, is_hoi_hand
+from ..hoi_addon.runner import ModalJobMixin
+from ..hoi_addon.scene_input import find_objects, find_pairing, read_object_animation
+
+
+class HOI_OT_synthesize_hand(ModalJobMixin, bpy.types.Operator):
+    """Synthesize the hand's animation from the keyed object (its pose, articulation and contact empties) as a new Action on the hand"""
+
+    bl_idname = "hoi.synthesize_hand"
+    bl_label = "Synthesize Hand"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    job_name = "HOI synthesize"
+
+    _rig_name = None
+    _obj_name = None
+    _frame_start = 1
+    _warnings = None
+
+    @classmethod
+    def poll(cls, context):
+        if context.scene is None:
+            cls.poll_message_set("no scene")
+            return False
+        if context.mode not in {'OBJECT', 'POSE'}:
+            cls.poll_message_set("switch to Object or Pose Mode to synthesize the hand")
+            return False
+        if not find_hands(context.scene):
+            cls.poll_message_set("the scene has no HOI hand: add one with Add > HOI Hand")
+            return False
+        if not find_objects(context.scene):
+            cls.poll_message_set("no object has a 'hoi_model' custom property (its trained model)")
+            return False
+        return True
+
+    def make_job(self, context):
+        from ..core.animation import TrainedObject
+        from ..core.synthesis import iter_synthesize_hand
+
+        scene = context.scene
+        rig, obj = find_pairing(scene, getattr(context, "active_object", None))
+        anatomy = anatomy_of(rig)
+        self._warnings = []
+        animation, path = read_object_animation(scene, obj, scene.frame_start, scene.frame_end,
+                                                warnings=self._warnings)
+        model = TrainedObject.load(path)
+        self._rig_name, self._obj_name = rig.name, obj.name
+        self._frame_start = int(scene.frame_start)
+        return iter_synthesize_hand(model, animation, anatomy)
+
+    def finish(self, context, result):
+        rig = bpy.data.objects.get(self._rig_name) if self._rig_name else None
+        if rig is None or not is_hoi_hand(rig):
+            raise SceneError(f"hand {self._rig_name!r} is gone; the synthesized motion was not written")
+        for warning in self._warnings or ():
+            self.report({'WARNING'}, warning)
+        armature_from_world = np.linalg.inv(np.array(rig.matrix_world, dtype=float))
+        palm = armature_from_world @ result.palm
+        anim = rig.animation_data
+        previous = anim.action.name if anim is not None and anim.action is not None else None
+        action = write_pose_action(rig, HandPose(palm, result.angles), frame_start=self._frame_start,
+                                   name=free_action_name(f"{ACTION_PREFIX}{self._obj_name}"))
+        count = len(result.palm)
+        kept = f"; the previous action {previous!r} is kept" if previous else ""
+        self.report({'INFO'}, f"Synthesized {count} frame{'s' * (count != 1)} of {rig.name!r} for "
+                              f"{self._obj_name!r}: new action {action.name!r}, frames {self._frame_start}-"
+                              f"{self._frame_start + count - 1}{kept}")
+        return {'FINISHED'}
+
+    def cleanup(self, context):
+        self._warnings = None
+
+
+register, unregister = bpy.utils.register_classes_factory((HOI_OT_synthesize_hand,))
