@@ -247,3 +247,43 @@ def test_modal_escape_leaves_the_scene_unchanged(shot):
             break
     assert state == {'FINISHED'}
     assert bpy.context.scene.objects[shot[0].name].animation_data.action.name == "HOI_Camera Body_1"
+
+
+def test_a_contact_empty_is_met_by_the_synthesized_hand(shot):
+    """A thumb wish on a contact point observed in the lens-out state, active on frames 28-34: met within 2 mm
+    (the scene -> core -> Action chain keeps the point in the object's frame)."""
+    from hoi_animator.core.animation import TrainedObject
+    from hoi_animator.core.graspmetrics import _hand
+    from hoi_animator.core.handmesh import skin_vertices
+    from hoi_animator.core.handmodel import SEGMENT_NAMES
+    from hoi_animator.core.kinematics import forward_kinematics
+    from hoi_animator.hoi_addon.actions import read_pose_action
+    from hoi_animator.hoi_addon.rig import anatomy_of
+    from hoi_animator.hoi_addon.scene_input import read_object_animation
+
+    rig, obj = shot
+    thumb = SEGMENT_NAMES.index("thumb_dp")
+    observed = TrainedObject.load(obj["hoi_model"]).states[1].prior.contacts[thumb]
+    point = observed[np.argmin(np.linalg.norm(observed - observed.mean(axis=0), axis=1))]
+    empty = bpy.data.objects.new("Thumb", None)
+    bpy.context.scene.collection.objects.link(empty)
+    empty.parent = obj
+    empty.location = point.tolist()
+    empty["hoi_segment"] = "thumb_dp"
+    for frame, value in ((1, 0.0), (27, 0.0), (28, 1.0), (34, 1.0), (35, 0.0)):
+        empty["hoi_contact"] = value
+        empty.keyframe_insert('["hoi_contact"]', frame=frame)
+    assert bpy.ops.hoi.synthesize_hand() == {'FINISHED'}
+    animation, _ = read_object_animation(bpy.context.scene, obj, 1, FRAMES)
+    pose = read_pose_action(rig)
+    anatomy = anatomy_of(rig)
+    mesh, owner = _hand(anatomy)
+    world_from_armature = np.array(rig.matrix_world)
+    distances = []
+    for f in range(27, 34):  # frames 28-34
+        segments = forward_kinematics(anatomy, pose[f])
+        object_from_armature = np.linalg.inv(animation.object_pose[f]) @ world_from_armature
+        segments = object_from_armature @ segments
+        skin = skin_vertices(mesh, anatomy, segments)[owner == thumb]
+        distances.append(np.linalg.norm(skin - point, axis=1).min())
+    assert max(distances) < 0.002, distances
