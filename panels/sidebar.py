@@ -1,4 +1,5 @@
-"""The 3D View sidebar tab "HOI": add a hand, the scene's hands, track a hand, export. Draw code only."""
+"""The 3D View sidebar tab "HOI": add a hand, the scene's hands, track a hand, synthesize the hand
+of a keyed object, export. Draw code only."""
 
 import os
 
@@ -6,9 +7,11 @@ import bpy
 
 from ..hoi_addon.pointcloud import PROP_RECORDING
 from ..hoi_addon.rig import find_hands, is_hoi_hand
+from ..hoi_addon.scene_input import PROP_MODEL
 from .menus import ADD_HAND, EXPORT_FBX, operator_exists
 
 TRACK_HAND = "hoi.track_hand"
+SYNTHESIZE_HAND = "hoi.synthesize_hand"
 
 
 class HOI_PT_main(bpy.types.Panel):
@@ -57,6 +60,17 @@ class HOI_PT_main(bpy.types.Panel):
                 box.label(text=os.path.basename(recording), icon='FILE_MOVIE')
             # the button is greyed out with the poll's reason when the active object cannot be tracked
             box.operator(TRACK_HAND, text="Track Hand", icon='TRACKER')
+
+        if operator_exists(SYNTHESIZE_HAND):
+            box = layout.box()
+            box.label(text="Animate", icon='ANIM')
+            objects = [o for o in context.scene.objects if o.get(PROP_MODEL)]
+            for obj in objects:
+                box.label(text=f"{obj.name}: {os.path.basename(str(obj[PROP_MODEL]))}", icon='OBJECT_DATA')
+            if not objects:
+                box.label(text="No object with a trained model (hoi_model)", icon='INFO')
+            # greyed out with the poll's reason when no hand or object can be paired
+            box.operator(SYNTHESIZE_HAND, text="Synthesize Hand", icon='HAND')
 
         box = layout.box()
         box.label(text="Export", icon='EXPORT')
