@@ -69,6 +69,9 @@ class HOI_PT_main(bpy.types.Panel):
                 box.label(text=f"{obj.name}: {os.path.basename(str(obj[PROP_MODEL]))}", icon='OBJECT_DATA')
             if not objects:
                 box.label(text="No object with a trained model (hoi_model)", icon='INFO')
+            if operator_exists("hoi.train_object"):
+                # greyed out with the poll's reason when the active object cannot be trained
+                box.operator("hoi.train_object", text="Train Object", icon='FILE_MOVIE')
             # greyed out with the poll's reason when no hand or object can be paired
             box.operator(SYNTHESIZE_HAND, text="Synthesize Hand", icon='HAND')
 
