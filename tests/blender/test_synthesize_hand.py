@@ -301,3 +301,18 @@ def test_the_sidebar_has_a_synthesize_hand_button(shot):
     assert ("hoi.synthesize_hand", "Synthesize Hand") in operators
     labels = [kw.get("text") for name, args, kw in log if name == "label"]
     assert any(text and text.startswith("Camera Body: ") and text.endswith(".hoimodel") for text in labels)
+
+
+def test_undo_removes_the_synthesized_action(shot):
+    from hoi_animator.operators.synthesize_hand import HOI_OT_synthesize_hand
+
+    assert {'REGISTER', 'UNDO'} <= HOI_OT_synthesize_hand.bl_options
+    rig, obj = shot
+    before = fingerprint()
+    bpy.ops.ed.undo_push(message="before synthesis")
+    assert bpy.ops.hoi.synthesize_hand() == {'FINISHED'}
+    assert any(a.name.startswith("HOI_Camera Body_") for a in bpy.data.actions)
+    bpy.ops.ed.undo_push(message="Synthesize Hand")  # what the UI pushes after an UNDO operator finishes
+    assert bpy.ops.ed.undo() == {'FINISHED'}
+    assert not any(a.name.startswith("HOI_Camera Body_") for a in bpy.data.actions)
+    assert fingerprint() == before

@@ -62,16 +62,19 @@ def test_train_onto_an_empty(fresh_file, tmp_path):
 
 
 def test_undo_restores_the_property(fresh_file, tmp_path):
-    """The operator's only scene change is hoi_model; undo needs a window, which the bpy module lacks."""
-    bpy.ops.ed.undo_push(message="before training")  # starts the undo system in background mode
-    if not bpy.ops.ed.undo.poll():
-        pytest.skip("bpy.ops.ed.undo cannot run in background mode (its poll fails: no window)")
+    """The operator's only scene change is hoi_model; undoing it removes the property again."""
+    from hoi_animator.operators.train_object import HOI_OT_train_object
+
+    assert {'REGISTER', 'UNDO'} <= HOI_OT_train_object.bl_options
     _empty()
     bpy.ops.ed.undo_push(message="the empty")
     model = tmp_path / "camera.hoimodel"
     assert bpy.ops.hoi.train_object(filepath=str(CAMERA), model_path=str(model)) == {'FINISHED'}
+    assert "hoi_model" in bpy.data.objects["Camera Body"].keys()
+    bpy.ops.ed.undo_push(message="Train Object")  # what the UI pushes after an UNDO operator finishes
     assert bpy.ops.ed.undo() == {'FINISHED'}
     assert "hoi_model" not in bpy.data.objects["Camera Body"].keys()
+    assert model.is_file()                          # the model file stays (files are not undone)
 
 
 def test_default_model_path_beside_the_blend(fresh_file, tmp_path):
