@@ -80,7 +80,7 @@ import numpy as np
 
 from .anatomy import Anatomy
 from .errors import FileFormatError, InvalidInputError
-from .files import write_atomic
+from .files import open_versioned_npz, write_atomic
 from .handmodel import N_JOINTS
 from .transforms import invert_transform
 
@@ -257,19 +257,11 @@ class TrainedObject:
     def load(cls, path) -> "TrainedObject":
         """Read a model written by :meth:`save`; another format or version -> FileFormatError."""
         path = Path(path)
-        if not path.is_file():
-            raise FileFormatError(f"{path}: object model not found (train one with 'hoi train')")
-        try:
-            data = np.load(path, allow_pickle=False)
-            files = set(data.files)
-        except Exception:  # noqa: BLE001 - numpy raises many kinds for a non-npz file
-            raise FileFormatError(f"{path}: not an object model (a {MODEL_SUFFIX} written by 'hoi train')") from None
+        data, _ = open_versioned_npz(path, MODEL_FORMAT, MODEL_VERSION,
+                                     "object model not found (train one with 'hoi train')",
+                                     f"not an object model (a {MODEL_SUFFIX} written by 'hoi train')",
+                                     "train the object again with 'hoi train'")
         with data:
-            fmt = str(data["format"]) if "format" in files else None
-            version = int(data["format_version"]) if "format_version" in files else None
-            if fmt != MODEL_FORMAT or version != MODEL_VERSION:
-                raise FileFormatError(f"{path}: format {fmt!r} version {version!r}, expected {MODEL_FORMAT!r} "
-                                      f"version {MODEL_VERSION}; train the object again with 'hoi train'")
             try:
                 h = json.loads(str(data["header"]))
                 anatomy = Anatomy.from_dict(h["anatomy"], f"{path} (anatomy)")

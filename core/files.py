@@ -41,3 +41,32 @@ def write_atomic(path, write, mode: str = "wb") -> Path:
         if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
     return target
+
+
+def open_versioned_npz(path, file_format: str, version: int, missing: str, not_ours: str, remedy: str):
+    """Open a versioned ``.npz`` of the project (a prior, an object model) and check its kind.
+
+    Returns (numpy NpzFile, set of its array names); the caller closes it (``with data:``).
+    Raises FileFormatError "{path}: {missing}" when there is no such file, "{path}: {not_ours}"
+    when it is not an npz, and "{path}: format F version V, expected ...; {remedy}" for another
+    format or version.
+    """
+    import numpy as np
+
+    from .errors import FileFormatError
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileFormatError(f"{path}: {missing}")
+    try:
+        data = np.load(path, allow_pickle=False)
+        files = set(data.files)
+    except Exception:  # noqa: BLE001 - numpy raises many kinds for a non-npz file
+        raise FileFormatError(f"{path}: {not_ours}") from None
+    found = str(data["format"]) if "format" in files else None
+    found_version = int(data["format_version"]) if "format_version" in files else None
+    if found != file_format or found_version != version:
+        data.close()
+        raise FileFormatError(f"{path}: format {found!r} version {found_version!r}, expected {file_format!r} "
+                              f"version {version}; {remedy}")
+    return data, files

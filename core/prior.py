@@ -117,7 +117,7 @@ from scipy.special import logsumexp
 
 from .anatomy import Anatomy
 from .errors import FileFormatError, InvalidInputError
-from .files import write_atomic
+from .files import open_versioned_npz, write_atomic
 from .handmodel import FINGER_SEGMENTS, N_SEGMENTS, SEGMENT_NAMES
 from .transforms import invert_transform
 
@@ -864,19 +864,10 @@ class HandPrior:
     def load(cls, path) -> "HandPrior":
         """Read a prior written by :meth:`save`; another format or version -> FileFormatError."""
         path = Path(path)
-        if not path.is_file():
-            raise FileFormatError(f"{path}: prior file not found")
-        try:
-            data = np.load(path, allow_pickle=False)
-            files = set(data.files)
-        except Exception:  # noqa: BLE001 - numpy raises many kinds for a non-npz file
-            raise FileFormatError(f"{path}: not a prior file (a .npz written by 'hoi prior build')") from None
+        data, files = open_versioned_npz(path, PRIOR_FORMAT, PRIOR_VERSION, "prior file not found",
+                                         "not a prior file (a .npz written by 'hoi prior build')",
+                                         "rebuild it with 'hoi prior build'")
         with data:
-            fmt = str(data["format"]) if "format" in files else None
-            version = int(data["format_version"]) if "format_version" in files else None
-            if fmt != PRIOR_FORMAT or version != PRIOR_VERSION:
-                raise FileFormatError(f"{path}: format {fmt!r} version {version!r}, expected {PRIOR_FORMAT!r} "
-                                      f"version {PRIOR_VERSION}; rebuild it with 'hoi prior build'")
             try:
                 counts = data["contact_counts"]
                 cuts = np.cumsum(counts)[:-1]
