@@ -399,31 +399,11 @@ def _overlap_volume(a: _Solid, a_bounds: np.ndarray, b: _Solid, b_bounds: np.nda
     return int(np.count_nonzero(b.inside(points))) * voxel ** 3
 
 
-def grasp_metrics(anatomy: Anatomy, segment_poses, surface: ObjectSurface,
-                  contact_segments=(), voxel: float = 0.001) -> dict:
-    """The metrics of one grasp (keys and units of shared/spec/grasp.md "metrics").
-
-    anatomy : the hand; segment_poses : (16, 4, 4) float, segment -> object, metres
-    surface : the object's ObjectSurface (object frame)
-    contact_segments : segment names whose distance to the surface is reported
-    voxel : edge of the voxels of the penetration volume, metres (0.0001-0.02)
-
-    Returns {"max_penetration_mm": float, "penetration_volume_cm3": float,
-    "voxel_mm": float, "contact_mm": {segment: float}, "anatomical_violation_deg": float}
-    (definitions in the module docstring).
-    """
+def _penetration(anatomy: Anatomy, poses: np.ndarray, surface: ObjectSurface, contacts=()):
+    """The deepest point of either surface inside the other (module docstring), metres, and what
+    grasp_metrics reuses: (depth, skin vertices (V, 3), their sdf (V,) (inf where not needed),
+    the hand's _Solid, its bounds (2, 3), vertex owners (V,), the HandMesh)."""
     from .handmesh import skin_vertices
-    from .kinematics import inverse_kinematics, limit_excess
-
-    if not isinstance(anatomy, Anatomy):
-        raise InvalidInputError(f"grasp_metrics needs an Anatomy, not {type(anatomy).__name__}")
-    if not isinstance(surface, ObjectSurface):
-        raise InvalidInputError(f"grasp_metrics needs an ObjectSurface, not {type(surface).__name__}")
-    poses = _check_poses(segment_poses)
-    contacts = _contact_indices(contact_segments)
-    voxel = float(voxel)
-    if not (np.isfinite(voxel) and 1e-4 <= voxel <= 0.02):
-        raise InvalidInputError(f"voxel must be 0.0001-0.02 metres, not {voxel}")
 
     mesh, owner = _hand(anatomy)
     verts = skin_vertices(mesh, anatomy, poses)                       # (V, 3) object frame
@@ -447,8 +427,46 @@ def grasp_metrics(anatomy: Anatomy, segment_poses, surface: ObjectSurface,
         near = near[hand.inside(near)]
         if len(near):
             depth = max(depth, float(hand.scene.compute_distance(_tensor(near)).numpy().max()))
+    return depth, verts, sdf, hand, hand_bounds, owner, mesh
 
-    volume = _overlap_volume(obj, surface.bounds, hand, hand_bounds, voxel)
+
+def max_penetration(anatomy: Anatomy, segment_poses, surface: ObjectSurface) -> float:
+    """``max_penetration_mm`` of :func:`grasp_metrics` alone (no volume): metres.
+
+    anatomy : the hand; segment_poses : (16, 4, 4) segment -> object, metres
+    """
+    if not isinstance(surface, ObjectSurface):
+        raise InvalidInputError(f"max_penetration needs an ObjectSurface, not {type(surface).__name__}")
+    return _penetration(anatomy, _check_poses(segment_poses), surface)[0]
+
+
+def grasp_metrics(anatomy: Anatomy, segment_poses, surface: ObjectSurface,
+                  contact_segments=(), voxel: float = 0.001) -> dict:
+    """The metrics of one grasp (keys and units of shared/spec/grasp.md "metrics").
+
+    anatomy : the hand; segment_poses : (16, 4, 4) float, segment -> object, metres
+    surface : the object's ObjectSurface (object frame)
+    contact_segments : segment names whose distance to the surface is reported
+    voxel : edge of the voxels of the penetration volume, metres (0.0001-0.02)
+
+    Returns {"max_penetration_mm": float, "penetration_volume_cm3": float,
+    "voxel_mm": float, "contact_mm": {segment: float}, "anatomical_violation_deg": float}
+    (definitions in the module docstring).
+    """
+    from .kinematics import inverse_kinematics, limit_excess
+
+    if not isinstance(anatomy, Anatomy):
+        raise InvalidInputError(f"grasp_metrics needs an Anatomy, not {type(anatomy).__name__}")
+    if not isinstance(surface, ObjectSurface):
+        raise InvalidInputError(f"grasp_metrics needs an ObjectSurface, not {type(surface).__name__}")
+    poses = _check_poses(segment_poses)
+    contacts = _contact_indices(contact_segments)
+    voxel = float(voxel)
+    if not (np.isfinite(voxel) and 1e-4 <= voxel <= 0.02):
+        raise InvalidInputError(f"voxel must be 0.0001-0.02 metres, not {voxel}")
+
+    depth, verts, sdf, hand, hand_bounds, owner, mesh = _penetration(anatomy, poses, surface, contacts)
+    volume = _overlap_volume(surface._solid, surface.bounds, hand, hand_bounds, voxel)
 
     contact_mm = {SEGMENT_NAMES[s]: max(0.0, float(sdf[owner == s].min())) * 1000.0 for s in contacts}
 
