@@ -1,0 +1,71 @@
+"""The sample shots as data (sample_scenes/shots.py): their ObjectAnimations without Blender.
+
+That these equal Blender's evaluation of the committed .blend files is checked in
+tests/blender/test_sample_scenes.py; here: the shots' structure against the committed models.
+"""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from core.animation import TrainedObject
+from core.synthesis import object_timeline
+from sample_scenes import shots as S
+
+
+def test_blender_xyz_euler_is_rz_ry_rx():
+    angles = np.array([[0.3, -1.2, 2.0], [1.6, 0.1, -0.4]])
+    np.testing.assert_allclose(S.euler_xyz(angles), Rotation.from_euler("xyz", angles).as_matrix(), atol=1e-12)
+
+
+def test_flat_handled_keys_are_a_smoothstep_held_outside():
+    keys = [(1, 0.0), (11, 2.0), (21, 2.0)]
+    v = S.key_value(keys, [0, 1, 3.5, 6, 11, 15, 30])
+    np.testing.assert_allclose(v, [0.0, 0.0, 2.0 * (0.0625 * 2.5), 1.0, 2.0, 2.0, 2.0])
+    assert S.constant_value([(1, 0.0), (5, 1.0), (9, 0.0)], [1, 4, 5, 8, 9, 12]).tolist() == [0, 0, 1, 1, 0, 0]
+
+
+@pytest.mark.parametrize("name", S.SHOT_NAMES)
+def test_each_shot_has_its_model_and_a_valid_animation(name):
+    shot = S.shot(name)
+    animation = S.object_animation(shot)
+    assert animation.fps == 30.0 and animation.frame_count == shot.frame_count
+    rot = animation.object_pose[:, :3, :3]
+    np.testing.assert_allclose(rot @ np.swapaxes(rot, 1, 2), np.broadcast_to(np.eye(3), rot.shape), atol=1e-12)
+    model = TrainedObject.load(shot.model_path)
+    assert model.name == shot.object
+    assert sorted(animation.articulation) == model.articulation_names
+
+
+def test_the_shots_object_timelines():
+    """What synthesis will see: the cup lifted and put down once (the pour stays "moving"), the
+    phone opened and closed, the camera's lens out and back twice, the pestle in one state."""
+    expected = {"cup_pour": [(0, 1), (1, 0)], "phone_dial": [(0, 1), (1, 0)],
+                "camera_zoom": [(0, 1), (1, 0), (0, 1), (1, 0)], "mortar_pestle": []}
+    for name, want in expected.items():
+        shot = S.shot(name)
+        state, transitions = object_timeline(TrainedObject.load(shot.model_path), S.object_animation(shot))
+        assert [(t.before, t.after) for t in transitions] == want, name
+    # the cup is tilted 95-100 degrees while held
+    cup = S.object_animation(S.shot("cup_pour"))
+    tilt = np.degrees(np.arccos(np.clip(cup.object_pose[:, 2, 2], -1, 1)))
+    assert 95.0 <= tilt.max() <= 100.0 + 1e-9
+
+
+def test_phone_dial_presses_each_key_through_a_thumb_contact():
+    from core.objects import make_object
+
+    shot = S.shot("phone_dial")
+    animation = S.object_animation(shot)
+    phone = make_object("phone")
+    assert [w.segment for w in animation.contacts] == ["thumb_dp"] * len(S.PHONE_DIGITS)
+    lid = animation.articulation["lid"]
+    previous_last = -1
+    for wish, digit in zip(animation.contacts, S.PHONE_DIGITS):
+        active = np.flatnonzero(wish.active)
+        assert len(active) >= 3 and np.all(np.diff(active) == 1)          # one run of a few frames
+        assert active[0] > previous_last + 3                              # gaps between the presses
+        previous_last = active[-1]
+        assert np.all(lid[active] > 2.7)                                  # the lid is open
+        offset = wish.point[active[0]] - phone.features[f"key_{digit}"]
+        np.testing.assert_allclose(offset, (0.0, 0.0, S.KEY_OFFSET), atol=1e-12)
