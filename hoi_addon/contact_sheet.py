@@ -8,7 +8,8 @@ OpenImageDenoise when the build has it) or Workbench, and tiles them
 
 What it renders through:
 
-* the scene's camera when it has one (``camera=None``); otherwise, or with
+* the scene's camera when it has one (``camera=None``; the tiles then take the scene's render
+  aspect ratio, their width kept); otherwise, or with
   ``camera="frame"``, a temporary camera that frames the subjects over ALL the
   chosen frames: the world bounding boxes of the evaluated meshes of the HOI
   hands and of the objects with ``hoi_model`` (shared/spec/scene.md), seen
@@ -306,6 +307,16 @@ def _check_tile(tile) -> tuple[int, int]:
     return width, height
 
 
+def _scene_aspect_tile(scene, tile) -> tuple[int, int]:
+    """``tile``'s width and the height of the scene's render aspect (so the scene camera frames as it does)."""
+    render = scene.render
+    width = render.resolution_x * render.pixel_aspect_x
+    height = render.resolution_y * render.pixel_aspect_y
+    if width <= 0 or height <= 0:
+        return tile
+    return tile[0], max(16, int(round(tile[0] * height / width)))
+
+
 # -- tiling -------------------------------------------------------------------------------------------------------
 def tile_images(paths, labels, tile, columns, background=BACKGROUND):
     """One PIL image of the PNGs at ``paths`` laid out ``columns`` wide, each labelled (top left)."""
@@ -341,7 +352,8 @@ def render_contact_sheet(scene, path, frames=None, tile=TILE, engine="CYCLES", c
     scene : a bpy Scene (rendered with ``bpy.ops.render.render(scene=scene.name)``)
     path : the PNG to write (its folder must exist); replaced atomically
     frames : None (DEFAULT_TILES evenly spaced over the scene's range), a number of tiles, or a list of frames
-    tile : (width, height) of one tile in pixels
+    tile : (width, height) of one tile in pixels; through the scene's camera the height follows the
+        scene's render aspect ratio (the width is kept), so the artist's framing is what the tile shows
     engine : "CYCLES" / "cycles" (CPU, ``samples``, denoised when available) or "BLENDER_WORKBENCH" / "workbench"
     columns : tiles per row (fewer when there are fewer frames)
     camera : None: the scene's camera if it has one, else a temporary camera framing the subjects; "frame":
@@ -371,6 +383,8 @@ def render_contact_sheet(scene, path, frames=None, tile=TILE, engine="CYCLES", c
     columns = min(int(columns), len(chosen))
     rows = math.ceil(len(chosen) / columns)
     use_scene_camera = camera != "frame" and scene.camera is not None
+    if use_scene_camera:
+        tile = _scene_aspect_tile(scene, tile)
 
     images_before = set(bpy.data.images)
     created = []  # (collection, datablock), removed in this order

@@ -188,9 +188,15 @@ def test_contact_sheet_uses_the_scene_camera(fresh_file, model_file, tmp_path):
     camera.location = (0.02, -0.6, 0.3)
     camera.rotation_euler = (1.1, 0.0, 0.0)
     scene.camera = camera
+    scene.render.resolution_x, scene.render.resolution_y = 640, 360
     before = scene_fingerprint()
     result = render_contact_sheet(scene, tmp_path / "sheet.png", frames=2, tile=TILE, engine="workbench")
     assert result["camera"] == "scene" and result["frames"] == [1, FRAMES]
+    assert result["size"] == (2 * TILE[0], 90)  # the scene's 16:9, the tile's width
+    from PIL import Image
+
+    with Image.open(tmp_path / "sheet.png") as image:
+        assert image.size == (2 * TILE[0], 90)
     assert scene_fingerprint() == before
     result = render_contact_sheet(scene, tmp_path / "framed.png", frames=2, tile=TILE, engine="workbench",
                                   camera="frame")
@@ -255,20 +261,22 @@ def test_animate_shot_writes_every_output_and_never_the_input(addon, model_file,
     assert file_state(blend) == before
 
 
-@pytest.mark.parametrize("case", ["missing", "not a blend", "no hand", "no model", "export folder",
-                                  "save is input", "bad engine"])
+@pytest.mark.parametrize("case", ["missing", "not a blend", "no hand", "no model", "model file missing",
+                                  "export folder", "save is input", "bad engine"])
 def test_animate_shot_refuses_bad_input(addon, model_file, tmp_path, case):
     from hoi_animator.core.errors import HoiError
     from hoi_animator.hoi_addon.shots import animate_shot
 
-    blend = save_scene(tmp_path, model_file, hand=case != "no hand", model=None if case == "no model"
-                       else "//camera.hoimodel")
+    model = {"no model": None, "model file missing": "//nowhere.hoimodel"}.get(case, "//camera.hoimodel")
+    blend = save_scene(tmp_path, model_file, hand=case != "no hand", model=model)
     kwargs = {"export": tmp_path / "shot.fbx", "render_dir": tmp_path, "engine": "workbench", "frames": 2}
     match = {
         "missing": r"nowhere\.blend: no such \.blend file",
         "not a blend": r"junk\.blend: Blender cannot open it as a \.blend file",
         "no hand": r"shot\.blend: the scene has no HOI hand: add one with Add > HOI Hand",
         "no model": r"shot\.blend: no object has a 'hoi_model' custom property",
+        "model file missing": r"shot\.blend: object 'Camera Body': its 'hoi_model' '//nowhere\.hoimodel' .* "
+                              r"does not exist; train the object",
         "export folder": r"missing/shot\.fbx: the folder .*missing does not exist",
         "save is input": r"shot\.blend: the saved scene would overwrite the input .*shot\.blend",
         "bad engine": r"unknown render engine 'eevee'",
