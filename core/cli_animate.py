@@ -248,7 +248,11 @@ def cmd_animate(args) -> int:
 
     results, statuses = [], []
     for job in jobs:
-        status, value = run_child(job, progress=None if args.quiet else show, verbose=args.verbose)
+        try:
+            status, value = run_child(job, progress=None if args.quiet else show, verbose=args.verbose)
+        except KeyboardInterrupt:  # the child got the interrupt too; the outputs are written atomically
+            print(f"hoi animate: interrupted during {Path(job['blend_path']).name}", file=sys.stderr, flush=True)
+            return 130
         statuses.append(status)
         if status == 0:
             results.append(value)
@@ -285,7 +289,8 @@ def add_commands(sub) -> None:
                         "workbench (about 0.2 s a tile); default cycles")
     p.add_argument("--frames", type=int, metavar="N", help="tiles of the contact sheet, evenly spaced over the "
                                                            "scene's frame range (default 8)")
-    p.add_argument("--tile", default="320x240", metavar="WxH", help="tile size in pixels (default 320x240)")
+    p.add_argument("--tile", default="320x240", metavar="WxH", help="tile size in pixels (default 320x240); through the scene's "
+                                                                 "camera the height follows the scene's aspect ratio")
     p.add_argument("--columns", type=int, default=4, metavar="N", help="tiles per row (default 4)")
     p.add_argument("--save", metavar="OUT.blend", help="save the animated scene to this NEW .blend (never the "
                                                        "input); a folder: <scene>.blend in it")

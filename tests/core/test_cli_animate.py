@@ -41,6 +41,12 @@ def test_the_child_script_is_found_in_the_repository():
     assert json.loads(command[2]) == {"blend_path": "x.blend"}
 
 
+def test_the_presets_are_core_namings():
+    from core.naming import PRESETS
+
+    assert tuple(cli_animate.PRESETS) == tuple(PRESETS)
+
+
 def test_check_shot_gives_absolute_outputs(blend, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     paths = cli_animate.check_shot("shot.blend", export="out.fbx", render_dir=".", save="animated.blend")
