@@ -387,3 +387,19 @@ def test_hoi_animate_crash_is_status_1_with_the_traceback(addon, tmp_path):
     status, report = run_child({"blend_path": str(blend), "no_such_option": 1})
     assert status == 1
     assert "Traceback" in report and "no_such_option" in report
+
+
+def test_a_shot_saved_in_edit_mode_is_synthesized_in_object_mode(addon, model_file, tmp_path):
+    from hoi_animator.hoi_addon.shots import animate_shot
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    (tmp_path / "camera.hoimodel").write_bytes(Path(model_file).read_bytes())
+    _, obj = build_scene()
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    blend = tmp_path / "edit.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    before = file_state(blend)
+    result = animate_shot(blend, progress=lambda line: None)
+    assert result["action"] == "HOI_Camera Body_1" and bpy.context.mode == "OBJECT"
+    assert file_state(blend) == before
