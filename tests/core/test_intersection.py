@@ -1,0 +1,159 @@
+"""Intersection avoidance over a shot (core.intersection) and per-frame shot metrics (core.shotmetrics).
+
+Truth: analytic boxes (the depth a flat hand is sunk by, the distance of a point from a pad),
+the articulated objects' own shapes (core.objects), not the code under test.
+"""
+
+import numpy as np
+import pytest
+import trimesh
+
+from core.anatomy import default_anatomy
+from core.errors import InvalidInputError
+from core.graspmetrics import ObjectSurface, max_penetration
+from core.handmesh import hand_mesh, skin_vertices
+from core.handmodel import SEGMENT_NAMES
+from core.intersection import AvoidanceSettings, Part, avoid_penetration, object_parts, sphere_penetration
+from core.kinematics import HandPose, forward_kinematics
+from core.objects import make_object
+from core.shotmetrics import articulated_surfaces, contact_distance, shot_metrics, write_shot_metrics
+from core.synthesis import ContactWish, pad_anchor
+
+INDEX_DP = SEGMENT_NAMES.index("index_dp")
+
+
+@pytest.fixture(scope="module")
+def anatomy():
+    return default_anatomy()
+
+
+@pytest.fixture(scope="module")
+def rest_vertices(anatomy):
+    return skin_vertices(hand_mesh(anatomy), anatomy, forward_kinematics(anatomy, HandPose.rest()))
+
+
+def box(lo, hi):
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    b = trimesh.creation.box(extents=hi - lo)
+    return ObjectSurface(b.vertices + 0.5 * (lo + hi), b.faces, "box")
+
+
+def sunk_shot(anatomy, rest_vertices, depths):
+    """The flat rest hand under a slab touching its palmar side (+Z), pressed in by depths[f] metres
+    on frame f (the palmar side is the one that grasps)."""
+    z0 = rest_vertices[:, 2].max()
+    surface = box((-0.3, -0.3, z0), (0.3, 0.4, z0 + 0.1))
+    frames = len(depths)
+    palm = np.broadcast_to(np.eye(4), (frames, 4, 4)).copy()
+    palm[:, 2, 3] = np.asarray(depths)
+    return surface, palm, np.zeros((frames, 15, 3))
+
+
+def test_a_sunk_hand_is_lifted_out_by_about_the_depth(anatomy, rest_vertices):
+    surface, palm, angles = sunk_shot(anatomy, rest_vertices, [0.004] * 5)
+    before = max_penetration(anatomy, forward_kinematics(anatomy, HandPose(palm[0], angles[0])), surface)
+    assert before == pytest.approx(0.004, abs=1e-4)
+    new_palm, new_angles, info = avoid_penetration(anatomy, palm, angles, [Part(surface)])
+    assert info["frames"] == 5 and info["before_mm"] > 3.0
+    for f in range(5):
+        depth = max_penetration(anatomy, forward_kinematics(anatomy, HandPose(new_palm[f], new_angles[f])), surface)
+        assert depth < 0.001
+    # the least change: mostly a move of the palm, a few mm, not a new pose
+    lift = palm[:, 2, 3] - new_palm[:, 2, 3]
+    assert np.all((lift > 0.002) & (lift < 0.008))
+    assert np.degrees(np.abs(new_angles - angles).max()) < 15.0
+
+
+def test_untouched_frames_stay_and_the_correction_is_eased(anatomy, rest_vertices):
+    # 3 mm clear of the slab, pressed 2 mm into it around frame 30 (a smooth bump)
+    t = np.arange(60)
+    bump = np.where(np.abs(t - 30) < 10, 0.5 + 0.5 * np.cos(np.pi * (t - 30) / 10), 0.0)
+    surface, palm, angles = sunk_shot(anatomy, rest_vertices, -0.003 + 0.005 * bump)
+    settings = AvoidanceSettings()
+    new_palm, new_angles, info = avoid_penetration(anatomy, palm, angles, [Part(surface)], settings=settings)
+    bad = np.flatnonzero(sphere_penetration(anatomy, palm, angles, [Part(surface)]) > settings.tolerance)
+    assert info["frames"] == len(bad) > 5
+    far = np.flatnonzero(np.min(np.abs(t[:, None] - bad[None]), axis=1) > settings.ramp)
+    assert len(far) > 20
+    assert np.array_equal(new_palm[far], palm[far]) and np.array_equal(new_angles[far], angles[far])
+    pen = sphere_penetration(anatomy, new_palm, new_angles, [Part(surface)])
+    assert pen.max() < settings.tolerance + 0.0005
+    steps = np.degrees(np.abs(np.diff(new_angles, axis=0))).max()
+    assert steps < 5.0
+    assert np.abs(np.diff(new_palm[:, :3, 3], axis=0)).max() < 0.001    # no jump of the palm either
+
+
+def test_an_active_contact_wish_is_kept(anatomy, rest_vertices):
+    """Index pad wished on a block the finger is pressed into: out of it, the pad on the point."""
+    seg = forward_kinematics(anatomy, HandPose.rest())
+    pad = seg[INDEX_DP, :3, :3] @ pad_anchor(anatomy, INDEX_DP) + seg[INDEX_DP, :3, 3]
+    # a block on the index finger's palmar side, its face 2 mm inside the pad (the finger sunk 2 mm)
+    surface = box(pad + (-0.01, -0.01, -0.002), pad + (0.01, 0.01, 0.05))
+    frames = 4
+    palm = np.broadcast_to(np.eye(4), (frames, 4, 4)).copy()
+    angles = np.zeros((frames, 15, 3))
+    target = pad + (0.0, 0.0, -0.002)
+    wish = (INDEX_DP, np.ones(frames, bool), np.broadcast_to(target, (frames, 3)))
+    new_palm, new_angles, info = avoid_penetration(anatomy, palm, angles, [Part(surface)], [wish])
+    assert info["before_mm"] > 1.5
+    seg = forward_kinematics(anatomy, HandPose(new_palm[0], new_angles[0]))
+    moved = seg[INDEX_DP, :3, :3] @ pad_anchor(anatomy, INDEX_DP) + seg[INDEX_DP, :3, 3]
+    assert np.linalg.norm(moved - target) < 0.0007
+    assert info["after_mm"] < 0.7
+
+
+def test_articulated_parts_follow_the_hinge():
+    phone = make_object("phone")
+    lid = np.linspace(0.0, 2.8, 5)
+    parts = object_parts(phone, {"lid": lid}, 5)
+    moving = [p for p in parts if p.poses is not None]
+    assert len(parts) == 2 and len(moving) == 1
+    # a lid vertex posed by the part's pose lies on the posed object's surface (core.objects.mesh)
+    surfaces = articulated_surfaces(phone, {"lid": lid})
+    for f in (0, 2, 4):
+        v = moving[0].surface.vertices[::50]
+        posed = v @ moving[0].poses[f, :3, :3].T + moving[0].poses[f, :3, 3]
+        assert np.abs(surfaces(f).unsigned_distance(posed)).max() < 1e-6
+
+
+def test_bad_arguments(anatomy):
+    with pytest.raises(InvalidInputError, match="at least one Part"):
+        avoid_penetration(anatomy, np.eye(4)[None], np.zeros((1, 15, 3)), [])
+    with pytest.raises(InvalidInputError, match=r"\(F, 4, 4\)"):
+        avoid_penetration(anatomy, np.eye(4), np.zeros((1, 15, 3)), [Part(None)])
+    with pytest.raises(InvalidInputError, match="iterations"):
+        AvoidanceSettings(iterations=0)
+
+
+# -- shot metrics ------------------------------------------------------------------------------
+def test_contact_distance_is_the_offset_from_the_pad(anatomy):
+    seg = forward_kinematics(anatomy, HandPose.rest())
+    pad = seg[INDEX_DP, :3, :3] @ pad_anchor(anatomy, INDEX_DP) + seg[INDEX_DP, :3, 3]
+    normal = seg[INDEX_DP, :3, 2]                               # the pad faces the segment's +Z
+    for offset in (0.0, 0.003, 0.01):
+        d = contact_distance(anatomy, seg, INDEX_DP, pad + offset * normal)
+        # the skin mesh and the swept spheres agree to its faceting (about half a millimetre)
+        assert d == pytest.approx(offset, abs=0.0007)
+
+
+def test_shot_metrics_per_frame(anatomy, rest_vertices, tmp_path):
+    depths = np.array([0.0, 0.0015, 0.005, 0.0])
+    surface, palm, angles = sunk_shot(anatomy, rest_vertices, depths)
+    angles[3, 5, 0] = np.radians(4.0)
+    seg = forward_kinematics(anatomy, HandPose.rest())
+    pad = seg[INDEX_DP, :3, :3] @ pad_anchor(anatomy, INDEX_DP) + seg[INDEX_DP, :3, 3]
+    wish = ContactWish("index_dp", [True, True, False, False], pad + (0.0, 0.0, -0.004))
+    m = shot_metrics(anatomy, palm, angles, surface, [wish])
+    np.testing.assert_allclose(m.penetration_mm, depths * 1000, atol=0.02)
+    # frame 1 is pressed 1.5 mm up, away from the point 4 mm below the pad: 5.5 mm
+    assert m.contact_mm[0][0] == pytest.approx(4.0, abs=0.7)
+    assert m.contact_mm[0][1] == pytest.approx(5.5, abs=0.7)
+    assert np.isnan(m.contact_mm[0][2:]).all()
+    assert m.joint_step_deg[-1] == pytest.approx(4.0)
+    summary = m.summary()
+    assert summary["max_penetration_frame"] == 2 and summary["frames_over_2mm"] == 1
+    write_shot_metrics(tmp_path / "m.json", m, "test")
+    import json
+
+    data = json.loads((tmp_path / "m.json").read_text())
+    assert data["per_frame"]["contact_mm"]["0"]["values"][2] is None
