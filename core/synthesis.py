@@ -104,6 +104,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from .errors import InvalidInputError
 from .grasp import GraspSettings, hand_volume, penetration_depth, penetration_depths, synthesize_grasp
 from .handmodel import FINGER_SEGMENTS, JOINT_HAS_DOF, N_JOINTS, SEGMENT_NAMES
+from .intersection import AvoidanceSettings, Part, avoid_penetration
 from .interpolation import blended_transition, sqrt_interpolation, sqrt_pose_interpolation
 from .jobs import run_with
 from .kinematics import HandPose, forward_kinematics, limit_excess
@@ -154,12 +155,16 @@ class ObjectAnimation:
     object_pose : (F, 4, 4) object -> world, metres
     articulation : {name: (F,)} articulation values (radians or metres) per frame
     contacts : list[ContactWish], each over the same F frames
+    parts : the object's geometry as animated, [core.intersection.Part] (surfaces in the part's
+        frame, poses (F, 4, 4) part -> object), for the intersection avoidance; None: the trained
+        model's mesh for a rigid object (an articulated one is then not checked)
     """
 
     fps: float
     object_pose: np.ndarray
     articulation: dict = field(default_factory=dict)
     contacts: list = field(default_factory=list)
+    parts: list | None = None
 
     def __post_init__(self):
         try:
@@ -198,6 +203,15 @@ class ObjectAnimation:
             if len(wish.active) != frames:
                 raise InvalidInputError(f"object animation: contact wish {i} ({wish.segment}) covers "
                                         f"{len(wish.active)} frames, the object {frames}")
+        if self.parts is not None:
+            self.parts = list(self.parts)
+            for i, part in enumerate(self.parts):
+                if not isinstance(part, Part):
+                    raise InvalidInputError(f"object animation: part {i} must be a core.intersection.Part, "
+                                            f"not {type(part).__name__}")
+                if part.poses is not None and np.shape(part.poses) != (frames, 4, 4):
+                    raise InvalidInputError(f"object animation: part {i} has poses {np.shape(part.poses)}, "
+                                            f"expected ({frames}, 4, 4) part -> object")
 
     @property
     def frame_count(self) -> int:
@@ -235,6 +249,8 @@ class SynthesisSettings:
     articulation_band: float = 0.1
     speed_threshold: float = 0.03
     angular_threshold: float = 0.6
+    avoid_penetration: bool = True
+    avoidance: AvoidanceSettings = AvoidanceSettings()
 
     def __post_init__(self):
         if not isinstance(self.grasp, GraspSettings):
@@ -646,7 +662,7 @@ class Synthesizer:
         frames, fps = animation.frame_count, animation.fps
         state, transitions = object_timeline(self.model, animation, settings)
         runs = self._contact_runs(animation)
-        total = len(runs) + 2
+        total = len(runs) + 3
         yield 0, total, f"{frames} frames, {len(transitions)} object transitions, {len(runs)} contact keys"
 
         def stable_state(f):
@@ -711,9 +727,20 @@ class Synthesizer:
 
         angles = np.empty((frames, N_JOINTS, 3))
         palm = np.empty((frames, 4, 4))
+        # each replay piece resampled to the artist's frames (its first and last poses are observed poses)
+        pieces = {}
+        for n_item, (a, b, kind, payload) in enumerate(items):
+            if kind == "transition":
+                replay, src, after = payload
+                src = src[:b - a + 2]              # an overlap may have shortened the piece
+                pieces[n_item] = (_resample(replay.angles, src), _resample_poses(replay.palm, src))
         first_state = stable_state(0)
-        rest0 = self.rest_pose(first_state)
-        cur_a, cur_p = rest0.angles.copy(), rest0.palm.copy()
+        if items and items[0][2] == "transition":
+            # before the first hand transition the hand holds the pose it was observed in when it began
+            cur_a, cur_p = pieces[0][0][0].copy(), pieces[0][1][0].copy()
+        else:
+            rest0 = self.rest_pose(first_state)
+            cur_a, cur_p = rest0.angles.copy(), rest0.palm.copy()
         last = -1                      # the last filled frame; cur_* is the pose of frame last + 1's predecessor
         if not items or items[0][0] > 0:
             keys_out.append((0, "freeze", {"state": first_state}))
@@ -737,16 +764,14 @@ class Synthesizer:
                 angles[a:b + 1], palm[a:b + 1] = payload.angles, payload.palm
                 cur_a, cur_p = payload.angles.copy(), payload.palm.copy()
             else:
-                replay, src, after = payload
+                part_a, part_p = pieces[n_item]
                 nxt = items[n_item + 1] if n_item + 1 < len(items) else None
                 if nxt is not None and nxt[2] == "contact":
                     target = nxt[3]
                 else:
-                    target = self.rest_pose(after)
+                    # the pose observed at the replay's end (an observed pose, unlike the state's mean)
+                    target = HandPose(part_p[-1], part_a[-1])
                 n = b - a + 1
-                src = src[:n + 1]              # an overlap may have shortened the piece
-                part_a = _resample(replay.angles, src)
-                part_p = _resample_poses(replay.palm, src)
                 start_a = angles[a - 1] if a > 0 else cur_a
                 angles[a:b + 1] = blended_transition(part_a, start_a, target.angles, n, settings.alpha)
                 # the palm: the replay's motion, corrected from the current palm to the next one
@@ -759,6 +784,18 @@ class Synthesizer:
             last = b
         if last < frames - 1:
             angles[last + 1:], palm[last + 1:] = cur_a, cur_p
+        if settings.avoid_penetration:
+            parts = animation.parts
+            if parts is None and not getattr(self.model, "articulation_names", None):
+                parts = [Part(self.surface())]
+            if parts:
+                yield total - 1, total, "intersection avoidance"
+                wishes = [(SEGMENT_NAMES.index(w.segment), w.active, w.point) for w in animation.contacts]
+                palm, angles, avoided = avoid_penetration(self.anatomy, palm, angles, parts, wishes,
+                                                          settings.avoidance)
+                keys_out.append((avoided["worst_frame"], "intersection avoidance", avoided))
+            else:
+                keys_out.append((0, "intersection avoidance", {"skipped": "articulated object without parts"}))
         world = animation.object_pose @ palm
         keys_out.sort(key=lambda k: k[0])
         yield total, total, "hand synthesized"

@@ -152,6 +152,47 @@ def _rigid(matrix: np.ndarray):
     return rigid, scale
 
 
+def _evaluated_triangles(mesh, graph):
+    """(vertices (V, 3) in the mesh object's local frame, triangles (T, 3)) of its evaluated mesh."""
+    evaluated = mesh.evaluated_get(graph)
+    data = evaluated.to_mesh()
+    try:
+        data.calc_loop_triangles()
+        vertices = np.empty(len(data.vertices) * 3)
+        data.vertices.foreach_get("co", vertices)
+        triangles = np.empty(len(data.loop_triangles) * 3, dtype=np.int64)
+        data.loop_triangles.foreach_get("vertices", triangles)
+    finally:
+        evaluated.to_mesh_clear()
+    return vertices.reshape(-1, 3), triangles.reshape(-1, 3)
+
+
+def _parts(meshes, shapes, mesh_world, object_pose, warnings):
+    """[core.intersection.Part] of the object's meshes (read_object_animation), or None."""
+    from ..core.errors import HoiError
+    from ..core.graspmetrics import ObjectSurface
+    from ..core.intersection import Part
+
+    parts = []
+    to_object0 = np.linalg.inv(object_pose[0])
+    for mesh, (vertices, triangles), world in zip(meshes, shapes, mesh_world):
+        if not len(triangles):
+            continue
+        # the part's frame: the object's frame on the first frame; vertices scaled as they appear
+        first = to_object0 @ world[0]
+        local = vertices @ first[:3, :3].T + first[:3, 3]
+        try:
+            surface = ObjectSurface(local, triangles, what=f"mesh {mesh.name!r}")
+        except HoiError as exc:
+            if warnings is not None:
+                warnings.append(f"mesh {mesh.name!r} is left out of the intersection avoidance: {exc}")
+            continue
+        relative = np.linalg.inv(object_pose) @ world @ np.linalg.inv(world[0]) @ object_pose[0]
+        still = np.allclose(relative, np.eye(4)[None], atol=1e-9)
+        parts.append(Part(surface, None if still else relative))
+    return parts or None
+
+
 def read_object_animation(scene, obj, frame_start: int, frame_end: int, warnings: list | None = None,
                           depsgraph=None):
     """The artist's object animation on frames ``frame_start..frame_end`` (both included).
@@ -161,10 +202,17 @@ def read_object_animation(scene, obj, frame_start: int, frame_end: int, warnings
     * object_pose (F, 4, 4): object -> world, metres (the evaluated world matrix, scale removed);
     * articulation {name: (F,)} from the evaluated ``hoi_articulation_<name>`` properties;
     * contacts: a ContactWish per child Empty with ``hoi_segment``, active where its evaluated
-      ``hoi_contact`` >= 0.5, its point the Empty's world location in the object's frame.
+      ``hoi_contact`` >= 0.5, its point the Empty's world location in the object's frame;
+    * parts: the object's geometry for the intersection avoidance (core.intersection.Part): the
+      object itself if it is a mesh and every mesh object parented below it (e.g. a phone's lid
+      rotated by a driver on ``hoi_articulation_lid``), each rigid: its evaluated mesh on the
+      first frame and its pose relative to the object on every frame (deforming modifiers are
+      not followed). A mesh that is not closed cannot have an inside: it is left out with a
+      warning; without any closed mesh ``parts`` is None (a rigid model then uses its own mesh).
 
     warnings : a list to which warnings (strings) are appended (a scale other than 1 while a
-    contact is active). Raises SceneError naming the object, Empty or frame.
+    contact is active, meshes left out of the avoidance). Raises SceneError naming the object,
+    Empty or frame.
     """
     from ..core.errors import HoiError
     from ..core.synthesis import ContactWish, ObjectAnimation
@@ -179,6 +227,8 @@ def read_object_animation(scene, obj, frame_start: int, frame_end: int, warnings
     empties = contact_empties(obj)
     names = _articulation_names(obj)
     frames = frame_end - frame_start + 1
+    meshes = [o for o in [obj] + list(obj.children_recursive) if o.type == 'MESH' and not is_hoi_hand(o.parent)]
+    mesh_world = np.empty((len(meshes), frames, 4, 4))
     poses = np.empty((frames, 4, 4))
     scales = np.empty((frames, 3))
     articulation = {n: np.empty(frames) for n in names}
@@ -197,6 +247,10 @@ def read_object_animation(scene, obj, frame_start: int, frame_end: int, warnings
             for n in names:
                 articulation[n][i] = _number(evaluated, ARTICULATION_PREFIX + n, frame, "object")
             inverse = np.linalg.inv(poses[i])
+            for m, mesh in enumerate(meshes):
+                mesh_world[m, i] = np.array(mesh.evaluated_get(graph).matrix_world, dtype=float)
+            if i == 0:
+                shapes = [_evaluated_triangles(mesh, graph) for mesh in meshes]
             for e, empty in enumerate(empties):
                 ev = empty.evaluated_get(graph)
                 value = ev.get(PROP_CONTACT)
@@ -218,7 +272,9 @@ def read_object_animation(scene, obj, frame_start: int, frame_end: int, warnings
     try:
         contacts = [ContactWish(str(empty[PROP_SEGMENT]), active[e], np.nan_to_num(points[e]))
                     for e, empty in enumerate(empties)]
-        animation = ObjectAnimation(scene.render.fps / scene.render.fps_base, poses, articulation, contacts)
+        parts = _parts(meshes, shapes, mesh_world, poses, warnings) if meshes else None
+        animation = ObjectAnimation(scene.render.fps / scene.render.fps_base, poses, articulation, contacts,
+                                    parts)
     except HoiError as exc:
         raise SceneError(f"object {obj.name!r}: {exc}") from None
     return animation, path
