@@ -46,11 +46,6 @@ PLOTS = MODELS / "plots"
 BLEND_LIMIT = 3_000_000
 MODEL_LIMIT = 2_000_000
 
-#: articulated parts that move, per object: {articulation: (child suffix, part names)}
-MOVING_PARTS = {"phone": {"lid": ("Lid", ("lid", "screen"))},
-                "camera": {"lens": ("Lens", ("lens", "glass"))}}
-
-
 # -- models -----------------------------------------------------------------------------------------
 def train(shot, quiet=False):
     """Train and save the shot's model and its plots; returns (model path, plot paths, seconds)."""
@@ -95,18 +90,6 @@ def _mesh_object(name, vertices, faces, colors, collection, label):
     return obj
 
 
-def _parts_mesh(model, names):
-    """(vertices, faces, face colours) of the rest geometry of ``model``'s parts ``names``."""
-    verts, faces, colors, offset = [], [], [], 0
-    for p in model.parts:
-        if p.name in names:
-            verts.append(p.vertices)
-            faces.append(p.faces + offset)
-            colors.append(np.broadcast_to(p.color, (len(p.faces), 3)))
-            offset += len(p.vertices)
-    return np.concatenate(verts), np.concatenate(faces), np.concatenate(colors)
-
-
 def _drive(child, path, index, owner, prop, expression, variable):
     driver = child.driver_add(path, index).driver
     driver.type = 'SCRIPTED'
@@ -126,13 +109,12 @@ def build_object(shot, collection):
     from hoi_animator.hoi_addon.scene_input import ARTICULATION_PREFIX
 
     model = make_object(shot.object, shot.color)
-    moving = MOVING_PARTS.get(shot.object, {})
-    moved = {p for _, parts in moving.values() for p in parts}
-    fixed = [p.name for p in model.parts if p.name not in moved]
-    obj = _mesh_object(shot.object_label, *_parts_mesh(model, fixed), collection, shot.object_label)
+    moving = shots_module.MOVING_PARTS.get(shot.object, {})
+    fixed = shots_module.fixed_part_names(shot)
+    obj = _mesh_object(shot.object_label, *shots_module.parts_mesh(model, fixed), collection, shot.object_label)
     for art_name, (suffix, parts) in moving.items():
         art = model.articulations[art_name]
-        v, f, c = _parts_mesh(model, parts)
+        v, f, c = shots_module.parts_mesh(model, parts)
         prop = ARTICULATION_PREFIX + art_name
         if art.kind == "hinge":
             # the part's origin on the hinge axis; a turn by d about the axis is Euler X -d (axis -X)
@@ -243,7 +225,7 @@ def add_stage(shot, scene, collection):
                                        (half[0], half[1], 0.0), (-half[0], half[1], 0.0)],
                              [(0, 1, 2), (0, 2, 3)], [(0.62, 0.45, 0.27)] * 2, collection, "Table")
     location, target, lens = shot.camera
-    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    camera = bpy.data.objects.new("Shot Camera", bpy.data.cameras.new("Shot Camera"))
     collection.objects.link(camera)
     camera.location = tuple(location)
     camera.data.lens = float(lens)

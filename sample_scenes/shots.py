@@ -167,15 +167,72 @@ def articulation(shot: Shot) -> dict:
     return {name: key_value(keys, shot.frames) for name, keys in shot.articulation_keys.items()}
 
 
-def object_animation(shot: Shot):
-    """The shot's core.synthesis.ObjectAnimation, as Blender evaluates the keys (module docstring)."""
+#: the parts an articulation moves, per object: {articulation: (suffix, part names)}; make_scenes.py
+#: builds them as a child mesh "<object_label> <suffix>" whose rotation (hinge) or location
+#: (slide) a driver takes from the object's hoi_articulation_<name>; the other parts are the
+#: object's own mesh
+MOVING_PARTS = {"phone": {"lid": ("Lid", ("lid", "screen"))},
+                "camera": {"lens": ("Lens", ("lens", "glass"))}}
+
+
+def parts_mesh(model, names):
+    """(vertices (V, 3), faces (T, 3), face colours (T, 3)) of the rest geometry of the parts
+    ``names`` of a core.objects.ObjectModel, in the order of ``model.parts``."""
+    verts, faces, colors, offset = [], [], [], 0
+    for p in model.parts:
+        if p.name in names:
+            verts.append(p.vertices)
+            faces.append(p.faces + offset)
+            colors.append(np.broadcast_to(p.color, (len(p.faces), 3)))
+            offset += len(p.vertices)
+    return np.concatenate(verts), np.concatenate(faces), np.concatenate(colors)
+
+
+def fixed_part_names(shot: Shot) -> list:
+    """The parts of the object's own mesh (those no articulation moves)."""
+    from core.objects import make_object
+
+    moved = {p for _, names in MOVING_PARTS.get(shot.object, {}).values() for p in names}
+    return [p.name for p in make_object(shot.object).parts if p.name not in moved]
+
+
+def object_parts(shot: Shot) -> list:
+    """[core.intersection.Part] as hoi_addon.scene_input reads them from the shot's .blend: the
+    object's own mesh (still in its frame: poses None), then per articulation the child mesh of
+    the parts it moves, its surface as it lies on the first frame and its poses relative to that
+    (T(value on the frame) @ T(value on the first frame)^-1, object frame)."""
+    from core.graspmetrics import ObjectSurface
+    from core.intersection import Part
+    from core.objects import make_object
+
+    model = make_object(shot.object)
+    v, f, _ = parts_mesh(model, fixed_part_names(shot))
+    parts = [Part(ObjectSurface(v, f, what=f"mesh {shot.object_label!r}"))]
+    values = articulation(shot)
+    for name, (suffix, names) in MOVING_PARTS.get(shot.object, {}).items():
+        art = model.articulations[name]
+        v, f, _ = parts_mesh(model, names)
+        first = art.transform(values[name][0])
+        posed = v @ first[:3, :3].T + first[:3, 3]
+        poses = np.stack([art.transform(x) for x in values[name]]) @ np.linalg.inv(first)
+        still = np.allclose(poses, np.eye(4)[None], atol=1e-9)
+        parts.append(Part(ObjectSurface(posed, f, what=f"mesh {shot.object_label + ' ' + suffix!r}"),
+                          None if still else poses))
+    return parts
+
+
+def object_animation(shot: Shot, parts: bool = True):
+    """The shot's core.synthesis.ObjectAnimation, as Blender evaluates the keys (module docstring);
+    parts: with the object's meshes for the intersection avoidance (:func:`object_parts`), as
+    hoi_addon.scene_input gives them."""
     from core.synthesis import ContactWish, ObjectAnimation
 
     frames = shot.frames
     # scene_input orders the contact Empties by name: contact_name(i) sorts as i
     contacts = [ContactWish(segment, constant_value(keys, frames) >= 0.5, np.asarray(point, float))
                 for segment, point, keys in shot.contacts]
-    return ObjectAnimation(FPS, object_pose(shot), articulation(shot), contacts)
+    return ObjectAnimation(FPS, object_pose(shot), articulation(shot), contacts,
+                           object_parts(shot) if parts else None)
 
 
 def contact_name(shot: Shot, index: int) -> str:
@@ -335,5 +392,6 @@ def shot(name: str) -> Shot:
 
 
 __all__ = ["Shot", "FPS", "SHOT_NAMES", "make_shots", "shot", "key_value", "constant_value", "euler_xyz",
-           "object_pose", "articulation", "object_animation", "contact_name", "object_mesh", "train_model",
+           "object_pose", "articulation", "object_animation", "object_parts", "MOVING_PARTS",
+           "parts_mesh", "fixed_part_names", "contact_name", "object_mesh", "train_model",
            "PHONE_DIGITS"]

@@ -14,7 +14,8 @@ The tests then check, per shot:
   of the Empty's location (core.shotmetrics, the pose read back from the Action);
 * penetration of the hand mesh into the object (its ground-truth shape: core.objects, posed
   by the frame's articulation) at most 2 mm over the whole shot;
-* ``sample_scenes/shots.py`` evaluates the keys as Blender does (within 1e-6);
+* ``sample_scenes/shots.py`` evaluates the keys as Blender does and gives the object's meshes
+  as the scene reader does (within 1e-6);
 * the committed models load and every scene's ``hoi_model`` resolves to the committed file.
 
 The measured numbers are printed (``pytest -s``) and written to ``<tmp>/<shot>/metrics.json``.
@@ -187,6 +188,14 @@ def test_shots_module_evaluates_the_keys_as_blender(synthesized):
     for a, b in zip(mine.contacts, read.contacts):
         assert np.array_equal(a.active, b.active)
         np.testing.assert_allclose(a.point[a.active], b.point[b.active], atol=1e-6, rtol=0)
+    # the object's meshes for the intersection avoidance: its own, then the driven lid / lens
+    assert read.parts is not None and len(mine.parts) == len(read.parts)
+    for a, b in zip(mine.parts, read.parts):
+        assert np.array_equal(a.surface.faces, b.surface.faces)
+        np.testing.assert_allclose(a.surface.vertices, b.surface.vertices, atol=1e-6, rtol=0)
+        assert (a.poses is None) == (b.poses is None)
+        if a.poses is not None:
+            np.testing.assert_allclose(a.poses, b.poses, atol=1e-6, rtol=0)
 
 
 # -- FBX ------------------------------------------------------------------------------------------------------
