@@ -29,7 +29,8 @@ scenarios below script those motions for our synthetic captures:
 * ``phone`` (``digits=`` the number to dial, default 6 random digits from
   ``seed``): hold the closed phone, push the lid up at its side with the
   thumb and flick it open, dial (the thumb tip on each key's centre, lifted
-  between keys), close.
+  between keys), close (the thumb beside the phone while the lid comes down,
+  then on the closed lid).
 * ``camera``: the index finger presses the shutter button; the lens
   emerges ``CAMERA_DELAY_FRAMES`` after the press; twice out and back.
 * ``pestle``: a hand holding a pestle crushes in a mortar (the mortar is
@@ -848,9 +849,16 @@ def _phone_scenario(frames, anatomy, rng, digits=None, color=None):
         dial.append((t + 0.65 * per_digit, name))
         keys.append((t + per_digit, hover, None))
         t += per_digit
-    t_close = t + 12.0
-    keys.append((t_close, a_rest, None))
+    # the thumb leaves the keypad for the body's side before the lid comes down (resting on the
+    # keypad, it would be in the lid's way), and lies on the closed lid afterwards
+    t_close = t + 24.0
+    # over the keypad's right edge first (a straight path in joint angles from the last key to the
+    # side face would cut through the phone's corner)
+    a_aside = _lifted_thumb(anatomy, palm_o, a_edge0, phone.features["key_6"][2] + 2 * PHONE_HOVER)
+    keys.append((t + 12.0, a_aside, None))
+    keys.append((t_close, a_edge0, None))
     lid_keys += [(t_close, PHONE_OPEN_STATE), (t_close + 28.0, 0.0)]
+    keys.append((t_close + 28.0, a_edge0, None))
     t_end = t_close + 45.0
     keys.append((t_end, a_rest, None))
     k = (frames - 1) / t_end
