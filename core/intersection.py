@@ -7,8 +7,10 @@ demonstration did (a thumb sunk into a keypad, a lid closing through a finger) a
 interpolation adds is kept. Issue #6 asks for at most 2 mm of penetration over the whole shot.
 This module removes it after synthesis, frame by frame, with the least change to the motion:
 
-* **The hand's volume** is core.grasp.hand_volume (the swept spheres V4 uses); a sphere of radius
-  r whose centre has signed distance d to the object penetrates by max(0, r - d).
+* **The hand's volume** is core.grasp.hand_volume (the swept spheres V4 uses) and the skin
+  vertices outside them (``_volume``: the palm's flesh, the thumb's ball); a sphere of radius
+  r whose centre has signed distance d to the object penetrates by max(0, r - d) (a skin point
+  has r = 0).
 * **The object** is a list of rigid :class:`Part` s, each a closed ObjectSurface in its own frame
   and its pose in the object's frame on every frame (an articulated object: the phone's lid
   moves with its hinge angle); the object's signed distance is the minimum over the parts (the
@@ -20,7 +22,11 @@ This module removes it after synthesis, frame by frame, with the least change to
   15 joints (JOINT_HAS_DOF)), from x = 0, minimising
   ``sum_k (w_pen (r_k - d_k))_+^2 + sum_wishes w_contact^2 |pad_s(x) - p|^2 + |W x|^2``
   with w_pen 10 per mm, w_contact 10 per mm (an active contact wish keeps its segment's pad
-  point, core.synthesis.pad_anchor, on the wish point), and the regularisation W: 1 per mm of
+  point, core.synthesis.pad_anchor, on the wish point), w_limit 1 per degree beyond the soft
+  joint ranges of hand-model.md widened by ``limit_margin_deg`` 20 (a guard, not the anatomy: a
+  thumb pushed out of a keypad otherwise abducted its TM joint to -81 degrees, where the
+  flexion/abduction/twist decomposition flips; the demonstrated phone grip itself is up to 28
+  degrees outside), and the regularisation W: 1 per mm of
   palm translation, 1 per degree of palm rotation, 1 per 20 degrees of joint angle (the scale of
   core.synthesis.polish_contacts). The Jacobian of the penetration residual is the nearest
   surface normal times the sphere centre's derivative, the derivatives by finite differences of
@@ -45,7 +51,7 @@ from scipy.spatial.transform import Rotation
 from .anatomy import Anatomy
 from .errors import InvalidInputError
 from .grasp import hand_volume
-from .handmodel import JOINT_HAS_DOF, N_JOINTS, N_SEGMENTS
+from .handmodel import JOINT_HAS_DOF, N_JOINTS, N_SEGMENTS, joint_limits_deg
 from .kinematics import HandPose, forward_kinematics
 
 
@@ -54,23 +60,25 @@ class AvoidanceSettings:
     """Parameters of :func:`avoid_penetration` (module docstring): metres, frames."""
 
     tolerance: float = 0.0005
-    iterations: int = 15
+    iterations: int = 30
     ramp: int = 12
     w_pen: float = 10.0              # per mm of penetration
     w_contact: float = 10.0          # per mm of contact miss
     w_translation: float = 1.0       # per mm of palm translation
     w_rotation: float = 1.0          # per degree of palm rotation
     w_angle: float = 1.0 / 20.0      # per degree of joint angle
+    w_limit: float = 1.0             # per degree outside the soft joint range widened by:
+    limit_margin_deg: float = 20.0   # degrees (the sample phone grip's thumb is 28 beyond its range)
     damping: float = 1e-3
-    w_smooth: float = 3.0            # per unit of the regularisation, between consecutive frames
+    w_smooth: float = 30.0            # per unit of the regularisation, between consecutive frames
     reach: float = 0.015             # spheres farther than this from the surface are not queried, metres
-    margin: float = 0.0002           # spheres are pushed this far beyond the surface, metres
+    margin: float = 0.0005           # spheres are pushed this far beyond the surface, metres
     max_step: float = 0.001          # trust region per iteration: metres of palm translation
     max_turn: float = 0.035          # ... and radians of palm rotation or joint angle (2 degrees)
     step: float = 1e-4               # finite-difference step, metres or radians
 
     def __post_init__(self):
-        for name in ("tolerance", "reach", "w_smooth", "margin", "max_step", "max_turn", "w_pen", "w_contact", "w_translation", "w_rotation", "w_angle", "damping", "step"):
+        for name in ("tolerance", "reach", "w_smooth", "margin", "max_step", "max_turn", "w_limit", "limit_margin_deg", "w_pen", "w_contact", "w_translation", "w_rotation", "w_angle", "damping", "step"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise InvalidInputError(f"avoidance setting {name} must be a number >= 0, not {v!r}")
@@ -95,13 +103,72 @@ class Part:
 _DOFS = [(j, d) for j in range(N_JOINTS) for d in (0, 1) if JOINT_HAS_DOF[j, d]]
 
 
+_VOLUME_CACHE: dict = {}
+#: skin vertices farther than this outside the swept spheres join the volume as points, metres
+SKIN_EXCESS = 0.0005
+#: ... thinned to one per cube of this edge, metres
+SKIN_SPACING = 0.005
+#: skin influences per point (core.handmesh keeps 4)
+INFLUENCES = 4
+
+
 def _volume(anatomy: Anatomy):
-    """Concatenated swept spheres: segment (K,), local centres (K, 3), radii (K,)."""
+    """The hand's volume for the avoidance: influences (K, 4) segments, (K, 4, 3) local
+    positions in them, (K, 4) weights, and radii (K,); a point is sum_i w_i T_{seg_i} local_i.
+
+    The swept spheres of core.grasp.hand_volume, and the skinned mesh's vertices that lie outside
+    them by more than SKIN_EXCESS in the rest pose (the palm's flesh reaches up to 6 mm beyond its
+    plate of spheres, the thumb's metacarpal 4 mm; the fingers' under 1.2 mm), thinned to one per
+    SKIN_SPACING cube, as points of radius 0 skinned like the mesh (linear blend of their four
+    largest weights: the palmar flesh of a flexed joint bulges out of the capsules, measured 4 mm
+    at a middle finger's DIP), since the penetration metric of core.graspmetrics is measured on
+    that mesh.
+    """
+    from .graspmetrics import _hand
+    from .handmesh import skin_vertices
+
+    key = (anatomy.side, anatomy.rest_keypoints.tobytes(), anatomy.thickness.tobytes())
+    if key in _VOLUME_CACHE:
+        return _VOLUME_CACHE[key]
     vol = hand_volume(anatomy)
-    seg = np.concatenate([np.full(len(vol[s][0]), s) for s in range(N_SEGMENTS)])
-    pts = np.concatenate([vol[s][0] for s in range(N_SEGMENTS)])
+    rest = forward_kinematics(anatomy, HandPose.rest())
+    # spheres: one influence each (their segment, weight 1), padded to INFLUENCES
+    seg = np.zeros((0, INFLUENCES), int)
+    local = np.zeros((0, INFLUENCES, 3))
+    weight = np.zeros((0, INFLUENCES))
+    for s in range(N_SEGMENTS):
+        k = len(vol[s][0])
+        sg = np.zeros((k, INFLUENCES), int)
+        sg[:, 0] = s
+        lc = np.zeros((k, INFLUENCES, 3))
+        lc[:, 0] = vol[s][0]
+        w = np.zeros((k, INFLUENCES))
+        w[:, 0] = 1.0
+        seg, local, weight = np.concatenate([seg, sg]), np.concatenate([local, lc]), np.concatenate([weight, w])
     rad = np.concatenate([vol[s][1] for s in range(N_SEGMENTS)])
-    return seg, pts, rad
+    # skin vertices outside the spheres, skinned as the mesh is (linear blend of their 4 segments)
+    mesh, _ = _hand(anatomy)
+    verts = skin_vertices(mesh, anatomy, rest)
+    centres = np.concatenate([vol[s][0] @ rest[s, :3, :3].T + rest[s, :3, 3] for s in range(N_SEGMENTS)])
+    from scipy.spatial import cKDTree
+
+    near = cKDTree(centres).query(verts, k=8)[1]
+    excess = (np.linalg.norm(verts[:, None] - centres[near], axis=2) - rad[near]).min(axis=1)
+    out_idx = np.flatnonzero(excess > SKIN_EXCESS)
+    _, keep = np.unique(np.floor(verts[out_idx] / SKIN_SPACING).astype(np.int64), axis=0, return_index=True)
+    chosen = out_idx[np.sort(keep)]
+    w_all = np.asarray(mesh.weights, float)[chosen]                      # (C, 16)
+    top = np.argsort(w_all, axis=1)[:, ::-1][:, :INFLUENCES]
+    w_top = np.take_along_axis(w_all, top, axis=1)
+    w_top /= w_top.sum(axis=1, keepdims=True)
+    v = verts[chosen]
+    lc = np.einsum("cnji,cnj->cni", rest[top, :3, :3], v[:, None] - rest[top, :3, 3])   # rest-local per influence
+    out = (np.concatenate([seg, top]), np.concatenate([local, lc]), np.concatenate([weight, w_top]),
+           np.concatenate([rad, np.zeros(len(chosen))]))
+    if len(_VOLUME_CACHE) >= 8:
+        _VOLUME_CACHE.pop(next(iter(_VOLUME_CACHE)))
+    _VOLUME_CACHE[key] = out
+    return out
 
 
 def _apply(palm: np.ndarray, angles: np.ndarray, x: np.ndarray):
@@ -117,11 +184,42 @@ def _apply(palm: np.ndarray, angles: np.ndarray, x: np.ndarray):
     return p, a
 
 
-def _points(anatomy, palm, angles, seg, pts, extra=()):
-    """Sphere centres (..., K, 3) and extra points [(segment, (3,) local)] (..., E, 3), object frame."""
+def _blend(poses: np.ndarray, seg: np.ndarray, local: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Points sum_i w_i T_{seg_i} local_i: poses (..., 16, 4, 4) gathered per point -> (..., K, 3).
+
+    poses : (M, ..., 16, 4, 4) with seg (M, 4), local (M, 4, 3), weight (M, 4) per row m, or
+    (..., 16, 4, 4) with seg (K, 4) etc. for all points."""
+    out = 0.0
+    for i in range(seg.shape[-1]):
+        r = poses[..., seg[..., i], :3, :3]
+        c = poses[..., :3, 3][..., seg[..., i], :]
+        out = out + weight[..., i, None] * (np.einsum("...kab,kb->...ka", r, local[..., i, :]) + c)
+    return out
+
+
+def _gathered(poses: np.ndarray, seg: np.ndarray, local: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Per-row points: poses (M, [J,] 16, 4, 4), seg (M, 4), local (M, 4, 3), weight (M, 4) ->
+    (M, [J,] 3)."""
+    rows = np.arange(len(seg))
+    out = 0.0
+    extra = poses.ndim - 4            # 1 when there is a J axis
+    for i in range(seg.shape[1]):
+        if extra:
+            t = poses[rows, :, seg[:, i]]                                  # (M, J, 4, 4)
+            p = np.einsum("mjab,mb->mja", t[..., :3, :3], local[:, i]) + t[..., :3, 3]
+            out = out + weight[:, i, None, None] * p
+        else:
+            t = poses[rows, seg[:, i]]                                     # (M, 4, 4)
+            p = np.einsum("mab,mb->ma", t[:, :3, :3], local[:, i]) + t[:, :3, 3]
+            out = out + weight[:, i, None] * p
+    return out
+
+
+def _points(anatomy, palm, angles, volume, extra=()):
+    """Volume points (..., K, 3) and extra points [(segment, (3,) local)] (..., E, 3), object frame."""
+    seg, local, weight, _ = volume
     poses = forward_kinematics(anatomy, HandPose(palm, angles))         # (..., 16, 4, 4)
-    r, t = poses[..., seg, :3, :3], poses[..., :3, 3][..., seg, :]
-    centres = np.einsum("...kij,kj->...ki", r, pts) + t
+    centres = _blend(poses, seg, local, weight)
     if not extra:
         return centres, None
     es = np.array([s for s, _ in extra])
@@ -156,17 +254,64 @@ def _distance(parts, frames: np.ndarray, points: np.ndarray):
     return best, normal
 
 
-def sphere_penetration(anatomy: Anatomy, palm, angles, parts) -> np.ndarray:
+class _TrackedDistance:
+    """Signed distances of the same points over iterations, testing inside/outside only where a
+    point may have crossed the surface: a point that has moved less since its last test than its
+    distance to the surface then keeps its side (the occupancy tests of a many-shelled mesh are most
+    of the cost: the phone has 14 shells). Signed distance: minus the unsigned distance inside."""
+
+    def __init__(self, parts, frames: np.ndarray):
+        self.parts, self.frames = parts, frames
+        self.inside = self.slack = self.previous = None
+
+    def __call__(self, points: np.ndarray):
+        n_parts, m = len(self.parts), len(points)
+        if self.previous is None:
+            self.inside = np.zeros((n_parts, m), bool)
+            self.slack = np.full((n_parts, m), -1.0)
+        else:
+            self.slack -= np.linalg.norm(points - self.previous, axis=1)[None]
+        self.previous = points.copy()
+        best = np.full(m, np.inf)
+        normal = np.zeros((m, 3))
+        for i, part in enumerate(self.parts):
+            if part.poses is None:
+                local, rot = points, None
+            else:
+                pose = part.poses[self.frames]
+                rot = pose[:, :3, :3]
+                local = np.einsum("mji,mj->mi", rot, points - pose[:, :3, 3])
+            unsigned = part.surface.unsigned_distance(local)
+            check = np.flatnonzero(self.slack[i] <= 0.0)
+            if len(check):
+                self.inside[i, check] = part.surface.contains(local[check])
+                self.slack[i, check] = unsigned[check]
+            d = np.where(self.inside[i], -unsigned, unsigned)
+            diff = local - part.surface.closest_points(local)
+            norm = np.linalg.norm(diff, axis=1, keepdims=True)
+            nrm = np.where(norm > 1e-12, diff / np.maximum(norm, 1e-12), 0.0)
+            nrm = np.where(self.inside[i][:, None], -nrm, nrm)
+            if rot is not None:
+                nrm = np.einsum("mij,mj->mi", rot, nrm)
+            take = d < best
+            best = np.where(take, d, best)
+            normal = np.where(take[:, None], nrm, normal)
+        return best, normal
+
+
+def sphere_penetration(anatomy: Anatomy, palm, angles, parts, frames=None) -> np.ndarray:
     """(F,) metres: the deepest swept sphere's penetration max(0, r - d) on every frame.
 
     palm : (F, 4, 4) palm -> object; angles : (F, 15, 3) radians; parts : [Part]
+    frames : (F,) the frames of the parts' poses these are (default 0..F-1)
     """
-    seg, pts, rad = _volume(anatomy)
+    volume = _volume(anatomy)
+    rad = volume[3]
     palm, angles = np.asarray(palm, float), np.asarray(angles, float)
-    centres, _ = _points(anatomy, palm, angles, seg, pts)                # (F, K, 3)
-    frames = np.repeat(np.arange(len(palm)), len(seg))
-    d, _ = _distance(parts, frames, centres.reshape(-1, 3))
-    return np.maximum(rad[None] - d.reshape(len(palm), len(seg)), 0.0).max(axis=1)
+    centres, _ = _points(anatomy, palm, angles, volume)                  # (F, K, 3)
+    frames = np.arange(len(palm)) if frames is None else np.asarray(frames)
+    d, _ = _distance(parts, np.repeat(frames, len(rad)), centres.reshape(-1, 3))
+    return np.maximum(rad[None] - d.reshape(len(palm), len(rad)), 0.0).max(axis=1)
 
 
 def _weights(settings: AvoidanceSettings) -> np.ndarray:
@@ -175,14 +320,18 @@ def _weights(settings: AvoidanceSettings) -> np.ndarray:
     return w
 
 
-def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None):
+def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None, start=None, only=None):
     """Gauss-Newton over the frames ``frames`` (sorted) at once: x (N, 6 + D); ``linked`` (N - 1,)
-    bool: frames i and i + 1 are neighbours in the smoothness term (default: consecutive)."""
+    bool: frames i and i + 1 are neighbours in the smoothness term (default: consecutive);
+    ``start``: initial x (N, 6 + D); ``only`` (N,) bool: the frames that move (the others stay at
+    ``start``, as fixed neighbours)."""
     from .synthesis import pad_anchor
 
-    seg, pts, rad = _volume(anatomy)
+    volume = _volume(anatomy)
+    seg, local, weight, rad = volume
     n, dim = len(frames), 6 + len(_DOFS)
-    x = np.zeros((n, dim))
+    x = np.zeros((n, dim)) if start is None else np.array(start, dtype=float)
+    moving = np.ones(n, bool) if only is None else np.asarray(only, bool)
     base_p, base_a = palm[frames], angles[frames]
     extra = [(int(s), pad_anchor(anatomy, int(s))) for s, _, _ in wishes]
     extra_seg = np.array([e for e, _ in extra], int)
@@ -191,13 +340,18 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None):
     target = np.array([[w[2][f] for w in wishes] for f in frames], float).reshape(n, len(wishes), 3)
     reg = _weights(settings)
     eye = np.eye(dim)
+    dof_j = np.array([j for j, _ in _DOFS])
+    dof_d = np.array([d for _, d in _DOFS])
+    limits = np.radians(joint_limits_deg(anatomy.side))[dof_j, dof_d]          # (D, 2)
+    widen = np.radians(settings.limit_margin_deg)
+    lim_lo, lim_hi = limits[:, 0][None] - widen, limits[:, 1][None] + widen
     limit = np.concatenate([np.full(3, settings.max_step), np.full(3 + len(_DOFS), settings.max_turn)])
     # only spheres that start within ``reach`` of the surface are queried
     p0, a0 = _apply(base_p, base_a, x)
-    c0, _ = _points(anatomy, p0, a0, seg, pts)
+    c0, _ = _points(anatomy, p0, a0, volume)
     reach = settings.reach
-    d0, _ = _distance(parts, np.repeat(frames, len(seg)), c0.reshape(-1, 3))
-    near = (d0.reshape(n, len(seg)) - rad[None]) < reach
+    d0, _ = _distance(parts, np.repeat(frames, len(rad)), c0.reshape(-1, 3))
+    near = (d0.reshape(n, len(rad)) - rad[None]) < reach
     rows, cols = np.nonzero(near)
     # neighbours in time among the solved frames (the smoothness term)
     linked = np.diff(frames) == 1 if linked is None else np.asarray(linked, bool)
@@ -205,28 +359,31 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None):
     nxt = np.r_[linked, False]
     count = (prev.astype(float) + nxt)[:, None]
     smooth = (settings.w_smooth * reg) ** 2
+    tracked = _TrackedDistance(parts, frames[rows])
     for _ in range(settings.iterations):
         # x and its finite-difference neighbours: (N, 1 + dim, dim)
         trial = np.repeat(x[:, None, :], dim + 1, axis=1)
         trial[:, 1:, :] += settings.step * eye[None]
         p, a = _apply(base_p[:, None], base_a[:, None], trial)
         poses = forward_kinematics(anatomy, HandPose(p, a))             # (N, 1+dim, 16, 4, 4)
-        sel = poses[rows, :, seg[cols]]                                  # (M, 1+dim, 4, 4)
-        centres = np.einsum("mjab,mb->mja", sel[..., :3, :3], pts[cols]) + sel[..., :3, 3]
-        dn, normal = _distance(parts, frames[rows], centres[:, 0])
+        centre = _gathered(poses[rows, 0], seg[cols], local[cols], weight[cols])          # (M, 3)
+        dn, normal = tracked(centre)
         depth = rad[cols] + settings.margin - dn                         # (M,) metres
-        on = depth > 0
-        dc = (centres[:, 1:] - centres[:, :1]) / settings.step          # (M, dim, 3)
-        # residual w (r - d): d(d)/dx = normal . dc/dx
-        r_m = np.where(on, settings.w_pen * 1e3 * depth, 0.0)
-        j_m = np.where(on[:, None], -settings.w_pen * 1e3 * np.einsum("mc,mjc->mj", normal, dc), 0.0)
+        on = np.flatnonzero(depth > 0)
         jtj = np.zeros((n, dim, dim))
         jtr = np.zeros((n, dim))
-        if len(rows):
-            # rows are sorted (np.nonzero): sums per frame by reduceat over the row starts
-            starts = np.r_[0, np.flatnonzero(np.diff(rows)) + 1]
-            jtj[rows[starts]] = np.add.reduceat(j_m[:, :, None] * j_m[:, None, :], starts, axis=0)
-            jtr[rows[starts]] = np.add.reduceat(j_m * r_m[:, None], starts, axis=0)
+        if len(on):
+            # derivatives only where a sphere penetrates: (A, dim, 3)
+            r_on, c_on = rows[on], cols[on]
+            moved = _gathered(poses[r_on, 1:], seg[c_on], local[c_on], weight[c_on])      # (A, dim, 3)
+            dc = (moved - centre[on][:, None]) / settings.step
+            # residual w (r - d): d(d)/dx = normal . dc/dx
+            r_m = settings.w_pen * 1e3 * depth[on]
+            j_m = -settings.w_pen * 1e3 * np.einsum("mc,mjc->mj", normal[on], dc)
+            # r_on is sorted (np.nonzero): sums per frame by reduceat over the row starts
+            starts = np.r_[0, np.flatnonzero(np.diff(r_on)) + 1]
+            jtj[r_on[starts]] = np.add.reduceat(j_m[:, :, None] * j_m[:, None, :], starts, axis=0)
+            jtr[r_on[starts]] = np.add.reduceat(j_m * r_m[:, None], starts, axis=0)
         if extra:
             pads = np.einsum("njeab,eb->njea", poses[:, :, extra_seg, :3, :3], extra_pts) \
                 + poses[..., :3, 3][:, :, extra_seg]                    # (N, 1+dim, E, 3)
@@ -236,20 +393,53 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None):
             dp = np.where(active[:, None, :, None], dp, 0.0)
             jtj += np.einsum("njec,niec->nji", dp, dp)
             jtr += np.einsum("njec,nec->nj", dp, miss)
+        # the soft joint ranges (hand-model.md): residual w_limit * excess (degrees), slope +-1
+        angle_now = base_a[:, dof_j, dof_d] + x[:, 6:]                      # (N, D) radians
+        over = np.maximum(angle_now - lim_hi, 0.0) - np.maximum(lim_lo - angle_now, 0.0)
+        w_lim = settings.w_limit * np.degrees(1.0)
+        active_lim = over != 0.0
+        jtj[:, 6:, 6:] += np.einsum("nd,de->nde", active_lim * w_lim ** 2, np.eye(len(_DOFS)))
+        jtr[:, 6:] += w_lim ** 2 * over
         jtj += np.diag(reg ** 2)[None] + settings.damping * eye[None]
         jtr += (reg ** 2)[None] * x
-        # smoothness, linearised with the neighbours' current values (block Jacobi)
+        # smoothness between linked frames: its gradient, and the step of the whole chain at once
+        # (the system is block-tridiagonal; a per-frame (Jacobi) step oscillated, the thumb's IP
+        # joint flipping by 60 degrees between frames)
         jtj += count[:, :, None] * np.diag(smooth)[None]
         pull = np.zeros_like(x)
         pull[prev] += x[prev] - x[np.flatnonzero(prev) - 1]
         pull[nxt] += x[nxt] - x[np.flatnonzero(nxt) + 1]
         jtr += smooth[None] * pull
-        dx = -np.linalg.solve(jtj, jtr[..., None])[..., 0]
+        dx = -_block_tridiagonal_solve(jtj, smooth, linked, jtr)
         # a trust region: the linear model holds for small motions only (a thumb turned by 15
         # degrees to clear 1 mm swings into the object elsewhere)
         scale = np.maximum(np.abs(dx) / limit[None], 1.0).max(axis=1, keepdims=True)
-        x = x + dx / scale
+        x = x + np.where(moving[:, None], dx / scale, 0.0)
     return x
+
+
+def _block_tridiagonal_solve(diagonal: np.ndarray, coupling: np.ndarray, linked: np.ndarray,
+                             rhs: np.ndarray) -> np.ndarray:
+    """Solve the block-tridiagonal system (Thomas algorithm): blocks ``diagonal`` (N, d, d) on the
+    diagonal, -diag(``coupling``) (d,) between frames i and i + 1 where ``linked[i]`` (N - 1,),
+    right-hand side (N, d). Returns (N, d)."""
+    n, d = rhs.shape
+    c_prime = np.zeros((n, d, d))
+    d_prime = np.zeros((n, d))
+    off = -np.diag(coupling)
+    for i in range(n):
+        block, r = diagonal[i], rhs[i]
+        if i > 0 and linked[i - 1]:
+            block = block - off @ c_prime[i - 1]
+            r = r - off @ d_prime[i - 1]
+        upper = off if i < n - 1 and linked[i] else np.zeros((d, d))
+        solved = np.linalg.solve(block, np.column_stack([upper, r]))
+        c_prime[i], d_prime[i] = solved[:, :d], solved[:, d]
+    out = np.zeros((n, d))
+    out[n - 1] = d_prime[n - 1]
+    for i in range(n - 2, -1, -1):
+        out[i] = d_prime[i] - c_prime[i] @ out[i + 1]
+    return out
 
 
 def _ease(corrections: np.ndarray, fixed: np.ndarray, ramp: int) -> np.ndarray:
@@ -296,6 +486,13 @@ def avoid_penetration(anatomy: Anatomy, palm, angles, parts, wishes=(), settings
     wishes = [(int(s), np.asarray(a, bool), np.asarray(p, float)) for s, a, p in wishes]
     before = sphere_penetration(anatomy, palm, angles, parts)
     bad = before > settings.tolerance
+    if bad.any() and wishes:
+        # frames with an active wish near a corrected frame are solved too (their wish kept), not
+        # eased: an eased neighbour's correction would lift the pad off its point
+        wished = np.any([a for _, a, _ in wishes], axis=0)
+        idx = np.flatnonzero(bad)
+        near = np.min(np.abs(np.arange(frames)[:, None] - idx[None]), axis=1) <= settings.ramp
+        bad = bad | (wished & near)
     info = {"frames": int(bad.sum()), "before_mm": round(float(before.max()) * 1e3, 3),
             "after_mm": round(float(before.max()) * 1e3, 3), "worst_frame": int(np.argmax(before))}
     if not bad.any():

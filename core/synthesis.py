@@ -111,6 +111,7 @@ from .kinematics import HandPose, forward_kinematics, limit_excess
 from .objectstates import StateSettings, Transition, motion
 
 POINT_ROUND = 1e-4          # metres: cache keys round the wish points to 0.1 mm
+START_FADE_S = 0.4          # seconds: a replay's offset from the pose it starts at fades over this
 
 
 # =====================================================================================
@@ -242,7 +243,7 @@ class SynthesisSettings:
     contact_sigma: float = 0.002
     split_distance: float = 0.001
     polish: bool = True
-    edit_radius: float = 0.01
+    edit_radius: float = 0.03
     time_scale: str = "duration"
     min_time_scale: float = 0.25
     max_time_scale: float = 4.0
@@ -573,9 +574,10 @@ class Synthesizer:
         return self._replays[key]
 
     # -- contact keys ------------------------------------------------------------------------
-    def key_pose(self, wishes, state: int):
+    def key_pose(self, wishes, state: int, parts=None):
         """The contact key of ``wishes`` [(segment name, (3,) point)] in ``state``: (HandPose palm ->
-        object, info dict). Cached (module docstring)."""
+        object, info dict). Cached (module docstring). ``parts``: the object's parts on the key's
+        first frame ([core.intersection.Part], poses (1, 4, 4)), for the key's intersection avoidance."""
         wishes = sorted((str(n), np.asarray(p, float)) for n, p in wishes)
         key = (tuple((n, tuple(np.round(p / POINT_ROUND).astype(np.int64))) for n, p in wishes), int(state))
         if key in self.cache:
@@ -616,6 +618,16 @@ class Synthesizer:
             start = HandPose(result.pose.palm, result.pose.angles)
             self.misses += 1
         pose = polish_contacts(self.anatomy, surface, start, targets) if self.settings.polish else start
+        if self.settings.avoid_penetration and parts:
+            # the key itself out of the object as the artist animated it (the grasp and the polish
+            # see the model's rest mesh, and the polish only the wished segment): a longer solve with
+            # a wider trust region than the shot's, the wishes kept
+            key_settings = dataclasses.replace(self.settings.avoidance, iterations=40, max_turn=0.1,
+                                               max_step=0.003, ramp=0)
+            palm1, angles1, _ = avoid_penetration(self.anatomy, pose.palm[None], pose.angles[None], parts,
+                                                  [(sg, np.ones(1, bool), p[None]) for sg, p in targets],
+                                                  key_settings)
+            pose = HandPose(palm1[0], angles1[0])
         miss = np.linalg.norm(_pad_points(self.anatomy, pose, segs) - np.array([p for _, p in targets]), axis=1)
         info = {"segments": [n for n, _ in wishes], "points": [p.tolist() for _, p in wishes], "state": int(state),
                 "how": how, "miss_mm": (miss * 1e3).round(3).tolist(),
@@ -673,8 +685,13 @@ class Synthesizer:
 
         keys_out = []
         items = []           # (start, end, kind, payload)
+        shot_parts = animation.parts
+        if shot_parts is None and not getattr(self.model, "articulation_names", None):
+            shot_parts = [Part(self.surface())]
         for i, (a, b, wishes) in enumerate(runs):
-            pose, info = self.key_pose(wishes, stable_state(a))
+            key_parts = None if not shot_parts else [
+                Part(pt.surface, None if pt.poses is None else pt.poses[a:a + 1]) for pt in shot_parts]
+            pose, info = self.key_pose(wishes, stable_state(a), key_parts)
             info.update(first=a, last=b)
             keys_out.append((a, "contact", info))
             items.append([a, b, "contact", pose])
@@ -773,6 +790,14 @@ class Synthesizer:
                     target = HandPose(part_p[-1], part_a[-1])
                 n = b - a + 1
                 start_a = angles[a - 1] if a > 0 else cur_a
+                # the replay starts where the hand is: its offset from the replay's first pose fades
+                # out over START_FADE_S (at most a third of the piece) with a smoothstep, so that the
+                # first frames do not jump (eq. 6.2's sqrt profile put 40 % of a 45 degree offset
+                # into the first frame)
+                lead = min(max(2, int(round(START_FADE_S * fps))), max(n // 3, 1))
+                u = np.clip(np.arange(n + 1) / lead, 0.0, 1.0)
+                fade = 1.0 - u * u * (3.0 - 2.0 * u)
+                part_a = part_a + fade[:, None, None] * (start_a - part_a[0])[None]
                 angles[a:b + 1] = blended_transition(part_a, start_a, target.angles, n, settings.alpha)
                 # the palm: the replay's motion, corrected from the current palm to the next one
                 start_p = palm[a - 1] if a > 0 else cur_p
@@ -785,9 +810,7 @@ class Synthesizer:
         if last < frames - 1:
             angles[last + 1:], palm[last + 1:] = cur_a, cur_p
         if settings.avoid_penetration:
-            parts = animation.parts
-            if parts is None and not getattr(self.model, "articulation_names", None):
-                parts = [Part(self.surface())]
+            parts = shot_parts
             if parts:
                 yield total - 1, total, "intersection avoidance"
                 wishes = [(SEGMENT_NAMES.index(w.segment), w.active, w.point) for w in animation.contacts]

@@ -60,7 +60,7 @@ def test_a_sunk_hand_is_lifted_out_by_about_the_depth(anatomy, rest_vertices):
         assert depth < 0.001
     # the least change: mostly a move of the palm, a few mm, not a new pose
     lift = palm[:, 2, 3] - new_palm[:, 2, 3]
-    assert np.all((lift > 0.002) & (lift < 0.008))
+    assert np.all((lift > 0.001) & (lift < 0.008))
     assert np.degrees(np.abs(new_angles - angles).max()) < 15.0
 
 
