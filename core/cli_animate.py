@@ -125,11 +125,12 @@ def check_shot(blend, export=None, render_dir=None, save=None) -> dict:
 
 
 # -- the child process ---------------------------------------------------------------------------------------------
-def child_job(paths: dict, engine="cycles", frames=None, tile=(320, 240), columns=4, preset=None) -> dict:
+def child_job(paths: dict, engine="cycles", frames=None, tile=(320, 240), columns=4, preset=None,
+              metrics_dir=None) -> dict:
     """The JSON object the child passes to ``hoi_addon.shots.animate_shot`` as keyword arguments."""
     return {"blend_path": paths["blend"], "export": paths["export"], "render_dir": paths["render_dir"],
             "save": paths["save"], "frames": frames, "engine": engine, "tile": list(tile), "columns": columns,
-            "preset": preset}
+            "preset": preset, "metrics_dir": metrics_dir}
 
 
 def child_command(job: dict) -> list[str]:
@@ -212,7 +213,8 @@ def _summary(result: dict) -> list[str]:
     lines = [f"{Path(result['blend']).name}: action {result['action']!r} on {result['hand']!r} for "
              f"{result['object']!r}, frames {first}-{last} ({result['frame_count']}), "
              f"{result['seconds']['total']:.1f} s"]
-    for key, what in (("fbx", "fbx"), ("png", "contact sheet"), ("saved", "saved")):
+    for key, what in (("fbx", "fbx"), ("png", "contact sheet"), ("metrics_json", "metrics"), ("metrics_png", "metrics plot"),
+                      ("saved", "saved")):
         if result.get(key):
             lines.append(f"  {what}: {result[key]}")
     return lines
@@ -238,8 +240,14 @@ def cmd_animate(args) -> int:
             raise FileFormatError(f"{scene}: no such .blend file")
         paths = check_shot(scene, export=_output("export", args.export, scene, ".fbx", several),
                            render_dir=args.render, save=_output("save", args.save, scene, ".blend", several))
+        metrics_dir = None
+        if args.metrics is not None:
+            folder = Path(args.metrics)
+            if not folder.is_dir():
+                raise ExportError(f"{args.metrics}: the metrics folder does not exist; create it or choose another")
+            metrics_dir = str(folder.absolute())
         jobs.append(child_job(paths, engine=args.engine, frames=args.frames, tile=tile, columns=args.columns,
-                              preset=args.preset))
+                              preset=args.preset, metrics_dir=metrics_dir))
     if not jobs:
         raise InvalidInputError("no scene given")
 
@@ -284,6 +292,9 @@ def add_commands(sub) -> None:
                                                        "to this FBX; a folder: <scene>.fbx in it")
     p.add_argument("--preset", choices=PRESETS, help="FBX bone names (default: the scene's HOI setting, RIGIFY)")
     p.add_argument("--render", metavar="DIR", help="render a contact sheet DIR/<scene>_contact_sheet.png")
+    p.add_argument("--metrics", metavar="DIR",
+                   help="write DIR/<scene>_metrics.json and _metrics.png: penetration of the hand into the object, "
+                        "contact distances and joint steps on every frame (core.shotmetrics)")
     p.add_argument("--engine", choices=ENGINES, default="cycles",
                    help="contact sheet renderer: cycles (CPU, 16 samples, denoised; about 1-2 s a tile) or "
                         "workbench (about 0.2 s a tile); default cycles")

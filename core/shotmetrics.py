@@ -139,9 +139,10 @@ def shot_metrics(anatomy: Anatomy, palm_object, angles, surfaces, contacts=(), p
     """Metrics of a shot, every frame (module docstring).
 
     anatomy : the animated hand; palm_object : (F, 4, 4) palm -> object, metres;
-    angles : (F, 15, 3) radians; surfaces : ObjectSurface or callable frame -> ObjectSurface
-    (object frame); contacts : core.synthesis.ContactWish list (points in the object frame);
-    progress : optional callable(done, total, label)
+    angles : (F, 15, 3) radians; surfaces : ObjectSurface, or a callable frame -> ObjectSurface
+    (object frame), or a list of core.intersection.Part (the object's rigid parts as the scene
+    animates them: the deepest penetration over the parts); contacts : core.synthesis.ContactWish
+    list (points in the object frame); progress : optional callable(done, total, label)
     """
     if not isinstance(anatomy, Anatomy):
         raise InvalidInputError(f"shot_metrics needs an Anatomy, not {type(anatomy).__name__}")
@@ -151,7 +152,20 @@ def shot_metrics(anatomy: Anatomy, palm_object, angles, surfaces, contacts=(), p
         raise InvalidInputError(f"shot_metrics: palm_object must be (F, 4, 4) and angles (F, 15, 3), not "
                                 f"{palm_object.shape} and {angles.shape}")
     frames = len(palm_object)
-    surface_of = surfaces if callable(surfaces) else (lambda f: surfaces)
+    if isinstance(surfaces, (list, tuple)):
+        parts = list(surfaces)
+        for i, part in enumerate(parts):
+            if part.poses is not None and np.shape(part.poses) != (frames, 4, 4):
+                raise InvalidInputError(f"shot_metrics: part {i} has poses {np.shape(part.poses)}, expected "
+                                        f"({frames}, 4, 4) part -> object")
+
+        def surface_of(f):
+            return [(part.surface, None if part.poses is None else part.poses[f]) for part in parts]
+    else:
+        single = surfaces if callable(surfaces) else (lambda f: surfaces)
+
+        def surface_of(f):
+            return [(single(f), None)]
     segment_poses = forward_kinematics(anatomy, HandPose(palm_object, angles))      # (F, 16, 4, 4)
     pen = np.zeros(frames)
     contact_mm, names = {}, {}
@@ -162,11 +176,12 @@ def shot_metrics(anatomy: Anatomy, palm_object, angles, surfaces, contacts=(), p
         contact_mm[i] = np.full(frames, np.nan)
         names[i] = wish.segment
     for f in range(frames):
-        surface = surface_of(f)
-        if not isinstance(surface, ObjectSurface):
-            raise InvalidInputError(f"shot_metrics: the surface of frame {f} is a {type(surface).__name__}, "
-                                    f"not an ObjectSurface")
-        pen[f] = max_penetration(anatomy, segment_poses[f], surface) * 1000.0
+        for surface, pose in surface_of(f):
+            if not isinstance(surface, ObjectSurface):
+                raise InvalidInputError(f"shot_metrics: the surface of frame {f} is a {type(surface).__name__}, "
+                                        f"not an ObjectSurface")
+            local = segment_poses[f] if pose is None else np.linalg.inv(pose) @ segment_poses[f]
+            pen[f] = max(pen[f], max_penetration(anatomy, local, surface) * 1000.0)
         for i, wish in enumerate(contacts):
             if wish.active[f]:
                 seg = SEGMENT_NAMES.index(wish.segment)

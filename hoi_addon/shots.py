@@ -119,8 +119,38 @@ def _remove_quietly(path):
         pass
 
 
+def measure_shot(scene, rig, obj, action=None):
+    """core.shotmetrics of the hand's Action against the object as the scene animates it.
+
+    The pose is read back from the Action (hoi_addon.actions.read_pose_action) over the Action's
+    frame range, the object's pose, parts (its closed meshes) and contact empties from
+    hoi_addon.scene_input.read_object_animation. Returns (ShotMetrics, first frame).
+    Raises SceneError when the object has no closed mesh to measure against.
+    """
+    import numpy as np
+
+    from ..core.shotmetrics import shot_metrics
+    from .actions import read_pose_action
+    from .rig import anatomy_of
+    from .scene_input import read_object_animation
+
+    action = action or (rig.animation_data.action if rig.animation_data is not None else None)
+    if action is None:
+        raise SceneError(f"hand {rig.name!r} has no action to measure")
+    start, end = (int(round(v)) for v in action.frame_range)
+    animation, _ = read_object_animation(scene, obj, start, end)
+    if not animation.parts:
+        raise SceneError(f"object {obj.name!r} has no closed mesh to measure the hand against")
+    pose = read_pose_action(rig, action, frames=range(start, end + 1))
+    world = np.array(rig.matrix_world, dtype=float) @ pose.palm
+    palm_object = np.linalg.inv(animation.object_pose) @ world
+    metrics = shot_metrics(anatomy_of(rig), palm_object, pose.angles, animation.parts, animation.contacts)
+    return metrics, start
+
+
 def animate_shot(blend_path, export=None, render_dir=None, save=None, frames=None, engine="cycles",
-                 tile=contact_sheet.TILE, columns=contact_sheet.COLUMNS, preset=None, progress=None) -> dict:
+                 tile=contact_sheet.TILE, columns=contact_sheet.COLUMNS, preset=None, progress=None,
+                 metrics_dir=None) -> dict:
     """Synthesize the hand of the shot ``blend_path`` and write the outputs asked for.
 
     blend_path : the input .blend (never written)
@@ -131,10 +161,12 @@ def animate_shot(blend_path, export=None, render_dir=None, save=None, frames=Non
     engine, tile, columns : of the contact sheet ("cycles" or "workbench", (width, height) px, tiles a row)
     preset : FBX bone names (core.naming.PRESETS); None: the scene's HOI setting (RIGIFY by default)
     progress : a callable taking one line per step (default: print)
+    metrics_dir : an existing folder for ``<blend stem>_metrics.json`` and ``_metrics.png``
+        (core.shotmetrics: penetration, contact distance and joint steps per frame), or None
 
     Returns {"blend", "scene", "hand", "object", "action", "frames" [start, end], "frame_count",
-    "fbx", "bones", "png", "sheet_frames", "saved", "seconds" {"open", "synthesize", "export",
-    "render", "save", "total"}} (paths absolute, None where not asked). Raises HoiError subclasses
+    "fbx", "bones", "png", "sheet_frames", "saved", "metrics" (summary dict), "metrics_json",
+    "metrics_png", "seconds" {"open", "synthesize", "export", "render", "save", "metrics", "total"}} (paths absolute, None where not asked). Raises HoiError subclasses
     (FileFormatError, SceneError, InvalidInputError, ExportError) naming the .blend or the path.
 
     It opens ``blend_path`` in the running Blender: the file open before is closed, unsaved.
@@ -143,6 +175,10 @@ def animate_shot(blend_path, export=None, render_dir=None, save=None, frames=Non
     say = progress or _print
     paths = check_shot(blend_path, export=export, render_dir=render_dir, save=save)
     blend = paths["blend"]
+    if metrics_dir is not None and not os.path.isdir(metrics_dir):
+        from ..core.errors import ExportError
+
+        raise ExportError(f"{metrics_dir}: the metrics folder does not exist; create it or choose another folder")
     name = os.path.basename(blend)
     if preset is not None and preset not in PRESETS:
         raise InvalidInputError(f"unknown bone naming preset {preset!r}; choose one of {', '.join(PRESETS)}")
@@ -152,9 +188,10 @@ def animate_shot(blend_path, export=None, render_dir=None, save=None, frames=Non
         if isinstance(columns, bool) or not isinstance(columns, int) or columns < 1:
             raise InvalidInputError(f"the contact sheet needs a whole number of columns >= 1, not {columns!r}")
     stamp = _stamp(blend)
-    seconds = dict.fromkeys(("open", "synthesize", "export", "render", "save"), 0.0)
+    seconds = dict.fromkeys(("open", "synthesize", "export", "render", "save", "metrics"), 0.0)
     written = []
-    result = {"blend": blend, "fbx": None, "bones": None, "png": None, "sheet_frames": None, "saved": None}
+    result = {"blend": blend, "fbx": None, "bones": None, "png": None, "sheet_frames": None, "saved": None,
+              "metrics": None, "metrics_json": None, "metrics_png": None}
     try:
         t = time.monotonic()
         say(f"{PREFIX}: open {blend}")
@@ -210,6 +247,26 @@ def animate_shot(blend_path, export=None, render_dir=None, save=None, frames=Non
             result.update(png=sheet["path"], sheet_frames=sheet["frames"])
             seconds["render"] = time.monotonic() - t
 
+        if metrics_dir is not None:
+            from ..core.shotmetrics import plot_shot_metrics, write_shot_metrics
+
+            t = time.monotonic()
+            stem = os.path.splitext(name)[0]
+            json_path = os.path.abspath(os.path.join(metrics_dir, f"{stem}_metrics.json"))
+            png_path = os.path.abspath(os.path.join(metrics_dir, f"{stem}_metrics.png"))
+            say(f"{PREFIX}: metrics of every frame to {json_path}")
+            metrics, first = measure_shot(scene, rig, obj, action)
+            write_shot_metrics(json_path, metrics, shot=name)
+            written.append(json_path)
+            plot_shot_metrics(metrics, png_path, title=f"{name}: {action.name}", first_frame=first)
+            written.append(png_path)
+            summary = metrics.summary()
+            result.update(metrics=summary, metrics_json=json_path, metrics_png=png_path)
+            say(f"{PREFIX}: max penetration {summary['max_penetration_mm']:.2f} mm ({summary['frames_over_2mm']} "
+                f"frames over 2 mm), max contact distance {summary['max_contact_mm']:.2f} mm, max joint step "
+                f"{summary['max_joint_step_deg']:.1f} deg")
+            seconds["metrics"] = time.monotonic() - t
+
         if paths["save"]:
             t = time.monotonic()
             say(f"{PREFIX}: save the animated scene to {paths['save']}")
@@ -245,4 +302,4 @@ def animate_shot(blend_path, export=None, render_dir=None, save=None, frames=Non
     return result
 
 
-__all__ = ["animate_shot"]
+__all__ = ["animate_shot", "measure_shot"]

@@ -15,6 +15,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 import pytest
+from PIL import Image
 
 from tests.blender import fbx_tools
 
@@ -241,7 +242,7 @@ def test_animate_shot_writes_every_output_and_never_the_input(addon, model_file,
     assert result["fbx"] == str(out / "shot.fbx") and len(result["bones"]) == 16
     assert result["png"] == str(out / "shot_contact_sheet.png") and result["sheet_frames"] == [1, 14, 27, 40]
     assert result["saved"] == str(out / "animated.blend")
-    assert set(result["seconds"]) == {"open", "synthesize", "export", "render", "save", "total"}
+    assert set(result["seconds"]) == {"open", "synthesize", "export", "render", "save", "metrics", "total"}
     json.dumps(result)  # plain data: the child process sends it as JSON
     assert listing(out) == ["animated.blend", "shot.fbx", "shot_contact_sheet.png"]
     check_fbx(out / "shot.fbx")
@@ -259,6 +260,40 @@ def test_animate_shot_writes_every_output_and_never_the_input(addon, model_file,
     assert os.path.samefile(bpy.path.abspath(obj["hoi_model"]), tmp_path / "camera.hoimodel")
     # the open file stays the saved copy's path, never the input's: the input is still untouched
     assert file_state(blend) == before
+
+
+def test_animate_shot_measures_every_frame(addon, model_file, tmp_path):
+    """--metrics: per-frame penetration, contacts and joint steps, as core.shotmetrics measures the
+    Action read back against the scene's own object mesh; the JSON lists every frame."""
+    from hoi_animator.core.graspmetrics import ObjectSurface
+    from hoi_animator.core.objects import make_object
+    from hoi_animator.core.shotmetrics import shot_metrics
+    from hoi_animator.hoi_addon.actions import read_pose_action
+    from hoi_animator.hoi_addon.rig import anatomy_of
+    from hoi_animator.hoi_addon.scene_input import find_pairing, read_object_animation
+    from hoi_animator.hoi_addon.shots import animate_shot
+
+    blend = save_scene(tmp_path, model_file)
+    out = tmp_path / "out"
+    out.mkdir()
+    result = animate_shot(blend, metrics_dir=out, progress=lambda line: None)
+    assert listing(out) == ["shot_metrics.json", "shot_metrics.png"]
+    data = json.loads((out / "shot_metrics.json").read_text())
+    assert data["format"] == "hoi.shot-metrics" and data["summary"]["frames"] == FRAMES
+    assert len(data["per_frame"]["penetration_mm"]) == FRAMES
+    assert len(data["per_frame"]["joint_step_deg"]) == FRAMES - 1
+    assert result["metrics"] == data["summary"]
+    with Image.open(out / "shot_metrics.png") as image:
+        assert image.size[0] > 400
+    # the same numbers from the camera's own analytic mesh (core.objects), not the scene's copy
+    scene = bpy.context.scene
+    rig, obj = find_pairing(scene)
+    animation, _ = read_object_animation(scene, obj, 1, FRAMES)
+    pose = read_pose_action(rig, frames=range(1, FRAMES + 1))
+    palm_object = np.linalg.inv(animation.object_pose) @ np.array(rig.matrix_world) @ pose.palm
+    vertices, faces, _ = make_object("camera").mesh()
+    truth = shot_metrics(anatomy_of(rig), palm_object, pose.angles, ObjectSurface(vertices, faces, "camera"))
+    np.testing.assert_allclose(data["per_frame"]["penetration_mm"], truth.penetration_mm, atol=0.01)
 
 
 @pytest.mark.parametrize("case", ["missing", "not a blend", "no hand", "no model", "model file missing",

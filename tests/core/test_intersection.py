@@ -157,3 +157,20 @@ def test_shot_metrics_per_frame(anatomy, rest_vertices, tmp_path):
 
     data = json.loads((tmp_path / "m.json").read_text())
     assert data["per_frame"]["contact_mm"]["0"]["values"][2] is None
+
+
+def test_shot_metrics_over_parts_match_the_posed_mesh(anatomy):
+    """The phone's lid as a moving Part measures as the posed object's mesh (core.objects)."""
+    phone = make_object("phone")
+    lid = np.array([0.0, 1.0, 2.8])
+    parts = object_parts(phone, {"lid": lid}, 3)
+    surfaces = articulated_surfaces(phone, {"lid": lid})
+    # the hand with its palm on the open lid's inner face region: some frames touch, some not
+    kp = phone.feature("lid_push", {"lid": 0.0})
+    palm = np.broadcast_to(np.eye(4), (3, 4, 4)).copy()
+    palm[:, :3, 3] = kp + (0.0, -0.05, 0.0)
+    angles = np.zeros((3, 15, 3))
+    by_parts = shot_metrics(anatomy, palm, angles, parts).penetration_mm
+    by_mesh = shot_metrics(anatomy, palm, angles, surfaces).penetration_mm
+    assert by_mesh.max() > 1.0                     # the placement does penetrate somewhere
+    np.testing.assert_allclose(by_parts, by_mesh, atol=0.05)
