@@ -298,7 +298,10 @@ class TrainedObject:
 
 
 def _prior_arrays(prior, prefix: str) -> dict:
-    """The arrays of core.prior.HandPrior.save, keys prefixed."""
+    """The arrays of core.prior.HandPrior.save, keys prefixed (none for a state without a prior:
+    a state observed without the hand holding the object)."""
+    if prior is None:
+        return {}
     counts = np.array([len(c) for c in prior.contacts], np.int64)
     return {prefix + k: v for k, v in {
         "samples": prior.samples, "weights": prior.weights, "sequence_index": prior.sequence_index,
@@ -319,6 +322,8 @@ def _prior_from(data, prefix: str, source: str):
     def get(key):
         return data[prefix + key]
 
+    if prefix + "samples" not in data:
+        return None
     counts = get("contact_counts")
     cuts = np.cumsum(counts)[:-1]
     anatomy_json = str(get("anatomy"))

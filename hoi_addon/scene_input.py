@@ -193,6 +193,34 @@ def _parts(meshes, shapes, mesh_world, object_pose, warnings):
     return parts or None
 
 
+#: a rigid model whose mesh differs from the object's by more than this share per axis is another object's
+MODEL_SIZE_TOLERANCE = 0.25
+
+
+def check_model_fits(obj, model, animation) -> None:
+    """Refuse a rigid object's model trained on another object: the trained mesh's extent (object
+    frame, metres) against the object's closed meshes on the first frame, per axis within
+    MODEL_SIZE_TOLERANCE. Articulated models are recognised by their articulation names instead
+    (a missing ``hoi_articulation_<name>`` is refused by the synthesis); an object without a closed
+    mesh is not checked. Raises SceneError."""
+    if getattr(model, "articulation_names", None) or not animation.parts:
+        return
+    vertices = np.asarray(model.mesh_vertices, dtype=float)
+    if vertices.ndim != 2 or len(vertices) == 0:
+        return
+    trained = vertices.max(axis=0) - vertices.min(axis=0)
+    bounds = np.array([part.surface.bounds for part in animation.parts if part.poses is None]
+                      or [part.surface.bounds for part in animation.parts])
+    scene_extent = bounds[:, 1].max(axis=0) - bounds[:, 0].min(axis=0)
+    off = np.abs(scene_extent - trained) / np.maximum(trained, 1e-6)
+    if off.max() > MODEL_SIZE_TOLERANCE:
+        size = " x ".join(f"{v:.3f}" for v in scene_extent)
+        other = " x ".join(f"{v:.3f}" for v in trained)
+        raise SceneError(f"object {obj.name!r} measures {size} m, but its model {getattr(model, 'name', '?')!r} "
+                         f"was trained on an object of {other} m: 'hoi_model' names another object's model; point it "
+                         f"at this object's model or train one (Train Object)")
+
+
 def read_object_animation(scene, obj, frame_start: int, frame_end: int, warnings: list | None = None,
                           depsgraph=None):
     """The artist's object animation on frames ``frame_start..frame_end`` (both included).
@@ -281,5 +309,5 @@ def read_object_animation(scene, obj, frame_start: int, frame_end: int, warnings
 
 
 __all__ = ["find_pairing", "find_objects", "has_model", "model_path", "contact_empties",
-           "read_object_animation", "PROP_MODEL", "PROP_OBJECT", "PROP_SEGMENT", "PROP_CONTACT",
+           "read_object_animation", "check_model_fits", "PROP_MODEL", "PROP_OBJECT", "PROP_SEGMENT", "PROP_CONTACT",
            "ARTICULATION_PREFIX"]

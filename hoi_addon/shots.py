@@ -28,6 +28,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import sys
 import time
 
 import bpy
@@ -64,10 +65,6 @@ class _Lines(io.TextIOBase):
         if self.pending.strip():
             self.sink(self.pending)
         self.pending = ""
-
-
-def _print(line):
-    print(line, flush=True)
 
 
 def _operator_error(exc: RuntimeError):
@@ -172,7 +169,15 @@ def animate_shot(blend_path, export=None, render_dir=None, save=None, frames=Non
     It opens ``blend_path`` in the running Blender: the file open before is closed, unsaved.
     """
     started = time.monotonic()
-    say = progress or _print
+    if progress is None:
+        # the stream of the call, not sys.stdout at the time of a line: the synthesis's own progress
+        # is read through a redirected stdout, which would hand each line back to this printer
+        stream = sys.stdout
+
+        def say(line):
+            print(line, file=stream, flush=True)
+    else:
+        say = progress
     paths = check_shot(blend_path, export=export, render_dir=render_dir, save=save)
     blend = paths["blend"]
     if metrics_dir is not None and not os.path.isdir(metrics_dir):

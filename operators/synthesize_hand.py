@@ -23,7 +23,7 @@ from ..core.kinematics import HandPose
 from ..hoi_addon.actions import ACTION_PREFIX, free_action_name, write_pose_action
 from ..hoi_addon.rig import anatomy_of, find_hands, is_hoi_hand
 from ..hoi_addon.runner import ModalJobMixin
-from ..hoi_addon.scene_input import find_objects, find_pairing, read_object_animation
+from ..hoi_addon.scene_input import check_model_fits, find_objects, find_pairing, read_object_animation
 
 
 class HOI_OT_synthesize_hand(ModalJobMixin, bpy.types.Operator):
@@ -67,6 +67,13 @@ class HOI_OT_synthesize_hand(ModalJobMixin, bpy.types.Operator):
         animation, path = read_object_animation(scene, obj, scene.frame_start, scene.frame_end,
                                                 warnings=self._warnings)
         model = TrainedObject.load(path)
+        missing = [n for n in getattr(model, "articulation_names", []) if n not in animation.articulation]
+        if missing:
+            props = ", ".join(f"'hoi_articulation_{n}'" for n in missing)
+            raise SceneError(f"object {obj.name!r} has no custom property {props}: its model {model.name!r} was "
+                             f"trained with the articulation {', '.join(missing)}; add the property and key it "
+                             f"over frames {scene.frame_start}-{scene.frame_end}")
+        check_model_fits(obj, model, animation)
         self._rig_name, self._obj_name = rig.name, obj.name
         self._frame_start = int(scene.frame_start)
         return iter_synthesize_hand(model, animation, anatomy)

@@ -8,7 +8,14 @@
    the capture's ground truth (thesis 4.4.1, an error curve like figure 4.10),
    import the tracked recording into Blender (camera, depth points, the hand
    rig animated by the tracker) and export the tracked hand to FBX.
-Later issues grow this into capture -> tracking -> training -> synthesis.
+3. (issue #5) A hand pose prior from the cup sample and a grasp of another cup.
+4. (issue #6, the product's main job) The whole path on bundled data: render the
+   synthetic capture of the cup demonstration (as ``recordings/cup.cmd``), track
+   the hand (chapter 4) and the cup (ICP) in it, train the cup (thesis 6.2),
+   synthesize the hand of the sample shot ``sample_scenes/cup_pour.blend`` (the
+   cup lifted and poured, never observed; thesis 6.3) with that model, export
+   the hand to FBX, save the animated .blend, render a contact sheet (Cycles on
+   the CPU) and measure every frame (penetration, joint steps).
 
 Run with the bpy module: ``.venv/bin/python sample_scenes/demo.py --out out/demo``.
 """
@@ -156,6 +163,56 @@ def grasp_sample(out: Path) -> dict:
     return {"prior": prior_path, "grasp": grasp_path, "blend": blend_path}
 
 
+def animate_sample(out: Path, engine: str = "cycles") -> dict:
+    """Issue #6's whole path: capture -> tracking -> training -> synthesis on cup_pour -> outputs."""
+    import shutil
+
+    from hoi_animator.core import objecttracking
+    from hoi_animator.core.animation import iter_train_object, plot_training
+    from hoi_animator.core.handtracking import evaluate_track, track_recording
+    from hoi_animator.core.handmetrics import ErrorSummary
+    from hoi_animator.core.jobs import Progress, drive
+    from hoi_animator.core.scanning import read_mesh
+    from hoi_animator.core.synth import parse_resolution, synth_capture
+    from hoi_animator.hoi_addon.shots import animate_shot
+
+    here = Path(__file__).resolve().parent
+    capture = out / "cup_capture.mcap"
+    # the same capture as recordings/cup.mcap (recordings/cup.cmd), rendered here from its script
+    drive(synth_capture("cup", str(capture), frames=180, seed=0, resolution=parse_resolution("320x240"),
+                        noise="default", options={"cup": "cup_big", "color": "blue"}), Progress("demo: capture"))
+    hand_track, object_track = out / "cup_hand_track.mcap", out / "cup_object_track.mcap"
+    drive(track_recording(str(capture), out_path=str(hand_track)), Progress("demo: track the hand"))
+    error = ErrorSummary.of(evaluate_track(str(hand_track), str(capture)).errors).millimetres()
+    drive(objecttracking.track_recording(str(capture), out_path=str(object_track)), Progress("demo: track the cup"))
+    models = out / "models"
+    models.mkdir(exist_ok=True)
+    model = drive(iter_train_object([str(hand_track)], [str(object_track)],
+                                    mesh=read_mesh(here / "meshes" / "cup_big.ply"), name="cup_big"),
+                  Progress("demo: train"))
+    model_path = models / "cup_big.hoimodel"        # where cup_pour.blend's hoi_model points (//models/)
+    model.save(model_path)
+    (models / "plots").mkdir(exist_ok=True)
+    plots = plot_training(model, models / "plots")
+    print(f"demo: tracked the hand in {capture.name} (frame error mean {error['mean']:.1f} mm against the "
+          f"capture's ground truth) and the cup; trained {model_path.name}: states "
+          f"{', '.join(s.name for s in model.states)}, {len(model.transitions)} transitions, {len(plots)} plots")
+
+    shot = out / "cup_pour.blend"
+    shutil.copyfile(here / "cup_pour.blend", shot)
+    result = animate_shot(shot, export=out / "cup_pour_hand.fbx", render_dir=out,
+                          save=out / "cup_pour_animated.blend", frames=8, engine=engine, tile=(320, 180),
+                          metrics_dir=out)
+    m = result["metrics"]
+    print(f"demo: synthesized {result['frame_count']} frames of {result['hand']!r} for the poured cup "
+          f"(action {result['action']!r}) in {result['seconds']['synthesize']:.1f} s: max penetration "
+          f"{m['max_penetration_mm']:.2f} mm ({m['frames_over_2mm']} frames over 2 mm), max joint step "
+          f"{m['max_joint_step_deg']:.1f} deg between frames")
+    return {"capture": capture, "hand_track": hand_track, "object_track": object_track, "model": model_path,
+            "fbx": Path(result["fbx"]), "blend": Path(result["saved"]), "sheet": Path(result["png"]),
+            "metrics": Path(result["metrics_json"]), "metrics_png": Path(result["metrics_png"])}
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
@@ -163,6 +220,10 @@ def main(argv=None):
     parser.add_argument("--no-render", action="store_true", help="skip the Cycles picture")
     parser.add_argument("--track-frames", type=int, default=40,
                         help="frames of the sample capture to track (default 40; 0 skips tracking)")
+    parser.add_argument("--no-animate", action="store_true",
+                        help="skip issue #6's path (capture, tracking, training, synthesis of cup_pour)")
+    parser.add_argument("--sheet-engine", choices=("cycles", "workbench"), default="cycles",
+                        help="renderer of the cup_pour contact sheet (default cycles, on the CPU)")
     args = parser.parse_args(argv)
     started = time.perf_counter()
 
@@ -212,6 +273,7 @@ def main(argv=None):
 
     tracked = track_sample(out, args.track_frames) if args.track_frames > 0 else None
     grasped = grasp_sample(out)
+    animated = None if args.no_animate else animate_sample(out, engine=args.sheet_engine)
 
     print(f"\nHOI Animator demo finished in {time.perf_counter() - started:.1f} s. Outputs:")
     print(f"  FBX (rigged hand, fist animation, Rigify bone names): {fbx_path}")
@@ -226,6 +288,17 @@ def main(argv=None):
     print(f"  Hand pose prior (cup sample, thesis 5.2):            {grasped['prior']}")
     print(f"  Grasp of the medium cup (shared/spec/grasp.md):      {grasped['grasp']}")
     print(f"  Grasp scene (cup and posed hand):                    {grasped['blend']}")
+    if animated:
+        print("  Hand animation from the keyed cup (issue #6, cup_pour):")
+        print(f"    synthetic capture of the demonstration (MCAP):     {animated['capture']}")
+        print(f"    tracked hand and tracked cup (MCAP):               {animated['hand_track']}")
+        print(f"                                                       {animated['object_track']}")
+        print(f"    trained cup model (thesis 6.2) and its plots:      {animated['model']}")
+        print(f"    synthesized hand, FBX:                             {animated['fbx']}")
+        print(f"    animated scene (.blend):                           {animated['blend']}")
+        print(f"    contact sheet (Cycles, CPU):                       {animated['sheet']}")
+        print(f"    metrics of every frame (JSON, PNG):                {animated['metrics']}")
+        print(f"                                                       {animated['metrics_png']}")
     addon.unregister()
     return 0
 

@@ -438,3 +438,14 @@ def test_a_shot_saved_in_edit_mode_is_synthesized_in_object_mode(addon, model_fi
     result = animate_shot(blend, progress=lambda line: None)
     assert result["action"] == "HOI_Camera Body_1" and bpy.context.mode == "OBJECT"
     assert file_state(blend) == before
+
+
+def test_animate_shot_prints_its_progress_by_default(addon, model_file, tmp_path, capsys):
+    """Without a progress callable the lines go to the caller's stdout (also the synthesis job's own,
+    which are read through a redirected stdout)."""
+    from hoi_animator.hoi_addon.shots import animate_shot
+
+    blend = save_scene(tmp_path, model_file)
+    animate_shot(blend)
+    out = capsys.readouterr().out
+    assert f"hoi animate: open {blend}" in out and "HOI synthesize: [" in out

@@ -316,3 +316,57 @@ def test_undo_removes_the_synthesized_action(shot):
     assert bpy.ops.ed.undo() == {'FINISHED'}
     assert not any(a.name.startswith("HOI_Camera Body_") for a in bpy.data.actions)
     assert fingerprint() == before
+
+
+def test_a_model_trained_on_another_object_is_refused(shot, tmp_path):
+    """A cup's model on the camera: the trained mesh is not this object's size."""
+    from hoi_animator.core.animation import demonstration_from_scenario, train_object
+    from hoi_animator.core.scenarios import make_scenario
+
+    rig, obj = shot
+    path = tmp_path / "cup.hoimodel"
+    train_object([demonstration_from_scenario(make_scenario("cup", frames=90))]).save(path)
+    obj["hoi_model"] = str(path)
+    _refused(r"object 'Camera Body' measures .* m, but its model 'cup' was trained on an object of .* m: "
+             r"'hoi_model' names another object's model")
+
+
+def test_a_missing_articulation_property_is_refused(shot):
+    rig, obj = shot
+    obj.animation_data_clear()
+    del obj["hoi_articulation_lens"]
+    for frame, loc in ((1, (0.0, 0.0, 0.1)), (60, (0.05, 0.0, 0.1))):
+        obj.location = loc
+        obj.keyframe_insert("location", frame=frame)
+    _refused(r"object 'Camera Body' has no custom property 'hoi_articulation_lens': its model 'camera' was "
+             r"trained with the articulation lens; add the property and key it over frames 1-60")
+
+
+def test_a_contact_empty_on_a_state_without_a_hand_prior_is_refused(shot, tmp_path, model_file):
+    """A contact key needs the state's observed hand poses (the prior): a model without them says so."""
+    from hoi_animator.core.animation import TrainedObject
+
+    rig, obj = shot
+    model = TrainedObject.load(model_file)
+    for state in model.states:
+        state.prior = None
+    path = tmp_path / "no_prior.hoimodel"
+    model.save(path)
+    obj["hoi_model"] = str(path)
+    empty = bpy.data.objects.new("Thumb", None)
+    bpy.context.scene.collection.objects.link(empty)
+    empty.parent = obj
+    empty["hoi_segment"] = "thumb_dp"
+    empty["hoi_contact"] = 1.0
+    _refused(r"state 'lens=0\.000' of trained object 'camera' has no hand prior; a contact key needs one")
+
+
+def test_a_rig_that_is_not_a_hoi_hand_does_not_count(fresh_file):
+    """A plain armature naming the object is not a hand: the button says what is missing."""
+    armature = bpy.data.objects.new("Rig", bpy.data.armatures.new("Rig"))
+    bpy.context.scene.collection.objects.link(armature)
+    armature["hoi_object"] = "Camera Body"
+    _camera_object()["hoi_model"] = "//camera.hoimodel"
+    assert not bpy.ops.hoi.synthesize_hand.poll()
+    with pytest.raises(RuntimeError, match="the scene has no HOI hand: add one with Add > HOI Hand"):
+        bpy.ops.hoi.synthesize_hand()
