@@ -11,6 +11,11 @@ Timed: a fresh core.synthesis.Synthesizer per run (the object's surface, the ret
 one grasp synthesis for the first key, the second key polished from it), the same shot again
 (every key cached), and the shot after the second wish's point moved by 2 mm (that key
 re-solved: polished from the cached one; with ``edit_radius=0`` a new grasp synthesis).
+That shot has no object geometry as the scene animates it (an articulated camera without parts),
+so the intersection avoidance (core.intersection, ours) is not run there; it is timed on the
+sample shots cup_pour (195 frames, a rigid cup) and phone_dial (275 frames, the lid a moving part,
+five thumb contact keys), from sample_scenes/shots.py with their committed models, with and
+without the avoidance.
 """
 
 import sys
@@ -33,7 +38,7 @@ def run():
     import numpy as np
 
     from core.anatomy import default_anatomy
-    from core.animation import demonstration_from_scenario, train_object
+    from core.animation import TrainedObject, demonstration_from_scenario, train_object
     from core.graspmetrics import ObjectSurface
     from core.handmodel import SEGMENT_NAMES
     from core.scenarios import make_scenario
@@ -88,12 +93,27 @@ def run():
          f"<= {GOAL_EDIT_S:.1f} s", summary(edit, "s", 3)),
         ("the same edit with edit_radius=0 (a new grasp synthesis for the key)", "-", summary(regrasp, "s", 3)),
     ]
+    from sample_scenes import shots as sample_shots
+
+    for name in ("cup_pour", "phone_dial"):
+        sample = sample_shots.shot(name)
+        sample_animation = sample_shots.object_animation(sample)
+        sample_model = TrainedObject.load(sample.model_path)
+        anatomy = default_anatomy()
+        for avoid in (False, True):
+            settings = SynthesisSettings(avoid_penetration=avoid)
+            times = timed(3, lambda: Synthesizer(sample_model, anatomy, settings).synthesize(sample_animation))
+            rows.append((f"sample shot {name} ({sample.frame_count} frames), "
+                         f"{'with' if avoid else 'without'} the intersection avoidance",
+                         f"<= {GOAL_SHOT_S:.0f} s for 250 frames" if avoid else "-", summary(times, "s", 2)))
     ok = statistics.median(fresh) <= GOAL_SHOT_S and statistics.median(edit) <= GOAL_EDIT_S
     return {
         "title": "Hand animation synthesis (thesis 6.3.3)",
         "rows": rows,
         "ok": ok,
-        "notes": [f"Median of {REPEATS} runs, one process, the model trained once beforehand (not timed). "
+        "notes": ["The avoidance is most of a sample shot's time (a Gauss-Newton over every penetrating "
+                  "frame, 30 iterations); the goal of 1 s is met without it and missed with it.",
+                  f"Median of {REPEATS} runs (the sample shots: 3), one process, the model trained once beforehand (not timed). "
                   f"Keys: " + "; ".join(f"frames {k['first']}-{k['last']} {k['how']} {k['seconds']:.3f} s, "
                                         f"pad miss {k['miss_mm'][0]:.2f} mm" for k in keys)
                   + ". Hand transitions: " + "; ".join(f"{p['before']}->{p['after']} frames {p['first']}-{p['last']} "

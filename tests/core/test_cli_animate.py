@@ -80,6 +80,7 @@ def test_check_shot_refuses(blend, tmp_path, monkeypatch, kwargs, error, message
     (["{blend}", "--save", "{folder}"], "would overwrite the input"),  # <folder>/shot.blend is the input
     (["{blend}", "--export", "{folder}/missing/x.fbx"], "missing does not exist; create it"),
     (["{blend}", "--render", "{folder}/nodir"], "the contact sheet folder does not exist"),
+    (["{blend}", "--metrics", "{folder}/nodir"], "the metrics folder does not exist"),
     (["{blend}", "--frames", "0", "--render", "{folder}"], "--frames 0: the contact sheet needs at least 1 tile"),
     (["{blend}", "--tile", "big"], "--tile big: give the tile size as WIDTHxHEIGHT"),
     (["{blend}", "{folder}/other/shot.blend"], "have the same name"),
