@@ -56,16 +56,18 @@ def camera_script():
 def test_phone_transitions_from_scans_and_articulation(phone, phone_truth):
     truth = _mid_crossings(phone_truth)
     assert len(truth) == 2
-    for found in (phone.articulation_transitions, phone.scan_transitions):
+    # from the articulation values within 2 frames; from the scans (eq. 6.1) within 4: the closing lid
+    # (22 frames) is found 3.5 frames early since the thumb leaves the keypad before it (measured)
+    for found, tolerance in ((phone.articulation_transitions, 2.0), (phone.scan_transitions, 4.0)):
         assert [(t.before, t.after) for t in found] == [(0, 1), (1, 0)]      # closed -> open -> closed
         mids = np.array([t.midpoint for t in found])
-        assert np.all(np.abs(mids - truth) <= 2.0), (mids, truth)
+        assert np.all(np.abs(mids - truth) <= tolerance), (mids, truth)
         for t in found:
             assert t.start <= t.midpoint <= t.end and t.kind == "articulation"
     assert phone.source == "articulation" and phone.transitions == phone.articulation_transitions
     assert "lid=0" in phone.state_names[0] and phone.extremes["lid"][1] == pytest.approx(phone_truth.max())
     a = phone.agreement
-    assert a["matched"] == 2 and a["frame_agreement"] > 0.95 and a["max_midpoint_difference"] <= 2.0
+    assert a["matched"] == 2 and a["frame_agreement"] > 0.95 and a["max_midpoint_difference"] <= 4.0
     # the states: closed before the first midpoint, open between, closed after (transitions -1)
     s = phone.state
     assert np.all(s[:40] == 0) and np.all(s[60:200] == 1) and np.all(s[225:] == 0)
