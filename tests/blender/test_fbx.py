@@ -4,16 +4,15 @@ Every test starts from a fresh empty file (``fresh_file``) and uses short
 animations (8 frames) so the suite stays fast.
 """
 
-import importlib.util
 import os
 import re
-import sys
-from pathlib import Path
 from types import SimpleNamespace
 
 import bpy
 import numpy as np
 import pytest
+
+from tests.blender import fbx_tools
 
 from sample_scenes._bootstrap import load_addon
 
@@ -29,17 +28,6 @@ from hoi_animator.hoi_addon.rig import build_hand  # noqa: E402
 from hoi_animator.operators.export_fbx import HOI_OT_export_fbx  # noqa: E402
 
 
-def _load_fbx_tools():
-    name = "hoi_test_fbx_tools"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("fbx_tools.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-fbx_tools = _load_fbx_tools()
 pytestmark = pytest.mark.blender
 
 N_FRAMES = 8

@@ -21,14 +21,14 @@ The tests then check, per shot:
 The measured numbers are printed (``pytest -s``) and written to ``<tmp>/<shot>/metrics.json``.
 """
 
-import importlib.util
 import shutil
-import sys
 from pathlib import Path
 
 import bpy
 import numpy as np
 import pytest
+
+from tests.blender import fbx_tools
 
 from sample_scenes import shots as shots_module
 from sample_scenes._bootstrap import load_addon
@@ -50,17 +50,6 @@ PENETRATION_GOAL_MM = 2.0
 FBX_ANGLE_DEG = 0.01
 
 
-def _load_fbx_tools():
-    name = "hoi_test_fbx_tools"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("fbx_tools.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-fbx_tools = _load_fbx_tools()
 
 
 def _copy_shot(shot, folder: Path) -> Path:

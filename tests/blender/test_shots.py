@@ -18,6 +18,7 @@ import pytest
 from PIL import Image
 
 from tests.blender import fbx_tools
+from tests.blender.scene_tools import camera_object
 
 pytestmark = pytest.mark.blender
 
@@ -37,15 +38,7 @@ def model_file(tmp_path_factory, addon):
     return path
 
 
-def _camera_object(name="Camera Body"):
-    from hoi_animator.core.objects import make_object
-
-    verts, faces, _ = make_object("camera").mesh()
-    mesh = bpy.data.meshes.new(name)
-    mesh.from_pydata(verts.tolist(), [], faces.tolist())
-    obj = bpy.data.objects.new(name, mesh)
-    bpy.context.scene.collection.objects.link(obj)
-    return obj
+_camera_object = camera_object
 
 
 def build_scene(hand=True, model="//camera.hoimodel"):

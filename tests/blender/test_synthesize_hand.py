@@ -11,6 +11,8 @@ import bpy
 import numpy as np
 import pytest
 
+from tests.blender.scene_tools import camera_object
+
 pytestmark = pytest.mark.blender
 
 FRAMES = 60
@@ -33,15 +35,7 @@ def fingerprint():
         "frame": bpy.context.scene.frame_current}
 
 
-def _camera_object(name="Camera Body"):
-    from hoi_animator.core.objects import make_object
-
-    verts, faces, _ = make_object("camera").mesh()
-    mesh = bpy.data.meshes.new(name)
-    mesh.from_pydata(verts.tolist(), [], faces.tolist())
-    obj = bpy.data.objects.new(name, mesh)
-    bpy.context.scene.collection.objects.link(obj)
-    return obj
+_camera_object = camera_object
 
 
 def _key_object(obj):
