@@ -15,13 +15,16 @@ This module removes it after synthesis, frame by frame, with the least change to
   and its pose in the object's frame on every frame (an articulated object: the phone's lid
   moves with its hinge angle); the object's signed distance is the minimum over the parts (the
   union), its outward normal the normal of the nearest part.
-* **Which frames**: those where some sphere penetrates by more than ``tolerance`` (0.5 mm).
+* **Which frames**: those where some sphere penetrates by more than ``tolerance`` (0.3 mm); the
+  spheres are pushed ``margin`` 0.8 mm beyond the surface (the metric is measured on the skinned
+  mesh, whose sampled vertices lie up to 5 mm apart, and its results vary by a few tenths of a
+  millimetre between runs: see docs/animation.md).
 * **Per frame, Gauss-Newton** (Levenberg-damped, ``iterations`` 15, each step inside a trust region of
   1 mm of palm translation and 2 degrees of rotation or joint angle) over x = (palm translation
   (3), palm rotation vector about the palm's origin (3), the flexion and abduction angles of all
   15 joints (JOINT_HAS_DOF)), from x = 0, minimising
   ``sum_k (w_pen (r_k - d_k))_+^2 + sum_wishes w_contact^2 |pad_s(x) - p|^2 + |W x|^2``
-  with w_pen 10 per mm, w_contact 10 per mm (an active contact wish keeps its segment's pad
+  with w_pen 10 per mm, w_contact 30 per mm (an active contact wish keeps its segment's pad
   point, core.synthesis.pad_anchor, on the wish point), w_limit 1 per degree beyond the soft
   joint ranges of hand-model.md widened by ``limit_margin_deg`` 20 (a guard, not the anatomy: a
   thumb pushed out of a keypad otherwise abducted its TM joint to -81 degrees, where the
@@ -59,11 +62,11 @@ from .kinematics import HandPose, forward_kinematics
 class AvoidanceSettings:
     """Parameters of :func:`avoid_penetration` (module docstring): metres, frames."""
 
-    tolerance: float = 0.0005
+    tolerance: float = 0.0003
     iterations: int = 30
     ramp: int = 12
     w_pen: float = 10.0              # per mm of penetration
-    w_contact: float = 10.0          # per mm of contact miss
+    w_contact: float = 30.0          # per mm of contact miss
     w_translation: float = 1.0       # per mm of palm translation
     w_rotation: float = 1.0          # per degree of palm rotation
     w_angle: float = 1.0 / 20.0      # per degree of joint angle
@@ -72,7 +75,7 @@ class AvoidanceSettings:
     damping: float = 1e-3
     w_smooth: float = 30.0            # per unit of the regularisation, between consecutive frames
     reach: float = 0.015             # spheres farther than this from the surface are not queried, metres
-    margin: float = 0.0005           # spheres are pushed this far beyond the surface, metres
+    margin: float = 0.0008           # spheres are pushed this far beyond the surface, metres
     max_step: float = 0.001          # trust region per iteration: metres of palm translation
     max_turn: float = 0.035          # ... and radians of palm rotation or joint angle (2 degrees)
     step: float = 1e-4               # finite-difference step, metres or radians
@@ -255,47 +258,60 @@ def _distance(parts, frames: np.ndarray, points: np.ndarray):
 
 
 class _TrackedDistance:
-    """Signed distances of the same points over iterations, testing inside/outside only where a
-    point may have crossed the surface: a point that has moved less since its last test than its
-    distance to the surface then keeps its side (the occupancy tests of a many-shelled mesh are most
-    of the cost: the phone has 14 shells). Signed distance: minus the unsigned distance inside."""
+    """Signed distances of the same points over iterations, computed only where they can matter.
 
-    def __init__(self, parts, frames: np.ndarray):
-        self.parts, self.frames = parts, frames
-        self.inside = self.slack = self.previous = None
+    A point that has moved less since its last query than its distance to a part minus ``reach``
+    (its radius and margin) can neither penetrate that part nor have crossed its surface: its
+    distance is then reported as the last one minus the motion (a lower bound, still beyond
+    ``reach``, so the point is not penetrating) without a query. Queried points get the closest
+    point (distance and normal in one ray-casting call) and, where they may have crossed, an
+    inside test (the occupancy tests of a many-shelled mesh dominate: the phone has 14 shells).
+    Signed distance: minus the unsigned distance inside.
+    """
+
+    def __init__(self, parts, frames: np.ndarray, reach: np.ndarray):
+        self.parts, self.frames, self.reach = parts, frames, np.asarray(reach, float)
+        self.inside = self.slack = self.last = self.previous = self.normal = None
 
     def __call__(self, points: np.ndarray):
         n_parts, m = len(self.parts), len(points)
         if self.previous is None:
             self.inside = np.zeros((n_parts, m), bool)
-            self.slack = np.full((n_parts, m), -1.0)
+            self.slack = np.full((n_parts, m), -1.0)        # inside/outside test due at <= 0
+            self.last = np.zeros((n_parts, m))               # unsigned distance at the last query
+            self.moved = np.full((n_parts, m), np.inf)        # motion since the last query
+            self.normal = np.zeros((n_parts, m, 3))
         else:
-            self.slack -= np.linalg.norm(points - self.previous, axis=1)[None]
+            step = np.linalg.norm(points - self.previous, axis=1)[None]
+            self.slack -= step
+            self.moved += step
         self.previous = points.copy()
         best = np.full(m, np.inf)
         normal = np.zeros((m, 3))
         for i, part in enumerate(self.parts):
-            if part.poses is None:
-                local, rot = points, None
-            else:
-                pose = part.poses[self.frames]
-                rot = pose[:, :3, :3]
-                local = np.einsum("mji,mj->mi", rot, points - pose[:, :3, 3])
-            unsigned = part.surface.unsigned_distance(local)
-            check = np.flatnonzero(self.slack[i] <= 0.0)
-            if len(check):
-                self.inside[i, check] = part.surface.contains(local[check])
-                self.slack[i, check] = unsigned[check]
-            d = np.where(self.inside[i], -unsigned, unsigned)
-            diff = local - part.surface.closest_points(local)
-            norm = np.linalg.norm(diff, axis=1, keepdims=True)
-            nrm = np.where(norm > 1e-12, diff / np.maximum(norm, 1e-12), 0.0)
-            nrm = np.where(self.inside[i][:, None], -nrm, nrm)
-            if rot is not None:
-                nrm = np.einsum("mij,mj->mi", rot, nrm)
+            query = np.flatnonzero(self.inside[i] | (self.last[i] - self.moved[i] <= self.reach))
+            if len(query):
+                if part.poses is None:
+                    local, rot = points[query], None
+                else:
+                    pose = part.poses[self.frames[query]]
+                    rot = pose[:, :3, :3]
+                    local = np.einsum("mji,mj->mi", rot, points[query] - pose[:, :3, 3])
+                diff = local - part.surface.closest_points(local)
+                unsigned = np.linalg.norm(diff, axis=1)
+                check = self.slack[i, query] <= 0.0
+                if check.any():
+                    self.inside[i, query[check]] = part.surface.contains(local[check])
+                    self.slack[i, query[check]] = unsigned[check]
+                nrm = np.where(unsigned[:, None] > 1e-12, diff / np.maximum(unsigned, 1e-12)[:, None], 0.0)
+                nrm = np.where(self.inside[i, query][:, None], -nrm, nrm)
+                if rot is not None:
+                    nrm = np.einsum("mij,mj->mi", rot, nrm)
+                self.last[i, query], self.moved[i, query], self.normal[i, query] = unsigned, 0.0, nrm
+            d = np.where(self.inside[i], -self.last[i], self.last[i] - self.moved[i])
             take = d < best
             best = np.where(take, d, best)
-            normal = np.where(take[:, None], nrm, normal)
+            normal = np.where(take[:, None], self.normal[i], normal)
         return best, normal
 
 
@@ -359,7 +375,7 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None, 
     nxt = np.r_[linked, False]
     count = (prev.astype(float) + nxt)[:, None]
     smooth = (settings.w_smooth * reg) ** 2
-    tracked = _TrackedDistance(parts, frames[rows])
+    tracked = _TrackedDistance(parts, frames[rows], rad[cols] + settings.margin)
     for _ in range(settings.iterations):
         # x and its finite-difference neighbours: (N, 1 + dim, dim)
         trial = np.repeat(x[:, None, :], dim + 1, axis=1)
