@@ -79,9 +79,10 @@ class AvoidanceSettings:
     max_step: float = 0.001          # trust region per iteration: metres of palm translation
     max_turn: float = 0.035          # ... and radians of palm rotation or joint angle (2 degrees)
     step: float = 1e-4               # finite-difference step, metres or radians
+    converged: float = 1e-6          # stop when no parameter moves more than this, metres or radians
 
     def __post_init__(self):
-        for name in ("tolerance", "reach", "w_smooth", "margin", "max_step", "max_turn", "w_limit", "limit_margin_deg", "w_pen", "w_contact", "w_translation", "w_rotation", "w_angle", "damping", "step"):
+        for name in ("tolerance", "reach", "w_smooth", "margin", "max_step", "max_turn", "w_limit", "limit_margin_deg", "w_pen", "w_contact", "w_translation", "w_rotation", "w_angle", "damping", "step", "converged"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise InvalidInputError(f"avoidance setting {name} must be a number >= 0, not {v!r}")
@@ -430,7 +431,11 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None, 
         # a trust region: the linear model holds for small motions only (a thumb turned by 15
         # degrees to clear 1 mm swings into the object elsewhere)
         scale = np.maximum(np.abs(dx) / limit[None], 1.0).max(axis=1, keepdims=True)
-        x = x + np.where(moving[:, None], dx / scale, 0.0)
+        step = np.where(moving[:, None], dx / scale, 0.0)
+        x = x + step
+        # converged: every frame's step below a micrometre and a microradian (most shots stop early)
+        if np.abs(step).max() < settings.converged:
+            break
     return x
 
 

@@ -8,7 +8,8 @@ range; the trained model is ``core.animation.TrainedObject.load``; the job is
 (world) is mapped into the rig's armature space by the inverse of the rig
 object's world matrix (at the current frame) and keyed with the joint angles
 as a NEW Action ``HOI_<object>_<n>`` (the first free n) on the hand, one key
-per frame; the previous Action keeps a fake user.
+per frame; the previous Action keeps a fake user. ``avoid_intersections`` (on by default)
+runs core.intersection over the shot; off, the synthesis is the thesis's alone (a preview).
 
 From a button the job runs modally (progress bar, Esc cancels and leaves the
 scene unchanged); in ``blender --background`` and from scripts it runs
@@ -17,6 +18,7 @@ synchronously. Errors are reported and change nothing.
 
 import bpy
 import numpy as np
+from bpy.props import BoolProperty
 
 from ..core.errors import SceneError
 from ..core.kinematics import HandPose
@@ -34,6 +36,11 @@ class HOI_OT_synthesize_hand(ModalJobMixin, bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     job_name = "HOI synthesize"
+
+    avoid_intersections: BoolProperty(
+        name="Avoid Intersections", default=True,
+        description="Keep the hand out of the object on every frame (core.intersection; a few seconds a shot). "
+                    "Off: the thesis's synthesis alone, under a second, for a quick preview")
 
     _rig_name = None
     _obj_name = None
@@ -76,7 +83,10 @@ class HOI_OT_synthesize_hand(ModalJobMixin, bpy.types.Operator):
         check_model_fits(obj, model, animation)
         self._rig_name, self._obj_name = rig.name, obj.name
         self._frame_start = int(scene.frame_start)
-        return iter_synthesize_hand(model, animation, anatomy)
+        from ..core.synthesis import SynthesisSettings
+
+        return iter_synthesize_hand(model, animation, anatomy,
+                                    SynthesisSettings(avoid_penetration=bool(self.avoid_intersections)))
 
     def finish(self, context, result):
         rig = bpy.data.objects.get(self._rig_name) if self._rig_name else None

@@ -364,3 +364,22 @@ def test_a_rig_that_is_not_a_hoi_hand_does_not_count(fresh_file):
     assert not bpy.ops.hoi.synthesize_hand.poll()
     with pytest.raises(RuntimeError, match="the scene has no HOI hand: add one with Add > HOI Hand"):
         bpy.ops.hoi.synthesize_hand()
+
+
+def test_without_intersection_avoidance_the_thesis_synthesis_alone(shot):
+    """avoid_intersections=False: the same shot without core.intersection's pass, as core synthesizes
+    it with SynthesisSettings(avoid_penetration=False)."""
+    from hoi_animator.core.animation import TrainedObject
+    from hoi_animator.core.synthesis import SynthesisSettings, synthesize_hand
+    from hoi_animator.hoi_addon.actions import read_pose_action
+    from hoi_animator.hoi_addon.rig import anatomy_of
+    from hoi_animator.hoi_addon.scene_input import read_object_animation
+
+    rig, obj = shot
+    assert bpy.ops.hoi.synthesize_hand(avoid_intersections=False) == {'FINISHED'}
+    animation, path = read_object_animation(bpy.context.scene, obj, 1, FRAMES)
+    plain = synthesize_hand(TrainedObject.load(path), animation, anatomy_of(rig),
+                            SynthesisSettings(avoid_penetration=False))
+    assert not any(kind == "intersection avoidance" for _, kind, _ in plain.keys)
+    written = read_pose_action(rig, frames=range(1, FRAMES + 1))
+    assert np.degrees(np.abs(written.angles - plain.angles)).max() < 1e-3
