@@ -233,29 +233,9 @@ def _points(anatomy, palm, angles, volume, extra=()):
 
 
 def _distance(parts, frames: np.ndarray, points: np.ndarray):
-    """Signed distance (M,) and outward normals (M, 3) of points (M, 3), point m on frame frames[m]."""
-    best = np.full(len(points), np.inf)
-    normal = np.zeros((len(points), 3))
-    if not len(points):
-        return best, normal
-    for part in parts:
-        if part.poses is None:
-            local, rot = points, None
-        else:
-            pose = part.poses[frames]                                   # (M, 4, 4) part -> object
-            rot = pose[:, :3, :3]
-            local = np.einsum("mji,mj->mi", rot, points - pose[:, :3, 3])
-        d = part.surface.signed_distance(local)
-        diff = local - part.surface.closest_points(local)
-        norm = np.linalg.norm(diff, axis=1, keepdims=True)
-        nrm = np.where(norm > 1e-12, diff / np.maximum(norm, 1e-12), 0.0)
-        nrm = np.where((d < 0)[:, None], -nrm, nrm)                      # outward also from inside
-        if rot is not None:
-            nrm = np.einsum("mij,mj->mi", rot, nrm)
-        take = d < best
-        best = np.where(take, d, best)
-        normal = np.where(take[:, None], nrm, normal)
-    return best, normal
+    """Signed distance (M,) and outward normals (M, 3) of points (M, 3), point m on frame frames[m]
+    (one query of :class:`_TrackedDistance`: every point is queried the first time)."""
+    return _TrackedDistance(parts, np.asarray(frames), np.zeros(len(points)))(np.asarray(points, float))
 
 
 class _TrackedDistance:
