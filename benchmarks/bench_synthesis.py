@@ -105,7 +105,7 @@ def run():
             times = timed(3, lambda: Synthesizer(sample_model, anatomy, settings).synthesize(sample_animation))
             rows.append((f"sample shot {name} ({sample.frame_count} frames), "
                          f"{'with' if avoid else 'without'} the intersection avoidance",
-                         f"<= {GOAL_SHOT_S:.0f} s for 250 frames" if avoid else "-", summary(times, "s", 2)))
+                         f"<= {GOAL_SHOT_S:.0f} s for 250 frames" if avoid else "-", summary(times, "s", 3)))
     ok = statistics.median(fresh) <= GOAL_SHOT_S and statistics.median(edit) <= GOAL_EDIT_S
     return {
         "title": "Hand animation synthesis (thesis 6.3.3)",
