@@ -174,3 +174,24 @@ def test_shot_metrics_over_parts_match_the_posed_mesh(anatomy):
     by_mesh = shot_metrics(anatomy, palm, angles, surfaces).penetration_mm
     assert by_mesh.max() > 1.0                     # the placement does penetrate somewhere
     np.testing.assert_allclose(by_parts, by_mesh, atol=0.05)
+
+
+def test_the_chain_solve_is_the_dense_solve():
+    """The banded solve of the smoothness-coupled step equals numpy's dense solve of the same system."""
+    from core.intersection import _block_tridiagonal_solve
+
+    rng = np.random.default_rng(0)
+    n, d = 7, 4
+    blocks = rng.normal(size=(n, d, d))
+    blocks = blocks @ blocks.transpose(0, 2, 1) + 5 * np.eye(d)
+    coupling = rng.uniform(0.5, 1.0, d)
+    linked = np.array([1, 1, 0, 1, 1, 1], bool)
+    rhs = rng.normal(size=(n, d))
+    dense = np.zeros((n * d, n * d))
+    for i in range(n):
+        dense[i * d:(i + 1) * d, i * d:(i + 1) * d] = blocks[i]
+        if i < n - 1 and linked[i]:
+            dense[i * d:(i + 1) * d, (i + 1) * d:(i + 2) * d] = -np.diag(coupling)
+            dense[(i + 1) * d:(i + 2) * d, i * d:(i + 1) * d] = -np.diag(coupling)
+    np.testing.assert_allclose(_block_tridiagonal_solve(blocks, coupling, linked, rhs).ravel(),
+                               np.linalg.solve(dense, rhs.ravel()), atol=1e-12)
