@@ -41,17 +41,21 @@ $(STAMP): requirements.lock Makefile
 	@touch $(STAMP)
 	@echo "setup: done ($(VENV), $(VENV)/bin/hoi)"
 
+# PYTHONHASHSEED fixed: the synthesis's results vary by tenths of a millimetre from run to run
+# otherwise (docs/animation.md, known limits); the tests check one reproducible run
+TEST_ENV := PYTHONHASHSEED=0
+
 test: setup
-	$(PY) -m pytest tests
+	$(TEST_ENV) $(PY) -m pytest tests
 
 test-core: setup
-	$(PY) -m pytest tests/core
+	$(TEST_ENV) $(PY) -m pytest tests/core
 
 test-blender: setup
-	$(PY) -m pytest tests/blender
+	$(TEST_ENV) $(PY) -m pytest tests/blender
 
 test-extension: setup
-	$(PY) -m pytest tests/extension
+	$(TEST_ENV) $(PY) -m pytest tests/extension
 
 demo: setup
 	$(PY) sample_scenes/demo.py --out out/demo

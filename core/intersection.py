@@ -357,22 +357,28 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None, 
     count = (prev.astype(float) + nxt)[:, None]
     smooth = (settings.w_smooth * reg) ** 2
     tracked = _TrackedDistance(parts, frames[rows], rad[cols] + settings.margin)
+    wished = active.any(axis=1)
     for _ in range(settings.iterations):
-        # x and its finite-difference neighbours: (N, 1 + dim, dim)
-        trial = np.repeat(x[:, None, :], dim + 1, axis=1)
-        trial[:, 1:, :] += settings.step * eye[None]
-        p, a = _apply(base_p[:, None], base_a[:, None], trial)
-        poses = forward_kinematics(anatomy, HandPose(p, a))             # (N, 1+dim, 16, 4, 4)
-        centre = _gathered(poses[rows, 0], seg[cols], local[cols], weight[cols])          # (M, 3)
+        p0, a0 = _apply(base_p, base_a, x)
+        poses0 = forward_kinematics(anatomy, HandPose(p0, a0))           # (N, 16, 4, 4)
+        centre = _gathered(poses0[rows], seg[cols], local[cols], weight[cols])            # (M, 3)
         dn, normal = tracked(centre)
         depth = rad[cols] + settings.margin - dn                         # (M,) metres
         on = np.flatnonzero(depth > 0)
         jtj = np.zeros((n, dim, dim))
         jtr = np.zeros((n, dim))
+        # finite differences only for the frames that need them: a point penetrates, or a wish is active
+        need = np.flatnonzero(np.isin(np.arange(n), rows[on]) | wished)
+        slot = np.full(n, -1)
+        slot[need] = np.arange(len(need))
+        if len(need):
+            trial = np.repeat(x[need, None, :], dim, axis=1) + settings.step * eye[None]     # (K, dim, dim)
+            p, a = _apply(base_p[need, None], base_a[need, None], trial)
+            poses = forward_kinematics(anatomy, HandPose(p, a))         # (K, dim, 16, 4, 4)
         if len(on):
             # derivatives only where a sphere penetrates: (A, dim, 3)
             r_on, c_on = rows[on], cols[on]
-            moved = _gathered(poses[r_on, 1:], seg[c_on], local[c_on], weight[c_on])      # (A, dim, 3)
+            moved = _gathered(poses[slot[r_on]], seg[c_on], local[c_on], weight[c_on])    # (A, dim, 3)
             dc = (moved - centre[on][:, None]) / settings.step
             # residual w (r - d): d(d)/dx = normal . dc/dx
             r_m = settings.w_pen * 1e3 * depth[on]
@@ -381,15 +387,19 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None, 
             starts = np.r_[0, np.flatnonzero(np.diff(r_on)) + 1]
             jtj[r_on[starts]] = np.add.reduceat(j_m[:, :, None] * j_m[:, None, :], starts, axis=0)
             jtr[r_on[starts]] = np.add.reduceat(j_m * r_m[:, None], starts, axis=0)
-        if extra:
-            pads = np.einsum("njeab,eb->njea", poses[:, :, extra_seg, :3, :3], extra_pts) \
-                + poses[..., :3, 3][:, :, extra_seg]                    # (N, 1+dim, E, 3)
-            miss = (pads[:, 0] - target) * 1e3 * settings.w_contact            # (N, E, 3)
-            dp = (pads[:, 1:] - pads[:, :1]) / settings.step * 1e3 * settings.w_contact   # (N, dim, E, 3)
-            miss = np.where(active[..., None], miss, 0.0)
-            dp = np.where(active[:, None, :, None], dp, 0.0)
-            jtj += np.einsum("njec,niec->nji", dp, dp)
-            jtr += np.einsum("njec,nec->nj", dp, miss)
+        if extra and wished.any():
+            w = np.flatnonzero(wished)
+            base_pads = np.einsum("neab,eb->nea", poses0[w][:, extra_seg, :3, :3], extra_pts) \
+                + poses0[w][..., :3, 3][:, extra_seg]                        # (W, E, 3)
+            var = poses[slot[w]]                                          # (W, dim, 16, 4, 4)
+            pads = np.einsum("njeab,eb->njea", var[:, :, extra_seg, :3, :3], extra_pts) \
+                + var[..., :3, 3][:, :, extra_seg]                        # (W, dim, E, 3)
+            miss = (base_pads - target[w]) * 1e3 * settings.w_contact                      # (W, E, 3)
+            dp = (pads - base_pads[:, None]) / settings.step * 1e3 * settings.w_contact   # (W, dim, E, 3)
+            miss = np.where(active[w][..., None], miss, 0.0)
+            dp = np.where(active[w][:, None, :, None], dp, 0.0)
+            jtj[w] += np.einsum("njec,niec->nji", dp, dp)
+            jtr[w] += np.einsum("njec,nec->nj", dp, miss)
         # the soft joint ranges (hand-model.md): residual w_limit * excess (degrees), slope +-1
         angle_now = base_a[:, dof_j, dof_d] + x[:, 6:]                      # (N, D) radians
         over = np.maximum(angle_now - lim_hi, 0.0) - np.maximum(lim_lo - angle_now, 0.0)
