@@ -86,7 +86,7 @@ class HOI_OT_synthesize_hand(ModalJobMixin, bpy.types.Operator):
         from ..core.synthesis import SynthesisSettings
 
         return iter_synthesize_hand(model, animation, anatomy,
-                                    SynthesisSettings(avoid_penetration=bool(self.avoid_intersections)))
+                                    SynthesisSettings(avoid_penetration=bool(getattr(self, "avoid_intersections", True))))
 
     def finish(self, context, result):
         rig = bpy.data.objects.get(self._rig_name) if self._rig_name else None

@@ -108,10 +108,14 @@ def test_camera_zoom_the_finger_flexes_before_the_lens_by_the_learned_offset(syn
 
 
 def test_phone_dial_sqrt_profile_between_contact_keys(synthesized):
-    """Eq. 6.2 between two dialled keys: the thumb tip is fast at first and slow at the end."""
+    """Eq. 6.2 between two dialled keys: the thumb tip is fast at first and slow at the end. Measured
+    on the interpolation itself (the intersection avoidance off: where it lifts the thumb out of the
+    keypad it adds its own motion to the profile)."""
     from core.kinematics import HandPose, pose_keypoints
+    from core.synthesis import SynthesisSettings, synthesize_hand
 
-    shot, animation, model, hand = synthesized["phone_dial"]
+    shot, animation, model, _ = synthesized["phone_dial"]
+    hand = synthesize_hand(model, animation, shot_anatomy(), SynthesisSettings(avoid_penetration=False))
     tip = pose_keypoints(shot_anatomy(), HandPose(hand.palm_object, hand.angles))[:, 4]
     keys = [k for f, kind, k in hand.keys if kind == "contact"]
     assert len(keys) == 5
