@@ -111,7 +111,7 @@ _VOLUME_CACHE: dict = {}
 #: skin vertices farther than this outside the swept spheres join the volume as points, metres
 SKIN_EXCESS = 0.0005
 #: ... thinned to one per cube of this edge, metres
-SKIN_SPACING = 0.005
+SKIN_SPACING = 0.003
 #: skin influences per point (core.handmesh keeps 4)
 INFLUENCES = 4
 
@@ -123,7 +123,8 @@ def _volume(anatomy: Anatomy):
     The swept spheres of core.grasp.hand_volume, and the skinned mesh's vertices that lie outside
     them by more than SKIN_EXCESS in the rest pose (the palm's flesh reaches up to 6 mm beyond its
     plate of spheres, the thumb's metacarpal 4 mm; the fingers' under 1.2 mm), thinned to one per
-    SKIN_SPACING cube, as points of radius 0 skinned like the mesh (linear blend of their four
+    SKIN_SPACING cube (3 mm: at 5 mm a corner of the phone slipped 2.6 mm between them into the
+    thumb's ball), as points of radius 0 skinned like the mesh (linear blend of their four
     largest weights: the palmar flesh of a flexed joint bulges out of the capsules, measured 4 mm
     at a middle finger's DIP), since the penetration metric of core.graspmetrics is measured on
     that mesh.

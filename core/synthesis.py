@@ -252,13 +252,14 @@ class SynthesisSettings:
     angular_threshold: float = 0.6
     avoid_penetration: bool = True
     avoidance: AvoidanceSettings = AvoidanceSettings()
+    lift: float = 0.008
 
     def __post_init__(self):
         if not isinstance(self.grasp, GraspSettings):
             raise InvalidInputError(f"synthesis setting grasp must be a GraspSettings, not {type(self.grasp).__name__}")
         if self.time_scale not in ("duration", "none"):
             raise InvalidInputError(f"synthesis setting time_scale={self.time_scale!r}: choose 'duration' or 'none'")
-        for name in ("alpha", "contact_sigma", "split_distance", "edit_radius", "min_time_scale",
+        for name in ("alpha", "contact_sigma", "split_distance", "edit_radius", "lift", "min_time_scale",
                      "max_time_scale", "speed_threshold", "angular_threshold"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float, np.floating)) and value >= 0 and
@@ -637,6 +638,42 @@ class Synthesizer:
         return pose, dict(info)
 
     # -- the shot ------------------------------------------------------------------------------
+    def _lifted(self, angles: np.ndarray, palm: np.ndarray, segments) -> np.ndarray:
+        """Eq. 6.2's path from one contact key to the next with the wished fingers lifted off the
+        surface on the way (ours): their two distal joints extend (in the ratio 1 : 2, as a thumb
+        lifts off a key) along sin^2(pi sqrt(t)): up at once (highest at a quarter of the path), down
+        softly, arriving at rest as eq. 6.2's profile does, by as much as moves the pad ``lift``
+        (8 mm) at its highest.
+
+        angles : (n, 15, 3) the interpolated path, keys included; palm : (n, 4, 4)
+        """
+        n = len(angles)
+        t = np.linspace(0.0, 1.0, n)
+        bump = np.sin(np.pi * np.sqrt(t)) ** 2
+        out = angles.copy()
+        mid = int(np.argmax(bump))
+        for s in sorted(set(int(x) for x in segments)):
+            if s == 0:
+                continue
+            finger = int(np.argwhere(FINGER_SEGMENTS == s)[0][0])
+            j1, j2 = (int(j) for j in FINGER_SEGMENTS[finger, 1:] - 1)
+            direction = np.zeros((N_JOINTS, 3))
+            direction[j1, 0], direction[j2, 0] = np.radians([-10.0, -20.0])
+            tip = int(FINGER_SEGMENTS[finger, 2])
+            anchor = pad_anchor(self.anatomy, tip)
+
+            def pad(u):
+                seg = forward_kinematics(self.anatomy, HandPose(palm[mid], out[mid] + u * direction))[tip]
+                return seg[:3, :3] @ anchor + seg[:3, 3]
+
+            start = pad(0.0)
+            lo, hi = 0.0, 3.0
+            for _ in range(30):
+                u = 0.5 * (lo + hi)
+                lo, hi = (u, hi) if np.linalg.norm(pad(u) - start) < self.settings.lift else (lo, u)
+            out += bump[:, None, None] * (0.5 * (lo + hi)) * direction[None]
+        return out
+
     def _contact_runs(self, animation: ObjectAnimation):
         """[(first, last, [(segment, point)])]: runs of frames with the same active wishes."""
         frames = animation.frame_count
@@ -685,6 +722,9 @@ class Synthesizer:
 
         keys_out = []
         items = []           # (start, end, kind, payload)
+        # the wished segments of each contact key, by its first and last frame (for the lift)
+        runs_by_start = {a: [SEGMENT_NAMES.index(n) for n, _ in w] for a, _, w in runs}
+        runs_by_end = {b: [SEGMENT_NAMES.index(n) for n, _ in w] for _, b, w in runs}
         shot_parts = animation.parts
         if shot_parts is None and not getattr(self.model, "articulation_names", None):
             shot_parts = [Part(self.surface())]
@@ -774,6 +814,8 @@ class Synthesizer:
                         n = a - last + 1
                         ia = sqrt_interpolation(cur_a, payload.angles, n)
                         ip = sqrt_pose_interpolation(cur_p, payload.palm, n)
+                        if n_item > 0 and items[n_item - 1][2] == "contact" and settings.lift > 0 and n > 2:
+                            ia = self._lifted(ia, ip, runs_by_start.get(a, []) + runs_by_end.get(last, []))
                         angles[last + 1:a], palm[last + 1:a] = ia[1:-1], ip[1:-1]
                 else:
                     angles[last + 1:a], palm[last + 1:a] = cur_a, cur_p
@@ -798,6 +840,11 @@ class Synthesizer:
                 u = np.clip(np.arange(n + 1) / lead, 0.0, 1.0)
                 fade = 1.0 - u * u * (3.0 - 2.0 * u)
                 part_a = part_a + fade[:, None, None] * (start_a - part_a[0])[None]
+                if n_item > 0 and items[n_item - 1][2] == "contact" and settings.lift > 0 and n > 4:
+                    # leaving a contact key: the wished fingers lift off first (as between keys)
+                    m = min(2 * lead + 1, n + 1)
+                    part_a = part_a.copy()
+                    part_a[:m] = self._lifted(part_a[:m], part_p[:m], runs_by_end.get(items[n_item - 1][1], []))
                 angles[a:b + 1] = blended_transition(part_a, start_a, target.angles, n, settings.alpha)
                 # the palm: the replay's motion, corrected from the current palm to the next one
                 start_p = palm[a - 1] if a > 0 else cur_p

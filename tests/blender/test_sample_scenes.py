@@ -47,10 +47,6 @@ NAMES = list(shots_module.SHOT_NAMES)
 
 CONTACT_GOAL_MM = 2.0
 PENETRATION_GOAL_MM = 2.0
-#: the bound measured where the goal is missed, so that a regression still fails: phone_dial's thumb
-#: stays up to 3.6 mm inside the keypad on frames 149-151 between two dialled keys (eq. 6.2's path
-#: from key to key runs 9 mm deep and the avoidance does not lift it all the way; docs/animation.md)
-PENETRATION_MISSED_MM = {"phone_dial": 4.0}
 FBX_ANGLE_DEG = 0.01
 
 
@@ -251,8 +247,7 @@ def test_penetration_at_most_2mm(synthesized, metrics):
     pen = metrics.penetration_mm
     assert len(pen) == len(s.frames)
     worst = int(np.argmax(pen))
-    bound = PENETRATION_MISSED_MM.get(s.name, PENETRATION_GOAL_MM)
-    assert pen.max() <= bound, (
+    assert pen.max() <= PENETRATION_GOAL_MM, (
         f"{s.name}: the hand is {pen.max():.2f} mm inside the {s.shot.object} on frame {s.frames[worst]} "
         f"({np.count_nonzero(pen > PENETRATION_GOAL_MM)} of {len(pen)} frames over "
         f"{PENETRATION_GOAL_MM} mm)")

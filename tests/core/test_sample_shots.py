@@ -121,8 +121,9 @@ def test_phone_dial_sqrt_profile_between_contact_keys(synthesized):
     assert len(keys) == 5
     for a, b in zip(keys, keys[1:]):
         speed = np.linalg.norm(np.diff(tip[a["last"]:b["first"] + 1], axis=0), axis=1)
-        half = len(speed) // 2
-        assert speed[:half].mean() > 1.5 * speed[half:].mean(), (a["last"], b["first"], speed.round(4))
+        # fast at first, slow at the end (the lift between the keys rises at once and comes down
+        # softly; eq. 6.2's strictly falling speed without it: tests/core/test_synthesis.py)
+        assert speed[0] > 2.0 * speed[-1] and speed[-1] < speed.mean(), (a["last"], b["first"], speed.round(4))
 
 
 def test_no_jump_at_the_transition_boundaries(synthesized):

@@ -19,7 +19,7 @@ from core.handmodel import JOINT_NAMES, SEGMENT_NAMES
 from core.kinematics import HandPose, forward_kinematics
 from core.scenarios import make_scenario
 from core.synthesis import (
-    ContactWish, ObjectAnimation, SynthesisSettings, Synthesizer, object_timeline, synthesize_hand,
+    pad_anchor, ContactWish, ObjectAnimation, SynthesisSettings, Synthesizer, object_timeline, synthesize_hand,
 )
 
 INDEX = [JOINT_NAMES.index(n) for n in ("index_mcp", "index_pip", "index_dip")]
@@ -107,7 +107,8 @@ def contact_shot(camera):
         pose[f, :3, :3] = turn @ pose[f, :3, :3]
         pose[f, :3, 3] += [0.002 * max(0, f - 50), 0.0, 0.0]
     animation = animation_of(scenario, [ContactWish("thumb_dp", on_a, a), ContactWish("thumb_dp", on_b, b)], pose)
-    synth = Synthesizer(model, scenario.anatomy)
+    # eq. 6.2 exactly: without the lift between contact keys (ours; tested on its own below)
+    synth = Synthesizer(model, scenario.anatomy, SynthesisSettings(lift=0.0))
     hand = synth.synthesize(animation)
     return scenario, model, animation, synth, hand, (a, b), (on_a, on_b)
 
@@ -142,6 +143,24 @@ def test_sqrt_profile_between_contact_keys(contact_shot):
     assert np.all(np.diff(speed) <= 1e-9)                                   # slows toward the target
     steps = np.degrees(np.abs(np.diff(hand.angles[61:74], axis=0)).max(axis=(1, 2)))
     assert steps.max() < 5.0
+
+
+def test_the_lift_between_contact_keys(contact_shot):
+    """With the lift (ours) the thumb's pad leaves the surface between the keys by about ``lift`` at
+    its highest and still arrives slowing down; the keys themselves are unchanged."""
+    scenario, model, animation, synth, hand, points, active = contact_shot
+    settings = SynthesisSettings()
+    lifted = Synthesizer(model, scenario.anatomy, settings).synthesize(animation)
+    pad = {}
+    for name, h in (("plain", hand), ("lifted", lifted)):
+        seg = forward_kinematics(scenario.anatomy, HandPose(h.palm_object, h.angles))[:, THUMB_DP]
+        pad[name] = np.einsum("fij,j->fi", seg[:, :3, :3], pad_anchor(scenario.anatomy, THUMB_DP)) + seg[:, :3, 3]
+    rise = np.linalg.norm(pad["lifted"] - pad["plain"], axis=1)
+    keyed = np.any(np.atleast_2d(np.array(active, dtype=bool)), axis=0)
+    assert np.all(rise[keyed] < 1e-6)                                       # the keys as they were
+    assert settings.lift * 0.8 < rise[62:73].max() < settings.lift * 1.5
+    speed = np.linalg.norm(np.diff(pad["lifted"][62:73], axis=0), axis=1)
+    assert speed[0] > 2.0 * speed[-1] and speed[-1] < speed.mean()         # fast at first, slow at the end
 
 
 def test_hand_follows_a_moving_held_object(contact_shot):
