@@ -318,18 +318,15 @@ def _weights(settings: AvoidanceSettings) -> np.ndarray:
     return w
 
 
-def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None, start=None, only=None):
+def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None):
     """Gauss-Newton over the frames ``frames`` (sorted) at once: x (N, 6 + D); ``linked`` (N - 1,)
-    bool: frames i and i + 1 are neighbours in the smoothness term (default: consecutive);
-    ``start``: initial x (N, 6 + D); ``only`` (N,) bool: the frames that move (the others stay at
-    ``start``, as fixed neighbours)."""
+    bool: frames i and i + 1 are neighbours in the smoothness term (default: consecutive)."""
     from .synthesis import pad_anchor
 
     volume = _volume(anatomy)
     seg, local, weight, rad = volume
     n, dim = len(frames), 6 + len(_DOFS)
-    x = np.zeros((n, dim)) if start is None else np.array(start, dtype=float)
-    moving = np.ones(n, bool) if only is None else np.asarray(only, bool)
+    x = np.zeros((n, dim))
     base_p, base_a = palm[frames], angles[frames]
     extra = [(int(s), pad_anchor(anatomy, int(s))) for s, _, _ in wishes]
     extra_seg = np.array([e for e, _ in extra], int)
@@ -422,7 +419,7 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None, 
         # a trust region: the linear model holds for small motions only (a thumb turned by 15
         # degrees to clear 1 mm swings into the object elsewhere)
         scale = np.maximum(np.abs(dx) / limit[None], 1.0).max(axis=1, keepdims=True)
-        step = np.where(moving[:, None], dx / scale, 0.0)
+        step = dx / scale
         x = x + step
         # converged: every frame's step below a micrometre and a microradian (most shots stop early)
         if np.abs(step).max() < settings.converged:
@@ -515,7 +512,7 @@ def avoid_penetration(anatomy: Anatomy, palm, angles, parts, wishes=(), settings
         return palm, angles, info
     corrections = np.zeros((frames, 6 + len(_DOFS)))
     # a run of identical frames (a hold: the hand fixed in object coordinates, the parts at rest)
-    # is solved at its first and last frame only (they keep their neighbours in time) and copied
+    # is one unknown, solved once and copied to the run
     columns = [palm.reshape(frames, -1), angles.reshape(frames, -1)]
     columns += [np.asarray(pt.poses).reshape(frames, -1) for pt in parts if pt.poses is not None]
     columns += [np.c_[a, p] for _, a, p in wishes]
@@ -524,7 +521,8 @@ def avoid_penetration(anatomy: Anatomy, palm, angles, parts, wishes=(), settings
     # one node per run of identical bad frames, linked to the next node when adjacent in time
     starts = np.flatnonzero(bad & ~(same_prev & np.r_[False, bad[:-1]]))
     run_of = np.cumsum(np.isin(np.arange(frames), starts)) - 1
-    ends = np.array([np.flatnonzero(bad & (run_of == i))[-1] for i in range(len(starts))])
+    bad_idx = np.flatnonzero(bad)
+    ends = bad_idx[np.r_[np.flatnonzero(np.diff(run_of[bad_idx])), len(bad_idx) - 1]]   # each run's last frame
     linked = starts[1:] == ends[:-1] + 1
     solved = _solve(anatomy, palm, angles, starts, parts, wishes, settings, linked)
     corrections[bad] = solved[run_of[bad]]

@@ -77,7 +77,7 @@ Choices the thesis leaves open (with reasons):
   is the contact anchor of the grasp's V3 for that segment.
 * **Key cache and edits.** Keys are cached by (sorted segments with their points rounded to
   0.1 mm, state): an unchanged key is reused, a moved one is recomputed. A moved key whose
-  segments match a cached key of the same state within ``edit_radius`` 10 mm starts from that
+  segments match a cached key of the same state within ``edit_radius`` 30 mm starts from that
   key and is only polished (a drag of a contact point in the viewport costs milliseconds, not
   a new belief propagation); ``edit_radius=0`` always runs synthesize_grasp.
 * **Retargeting.** The trained priors, mean poses and replays are of the demonstrating hand
