@@ -44,3 +44,23 @@ class RecordingError(FileFormatError):
 
 class RecordingWarning(UserWarning):
     """Something in a recording is off but its complete frames are usable (e.g. truncation)."""
+
+
+class RigBonesError(SceneError):
+    """The hand's bones cannot be found on another rig's armature (FBX import, retargeting)."""
+
+
+class HandNotFoundError(RigBonesError):
+    """No recognisable hand on an armature: the message lists the bones found and how to map them."""
+
+
+class MissingBonesError(RigBonesError):
+    """A bone mapping names bones that the armature does not have (the message names them)."""
+
+
+class AmbiguousHandError(RigBonesError):
+    """An armature (or FBX) holds both hands and no side was chosen (the message names the option)."""
+
+
+class MappingFileError(FileFormatError):
+    """A bone mapping JSON file is unreadable or malformed (the message names the file)."""
