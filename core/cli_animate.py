@@ -1,15 +1,15 @@
 """``hoi animate``: synthesize the hand of saved shots headless, export FBX, render a contact sheet.
 
 ``hoi animate SCENE.blend... [--export OUT.fbx|DIR] [--render DIR] [--engine cycles|workbench]
-[--frames N] [--tile WxH] [--columns N] [--preset RIGIFY|MIXAMO|UNREAL] [--save OUT.blend|DIR]
-[--json] [-q] [-v]``
+[--frames N] [--tile WxH] [--columns N] [--render-frames] [--preset RIGIFY|MIXAMO|UNREAL]
+[--metrics DIR] [--save OUT.blend|DIR] [--json] [-q] [-v]``
 
 A .blend that follows ``shared/spec/scene.md`` (a HOI hand, an object with ``hoi_model``, its
 keyed motion) synthesizes with no other input. For every SCENE.blend, in one child process:
 open it, run Synthesize Hand (``hoi.synthesize_hand``, a new Action ``HOI_<object>_<n>``), write
 the FBX (``hoi_addon.fbx_export.export_hand_fbx``) when ``--export`` is given, render
-``DIR/<blend stem>_contact_sheet.png`` (``hoi_addon.contact_sheet``) when ``--render`` is given,
-and save the result to a NEW .blend when ``--save`` is given. The input .blend is never written:
+``DIR/<blend stem>_contact_sheet.png`` (``hoi_addon.contact_sheet``) when ``--render`` is given
+(and keep its frames in ``DIR/<blend stem>_frames/`` with ``--render-frames``), and save the result to a NEW .blend when ``--save`` is given. The input .blend is never written:
 ``--save`` naming it is refused. With several scenes, ``--export`` and ``--save`` name existing
 folders (``DIR/<blend stem>.fbx``, ``DIR/<blend stem>.blend``); with one, a folder works too.
 
@@ -29,10 +29,14 @@ stderr as one line ``hoi animate: error: ...``; the exit status is 0 when every 
 when some failed on bad input, 1 when some crashed. All checks of paths that need no Blender
 (:func:`check_shot`) run in this process first, before any child starts, so that a bad path
 costs no Blender start-up.
+
+``hoi batch`` (core/cli_batch.py) runs the same child for every shot, several at a time: it shares
+this module's options (:func:`add_shot_options`), checks and :func:`run_child`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import subprocess
@@ -47,6 +51,7 @@ CHILD_SCRIPT = Path(__file__).resolve().parent.parent / "hoi_addon" / "animate_c
 ENGINES = ("cycles", "workbench")
 PRESETS = ("RIGIFY", "MIXAMO", "UNREAL")  # core.naming.PRESETS, listed here to keep --help light
 SHEET_SUFFIX = "_contact_sheet.png"
+FRAMES_SUFFIX = "_frames"  # the folder of --render-frames: <stem>_frames/frame_NNNN.png
 LOG_TAIL_LINES = 40
 
 
@@ -126,11 +131,14 @@ def check_shot(blend, export=None, render_dir=None, save=None) -> dict:
 
 # -- the child process ---------------------------------------------------------------------------------------------
 def child_job(paths: dict, engine="cycles", frames=None, tile=(320, 240), columns=4, preset=None,
-              metrics_dir=None) -> dict:
+              metrics_dir=None, keep_frames=False) -> dict:
     """The JSON object the child passes to ``hoi_addon.shots.animate_shot`` as keyword arguments."""
-    return {"blend_path": paths["blend"], "export": paths["export"], "render_dir": paths["render_dir"],
-            "save": paths["save"], "frames": frames, "engine": engine, "tile": list(tile), "columns": columns,
-            "preset": preset, "metrics_dir": metrics_dir}
+    job = {"blend_path": paths["blend"], "export": paths["export"], "render_dir": paths["render_dir"],
+           "save": paths["save"], "frames": frames, "engine": engine, "tile": list(tile), "columns": columns,
+           "preset": preset, "metrics_dir": metrics_dir}
+    if keep_frames:
+        job["keep_frames"] = True
+    return job
 
 
 def child_command(job: dict) -> list[str]:
@@ -140,24 +148,32 @@ def child_command(job: dict) -> list[str]:
     return [sys.executable, str(CHILD_SCRIPT), json.dumps(job)]
 
 
-def _tail(log) -> str:
+def _tail(log, count: int = LOG_TAIL_LINES) -> str:
+    """The last ``count`` lines of an open binary log file."""
     log.seek(0)
     lines = log.read().decode("utf-8", "replace").splitlines()
-    return "\n".join(lines[-LOG_TAIL_LINES:])
+    return "\n".join(lines[-count:])
 
 
-def run_child(job: dict, progress=None, verbose: bool = False, out=None) -> tuple[int, object]:
+def run_child(job: dict, progress=None, verbose: bool = False, out=None, log=None, started=None) -> tuple[int, object]:
     """Run one shot in a child process. Returns (exit status, result dict | error message | traceback).
 
     progress : a callable taking each progress line (None: dropped); out : where crash reports go
     (default sys.stderr); verbose : let Blender's own output through to this process's stderr.
+    log : an open binary file for Blender's own output (default: a temporary file, shown after a
+    crash); started : a callable taking the subprocess.Popen once it runs (``hoi batch`` keeps
+    them to terminate them on Ctrl-C or SIGTERM).
     """
     out = out or sys.stderr
     command = child_command(job)
-    with tempfile.TemporaryFile() as log:
+    with contextlib.ExitStack() as stack:
+        if log is None:
+            log = stack.enter_context(tempfile.TemporaryFile())
         process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=None if verbose else log,
                                    stdin=subprocess.DEVNULL, text=True, encoding="utf-8", errors="replace",
                                    bufsize=1)
+        if started is not None:
+            started(process)
         answer = {}
         try:
             for line in process.stdout:
@@ -176,12 +192,7 @@ def run_child(job: dict, progress=None, verbose: bool = False, out=None) -> tupl
                     answer.update(message)
             status = process.wait()
         except KeyboardInterrupt:
-            process.terminate()
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
+            stop_child(process)
             raise
         finally:
             process.stdout.close()
@@ -195,6 +206,18 @@ def run_child(job: dict, progress=None, verbose: bool = False, out=None) -> tupl
             if tail:
                 report = f"{report}\n--- Blender's output (last lines) ---\n{tail}" if report else tail
         return 1, f"the Blender child process ended with exit status {status}\n{report}".rstrip()
+
+
+def stop_child(process, grace: float = 10.0) -> None:
+    """Terminate a child (SIGTERM: it removes what it wrote), then kill it after ``grace`` seconds."""
+    if process.poll() is not None:
+        return
+    process.terminate()
+    try:
+        process.wait(timeout=grace)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
 
 
 # -- the command -----------------------------------------------------------------------------------------------------
@@ -213,41 +236,56 @@ def _summary(result: dict) -> list[str]:
     lines = [f"{Path(result['blend']).name}: action {result['action']!r} on {result['hand']!r} for "
              f"{result['object']!r}, frames {first}-{last} ({result['frame_count']}), "
              f"{result['seconds']['total']:.1f} s"]
-    for key, what in (("fbx", "fbx"), ("png", "contact sheet"), ("metrics_json", "metrics"), ("metrics_png", "metrics plot"),
-                      ("saved", "saved")):
+    for key, what in (("fbx", "fbx"), ("png", "contact sheet"), ("frames_dir", "frames"), ("metrics_json", "metrics"),
+                      ("metrics_png", "metrics plot"), ("saved", "saved")):
         if result.get(key):
             lines.append(f"  {what}: {result[key]}")
     return lines
 
 
-def cmd_animate(args) -> int:
+def check_render_options(args) -> tuple[int, int]:
+    """The contact sheet options shared by ``hoi animate`` and ``hoi batch``; returns the tile (w, h) px."""
     if args.frames is not None and args.frames < 1:
         raise InvalidInputError(f"--frames {args.frames}: the contact sheet needs at least 1 tile")
     if args.columns < 1:
         raise InvalidInputError(f"--columns {args.columns}: at least 1 column")
-    tile = parse_tile(args.tile)
-    scenes = [Path(p) for p in args.scenes]
-    several = len(scenes) > 1
+    return parse_tile(args.tile)
+
+
+def check_scene_names(scenes) -> None:
+    """Refuse two scenes of the same file name (their outputs ``<stem>...`` would overwrite each other)."""
     stems = {}
     for scene in scenes:
         if scene.stem in stems and not _same_file(stems[scene.stem], scene):
             raise InvalidInputError(f"{scene} and {stems[scene.stem]} have the same name; their outputs would "
                                     "overwrite each other: rename one or run them separately")
         stems[scene.stem] = scene
+
+
+def metrics_folder(value) -> str | None:
+    """``--metrics DIR`` absolute (None when not given); the folder must exist."""
+    if value is None:
+        return None
+    folder = Path(value)
+    if not folder.is_dir():
+        raise ExportError(f"{value}: the metrics folder does not exist; create it or choose another")
+    return str(folder.absolute())
+
+
+def cmd_animate(args) -> int:
+    tile = check_render_options(args)
+    scenes = [Path(p) for p in args.scenes]
+    several = len(scenes) > 1
+    check_scene_names(scenes)
     jobs = []
     for scene in scenes:
         if not scene.exists():
             raise FileFormatError(f"{scene}: no such .blend file")
         paths = check_shot(scene, export=_output("export", args.export, scene, ".fbx", several),
                            render_dir=args.render, save=_output("save", args.save, scene, ".blend", several))
-        metrics_dir = None
-        if args.metrics is not None:
-            folder = Path(args.metrics)
-            if not folder.is_dir():
-                raise ExportError(f"{args.metrics}: the metrics folder does not exist; create it or choose another")
-            metrics_dir = str(folder.absolute())
         jobs.append(child_job(paths, engine=args.engine, frames=args.frames, tile=tile, columns=args.columns,
-                              preset=args.preset, metrics_dir=metrics_dir))
+                              preset=args.preset, metrics_dir=metrics_folder(args.metrics),
+                              keep_frames=args.render_frames))
     if not jobs:
         raise InvalidInputError("no scene given")
 
@@ -279,6 +317,37 @@ def cmd_animate(args) -> int:
     return 1 if 1 in statuses else (2 if any(statuses) else 0)
 
 
+def add_shot_options(p, folders: bool = False) -> None:
+    """The options ``hoi animate`` and ``hoi batch`` share (outputs, bone names, contact sheet, output level).
+
+    folders : the outputs are folders only (``hoi batch``), not a file for one scene.
+    """
+    if folders:
+        p.add_argument("--export", metavar="DIR", help="write DIR/<scene>.fbx: the animated hand (armature, mesh, "
+                                                       "baked action)")
+    else:
+        p.add_argument("--export", metavar="OUT.fbx", help="write the animated hand (armature, mesh, baked action) "
+                                                           "to this FBX; a folder: <scene>.fbx in it")
+    p.add_argument("--preset", choices=PRESETS, help="FBX bone names (default: the scene's HOI setting, RIGIFY)")
+    p.add_argument("--render", metavar="DIR", help="render a contact sheet DIR/<scene>_contact_sheet.png")
+    p.add_argument("--render-frames", action="store_true",
+                   help="with --render: also keep every rendered frame as DIR/<scene>_frames/frame_NNNN.png "
+                        "(N the frame number)")
+    p.add_argument("--metrics", metavar="DIR",
+                   help="write DIR/<scene>_metrics.json and _metrics.png: penetration of the hand into the object, "
+                        "contact distances and joint steps on every frame (core.shotmetrics)")
+    p.add_argument("--engine", choices=ENGINES, default="cycles",
+                   help="contact sheet renderer: cycles (CPU, 16 samples, denoised; about 1-2 s a tile) or "
+                        "workbench (about 0.2 s a tile); default cycles")
+    p.add_argument("--frames", type=int, metavar="N", help="tiles of the contact sheet (rendered frames), evenly "
+                                                           "spaced over the scene's frame range (default 8)")
+    p.add_argument("--tile", default="320x240", metavar="WxH", help="tile size in pixels (default 320x240); through the scene's "
+                                                                 "camera the height follows the scene's aspect ratio")
+    p.add_argument("--columns", type=int, default=4, metavar="N", help="tiles per row (default 4)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    p.add_argument("-v", "--verbose", action="store_true", help="show Blender's own output (on stderr)")
+
+
 def add_commands(sub) -> None:
     """Add ``hoi animate`` to the ``hoi`` parser's subparsers."""
     p = sub.add_parser("animate", help="synthesize the hand of .blend shots headless; FBX, contact sheet",
@@ -288,24 +357,8 @@ def add_commands(sub) -> None:
                                    "contact sheet DIR/<scene>_contact_sheet.png (--render) and save the "
                                    "result as a new .blend (--save). The input .blend is never written.")
     p.add_argument("scenes", nargs="+", metavar="SCENE.blend")
-    p.add_argument("--export", metavar="OUT.fbx", help="write the animated hand (armature, mesh, baked action) "
-                                                       "to this FBX; a folder: <scene>.fbx in it")
-    p.add_argument("--preset", choices=PRESETS, help="FBX bone names (default: the scene's HOI setting, RIGIFY)")
-    p.add_argument("--render", metavar="DIR", help="render a contact sheet DIR/<scene>_contact_sheet.png")
-    p.add_argument("--metrics", metavar="DIR",
-                   help="write DIR/<scene>_metrics.json and _metrics.png: penetration of the hand into the object, "
-                        "contact distances and joint steps on every frame (core.shotmetrics)")
-    p.add_argument("--engine", choices=ENGINES, default="cycles",
-                   help="contact sheet renderer: cycles (CPU, 16 samples, denoised; about 1-2 s a tile) or "
-                        "workbench (about 0.2 s a tile); default cycles")
-    p.add_argument("--frames", type=int, metavar="N", help="tiles of the contact sheet, evenly spaced over the "
-                                                           "scene's frame range (default 8)")
-    p.add_argument("--tile", default="320x240", metavar="WxH", help="tile size in pixels (default 320x240); through the scene's "
-                                                                 "camera the height follows the scene's aspect ratio")
-    p.add_argument("--columns", type=int, default=4, metavar="N", help="tiles per row (default 4)")
+    add_shot_options(p)
     p.add_argument("--save", metavar="OUT.blend", help="save the animated scene to this NEW .blend (never the "
                                                        "input); a folder: <scene>.blend in it")
     p.add_argument("--json", action="store_true", help="print the outputs as JSON instead of a summary")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
-    p.add_argument("-v", "--verbose", action="store_true", help="show Blender's own output (on stderr)")
     p.set_defaults(func=cmd_animate)

@@ -13,12 +13,16 @@ then one of ``{"result": DICT}`` (exit status 0), ``{"error": MESSAGE}`` (a HoiE
 missing: exit status 2) or ``{"crash": TRACEBACK}`` (exit status 1). Everything else Blender and
 its Python code print is sent to stderr (file descriptor 1 is pointed at 2 once the answer channel
 is set aside), so that stdout carries only these lines.
+
+``hoi batch`` (core/cli_batch.py) runs this script too, one child per shot; it stops children
+with SIGTERM, which this script turns into KeyboardInterrupt (exit status 130, outputs removed).
 """
 
 import importlib
 import importlib.util
 import json
 import os
+import signal
 import sys
 import traceback
 from pathlib import Path
@@ -50,7 +54,15 @@ def load_addon():
     return module
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv) -> int:
+    # SIGTERM (hoi batch stopping its children) ends the shot as Ctrl-C does: animate_shot removes
+    # the outputs it wrote. Python runs the handler between bytecodes, so a render that is running
+    # finishes its frame first; the parent kills the child after a grace period.
+    signal.signal(signal.SIGTERM, _interrupt)
     channel = _channel()
 
     def send(kind, value):

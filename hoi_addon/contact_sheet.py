@@ -346,7 +346,7 @@ def tile_images(paths, labels, tile, columns, background=BACKGROUND):
 
 # -- the contact sheet --------------------------------------------------------------------------------------------
 def render_contact_sheet(scene, path, frames=None, tile=TILE, engine="CYCLES", columns=COLUMNS,
-                         samples: int = CYCLES_SAMPLES, camera=None, progress=None) -> dict:
+                         samples: int = CYCLES_SAMPLES, camera=None, progress=None, frames_dir=None) -> dict:
     """Render ``frames`` of ``scene`` and tile them into the PNG ``path``; the scene is left as it was.
 
     scene : a bpy Scene (rendered with ``bpy.ops.render.render(scene=scene.name)``)
@@ -359,6 +359,8 @@ def render_contact_sheet(scene, path, frames=None, tile=TILE, engine="CYCLES", c
     camera : None: the scene's camera if it has one, else a temporary camera framing the subjects; "frame":
         always the temporary framing camera
     progress : a callable taking one progress line per rendered frame (default: none)
+    frames_dir : an existing folder that keeps every rendered frame as ``frame_NNNN.png`` (N the frame
+        number, unlabelled); None: the frames are rendered into a temporary folder and removed
 
     Returns {"path", "frames", "size" (width, height), "columns", "rows", "engine", "camera" ("scene" or
     "frame"), "seconds"}. Raises InvalidInputError (engine, tile, frames, columns), SceneError (nothing
@@ -406,7 +408,7 @@ def render_contact_sheet(scene, path, frames=None, tile=TILE, engine="CYCLES", c
             paths = []
             for i, f in enumerate(chosen):
                 scene.frame_set(int(f))
-                tile_path = os.path.join(tiles_folder, f"frame_{i:04d}.png")
+                tile_path = os.path.join(frames_dir or tiles_folder, f"frame_{int(f):04d}.png")
                 scene.render.filepath = tile_path
                 bpy.ops.render.render(write_still=True, scene=scene.name)
                 if not os.path.isfile(tile_path):

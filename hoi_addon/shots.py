@@ -28,7 +28,9 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import shutil
 import sys
+import tempfile
 import time
 
 import bpy
@@ -111,9 +113,28 @@ def _remap_model_paths(old_blend: str, new_blend: str) -> list:
 
 def _remove_quietly(path):
     try:
-        os.remove(path)
+        if os.path.isdir(path) and not os.path.islink(path):
+            shutil.rmtree(path)
+        else:
+            os.remove(path)
     except OSError:
         pass
+
+
+def _replace_folder(staged, folder):
+    """Rename the complete folder ``staged`` to ``folder``; an earlier ``folder`` is moved aside first,
+    then removed, so that ``folder`` is always either the old complete set or the new one."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(staged, 0o777 & ~umask)  # mkdtemp's 0700 widened as a new folder would be
+    old = None
+    if os.path.lexists(folder):
+        old = tempfile.mkdtemp(prefix=f".{os.path.basename(folder)}.", suffix=".old", dir=os.path.dirname(folder))
+        os.rmdir(old)
+        os.rename(folder, old)
+    os.rename(staged, folder)
+    if old:
+        _remove_quietly(old)
 
 
 def measure_shot(scene, rig, obj, action=None):
@@ -147,7 +168,7 @@ def measure_shot(scene, rig, obj, action=None):
 
 def animate_shot(blend_path, export=None, render_dir=None, save=None, frames=None, engine="cycles",
                  tile=contact_sheet.TILE, columns=contact_sheet.COLUMNS, preset=None, progress=None,
-                 metrics_dir=None) -> dict:
+                 metrics_dir=None, keep_frames=False) -> dict:
     """Synthesize the hand of the shot ``blend_path`` and write the outputs asked for.
 
     blend_path : the input .blend (never written)
@@ -160,9 +181,12 @@ def animate_shot(blend_path, export=None, render_dir=None, save=None, frames=Non
     progress : a callable taking one line per step (default: print)
     metrics_dir : an existing folder for ``<blend stem>_metrics.json`` and ``_metrics.png``
         (core.shotmetrics: penetration, contact distance and joint steps per frame), or None
+    keep_frames : with render_dir, also keep the contact sheet's rendered frames in the folder
+        ``render_dir/<blend stem>_frames`` (``frame_NNNN.png``), rendered into a temporary folder
+        beside it and renamed into place when complete (an earlier folder of that name is replaced)
 
     Returns {"blend", "scene", "hand", "object", "action", "frames" [start, end], "frame_count",
-    "fbx", "bones", "png", "sheet_frames", "saved", "metrics" (summary dict), "metrics_json",
+    "fbx", "bones", "png", "sheet_frames", "frames_dir", "saved", "metrics" (summary dict), "metrics_json",
     "metrics_png", "seconds" {"open", "synthesize", "export", "render", "save", "metrics", "total"}} (paths absolute, None where not asked). Raises HoiError subclasses
     (FileFormatError, SceneError, InvalidInputError, ExportError) naming the .blend or the path.
 
@@ -195,7 +219,8 @@ def animate_shot(blend_path, export=None, render_dir=None, save=None, frames=Non
     stamp = _stamp(blend)
     seconds = dict.fromkeys(("open", "synthesize", "export", "render", "save", "metrics"), 0.0)
     written = []
-    result = {"blend": blend, "fbx": None, "bones": None, "png": None, "sheet_frames": None, "saved": None,
+    result = {"blend": blend, "fbx": None, "bones": None, "png": None, "sheet_frames": None, "frames_dir": None,
+              "saved": None,
               "metrics": None, "metrics_json": None, "metrics_png": None}
     try:
         t = time.monotonic()
@@ -246,9 +271,22 @@ def animate_shot(blend_path, export=None, render_dir=None, save=None, frames=Non
             t = time.monotonic()
             label = {v: k for k, v in contact_sheet.ENGINES.items()}.get(engine, engine)
             say(f"{PREFIX}: contact sheet ({label}) to {paths['sheet']}")
-            sheet = contact_sheet.render_contact_sheet(scene, paths["sheet"], frames=frames, tile=tile,
-                                                       engine=engine, columns=columns, progress=say)
-            written.append(sheet["path"])
+            staged = tempfile.mkdtemp(prefix=f".{os.path.splitext(name)[0]}_frames.", suffix=".tmp",
+                                      dir=paths["render_dir"]) if keep_frames else None
+            try:
+                sheet = contact_sheet.render_contact_sheet(scene, paths["sheet"], frames=frames, tile=tile,
+                                                           engine=engine, columns=columns, progress=say,
+                                                           frames_dir=staged)
+                written.append(sheet["path"])
+                if staged:
+                    folder = os.path.join(paths["render_dir"], f"{os.path.splitext(name)[0]}_frames")
+                    _replace_folder(staged, folder)
+                    staged = None
+                    written.append(folder)
+                    result["frames_dir"] = folder
+            finally:
+                if staged:
+                    shutil.rmtree(staged, ignore_errors=True)
             result.update(png=sheet["path"], sheet_frames=sheet["frames"])
             seconds["render"] = time.monotonic() - t
 
