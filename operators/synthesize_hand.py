@@ -8,7 +8,9 @@ range; the trained model is ``core.animation.TrainedObject.load``; the job is
 (world) is mapped into the rig's armature space by the inverse of the rig
 object's world matrix (at the current frame) and keyed with the joint angles
 as a NEW Action ``HOI_<object>_<n>`` (the first free n) on the hand, one key
-per frame; the previous Action keeps a fake user. ``avoid_intersections`` (on by default)
+per frame; the previous Action keeps a fake user. The Action carries
+``hoi_synthesis_inputs``, the fingerprint of its inputs (``hoi_addon.scene_state``; the sidebar
+calls the Action stale when they change). ``avoid_intersections`` (on by default)
 runs core.intersection over the shot; off, the synthesis is the thesis's alone (a preview).
 
 From a button the job runs modally (progress bar, Esc cancels and leaves the
@@ -26,6 +28,7 @@ from ..hoi_addon.actions import ACTION_PREFIX, free_action_name, write_pose_acti
 from ..hoi_addon.rig import anatomy_of, find_hands, is_hoi_hand
 from ..hoi_addon.runner import ModalJobMixin
 from ..hoi_addon.scene_input import check_model_fits, find_objects, find_pairing, read_object_animation
+from ..hoi_addon.scene_state import PROP_INPUTS, PROP_SYNTH_OBJECT, synthesis_fingerprint
 
 
 class HOI_OT_synthesize_hand(ModalJobMixin, bpy.types.Operator):
@@ -46,6 +49,7 @@ class HOI_OT_synthesize_hand(ModalJobMixin, bpy.types.Operator):
     _obj_name = None
     _frame_start = 1
     _warnings = None
+    _inputs = None
 
     @classmethod
     def poll(cls, context):
@@ -82,6 +86,8 @@ class HOI_OT_synthesize_hand(ModalJobMixin, bpy.types.Operator):
                              f"over frames {scene.frame_start}-{scene.frame_end}")
         check_model_fits(obj, model, animation)
         self._rig_name, self._obj_name = rig.name, obj.name
+        # what the sidebar and the live preview compare against to call the Action stale
+        self._inputs = synthesis_fingerprint(scene, obj, rig)
         self._frame_start = int(scene.frame_start)
         from ..core.synthesis import SynthesisSettings
 
@@ -100,6 +106,8 @@ class HOI_OT_synthesize_hand(ModalJobMixin, bpy.types.Operator):
         previous = anim.action.name if anim is not None and anim.action is not None else None
         action = write_pose_action(rig, HandPose(palm, result.angles), frame_start=self._frame_start,
                                    name=free_action_name(f"{ACTION_PREFIX}{self._obj_name}"))
+        if self._inputs:
+            action[PROP_INPUTS], action[PROP_SYNTH_OBJECT] = self._inputs, self._obj_name
         count = len(result.palm)
         kept = f"; the previous action {previous!r} is kept" if previous else ""
         self.report({'INFO'}, f"Synthesized {count} frame{'s' * (count != 1)} of {rig.name!r} for "
