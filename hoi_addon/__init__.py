@@ -5,7 +5,8 @@ readers and writers (Actions), FBX export and the progress runner. Imports
 bpy and ``core``; ``core`` never imports this package.
 """
 
-from . import pointcloud, preferences, properties
+from . import live_preview, pointcloud, preferences, properties
 from .registration import modules_registrar
 
-register, unregister = modules_registrar((preferences, properties, pointcloud))
+# the live preview's handler after the point cloud's: a frame shows its cloud before a re-synthesis
+register, unregister = modules_registrar((preferences, properties, pointcloud, live_preview))

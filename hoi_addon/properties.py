@@ -1,7 +1,7 @@
 """Settings of HOI Animator in one ``Scene.hoi`` PointerProperty (HOI_PG_settings)."""
 
 import bpy
-from bpy.props import EnumProperty, FloatProperty, PointerProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, PointerProperty, StringProperty
 
 from ..core.anatomy import ANATOMY_PRESETS
 
@@ -31,6 +31,10 @@ def preset_from_enum(value: str) -> str:
     return value.lower()
 
 
+def _live_preview_changed(settings, _context):
+    settings.live_preview_status = "on: edits show on the next frame change" if settings.live_preview else ""
+
+
 class HOI_PG_settings(bpy.types.PropertyGroup):
     """Scene-wide settings of HOI Animator (``scene.hoi``)."""
 
@@ -43,6 +47,13 @@ class HOI_PG_settings(bpy.types.PropertyGroup):
     naming_preset: EnumProperty(
         name="Bone Names", description="Bone naming preset of the FBX export",
         items=NAMING_PRESET_ITEMS, default='RIGIFY')
+    live_preview: BoolProperty(
+        name="Live Preview", default=False, update=_live_preview_changed,
+        description="Re-synthesize the hand (without the intersection avoidance) on the next frame change after "
+                    "the object's keys change, into one preview Action; Synthesize Hand makes the final one")
+    live_preview_status: StringProperty(
+        name="Live Preview Status", default="", options={'SKIP_SAVE'},
+        description="What the live preview did last (or why it turned itself off)")
 
 
 def register():
