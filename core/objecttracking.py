@@ -379,7 +379,8 @@ def _orient_normals(models, scan: Target, pose, settings):
 
 def track_frames(frames, calibration, meshes: dict, settings: TrackSettings | None = None,
                  state_articulation: dict | None = None, use_skin: bool = True,
-                 total: int | None = None, source: str = "the recording", between=None):
+                 total: int | None = None, source: str = "the recording", between=None,
+                 sink: list | None = None):
     """Track a known (possibly articulated) mesh through frames; a generator yielding
     ``(step, total, label)`` and returning a :class:`TrackResult`.
 
@@ -392,6 +393,8 @@ def track_frames(frames, calibration, meshes: dict, settings: TrackSettings | No
         articulations between them, ordered from the first state of ``meshes`` to the second
         (:func:`articulation_path`): they bridge the transitions; a frame fitted best by one
         reports the nearer state and that articulation
+    sink : a list that gets each frame's ``(pose (4, 4), state, articulation, method)`` as soon
+        as the frame is done (a caller that may stop the job keeps the frames tracked so far)
     """
     settings = settings or TrackSettings()
     if not meshes:
@@ -448,6 +451,8 @@ def track_frames(frames, calibration, meshes: dict, settings: TrackSettings | No
         fitness.append(fit), rmse.append(error), methods.append(method)
         values = chain[index].values if index is not None else None
         arts.append(dict(values) if values is not None else None)
+        if sink is not None:
+            sink.append((poses[-1], states[-1], arts[-1], method))
 
     for index, frame in enumerate(frames):
         count += 1
@@ -554,11 +559,15 @@ def track_frames(frames, calibration, meshes: dict, settings: TrackSettings | No
 def track_recording(path, meshes: dict | None = None, out_path=None,
                     settings: TrackSettings | None = None, state_articulation: dict | None = None,
                     use_skin: bool = True, start: int = 0, stop: int | None = None,
-                    keep_color: bool = True, source: str | None = None, between=None):
+                    keep_color: bool = True, source: str | None = None, between=None,
+                    sink: list | None = None, first_pose=None):
     """Track the object of a recording; a generator returning a :class:`TrackResult`.
 
     meshes : {state: (vertices, faces)}; None: the recording's "object.ply" attachment.
     out_path : when given, write the result as a recording (see :func:`write_tracking`).
+    sink : see :func:`track_frames`.
+    first_pose : (4, 4) object -> camera, the initial pose of frame ``start`` instead of its
+        /object/pose (e.g. where an artist placed the mesh over the points).
     """
     from .recording import open_recording
 
@@ -573,14 +582,26 @@ def track_recording(path, meshes: dict | None = None, out_path=None,
                                         f"'object.ply' attachment; pass --mesh MESH.ply")
             meshes = {"object": attached}
         end = recording.frame_count if stop is None else min(stop, recording.frame_count)
-        result = yield from track_frames(recording.iter_frames(start, end), recording.calibration,
+        frames = recording.iter_frames(start, end)
+        if first_pose is not None:
+            frames = _with_first_pose(frames, np.asarray(first_pose, dtype=np.float64))
+        result = yield from track_frames(frames, recording.calibration,
                                          meshes, settings, state_articulation, use_skin,
-                                         total=end - start, source=str(path), between=between)
+                                         total=end - start, source=str(path), between=between,
+                                         sink=sink)
         result.warnings = list(recording.warnings) + result.warnings
     if out_path is not None:
         yield from write_tracking(path, out_path, result, meshes, start=start, keep_color=keep_color,
                                   source=source)
     return result
+
+
+def _with_first_pose(frames, pose):
+    """``frames`` (core.recording.Frame) with the first one's ``object_pose`` replaced by ``pose``."""
+    import dataclasses
+
+    for k, frame in enumerate(frames):
+        yield dataclasses.replace(frame, object_pose=pose) if k == 0 else frame
 
 
 def write_tracking(in_path, out_path, result: TrackResult, meshes: dict, start: int = 0,
