@@ -30,8 +30,12 @@ class HOI_OT_add_hand(bpy.types.Operator):
     @classmethod
     def poll(cls, context):
         if context.scene is None or context.view_layer is None:
+            cls.poll_message_set("no scene to add a hand to")
             return False
-        return context.mode == 'OBJECT' or context.active_object is None
+        if context.mode != 'OBJECT' and context.active_object is not None:
+            cls.poll_message_set("switch to Object Mode to add a hand")
+            return False
+        return True
 
     def invoke(self, context, event):
         # unset properties take the scene's HOI settings (the sidebar's values)
