@@ -1,87 +1,174 @@
-"""The 3D View sidebar tab "HOI": add a hand, the scene's hands, track a hand, synthesize the hand
-of a keyed object, export. Draw code only."""
+"""The 3D View sidebar tab "HOI": one panel per step of the workflow, in order (issue #7).
 
-import os
+Capture -> Track -> Prior & Grasp -> Animate -> Export (``bl_order`` 0-4). Every panel draws
+what ``hoi_addon.scene_state`` says of the scene (what is there, what is trained or stale), a
+one-line hint with the next step, the operators of its step (greyed out with their poll's
+reason when they cannot run; an operator another part of the add-on does not register is left
+out) and one button per picture that exists (``hoi.view_picture``). Draw code only.
+"""
 
 import bpy
 
-from ..hoi_addon.pointcloud import PROP_RECORDING
-from ..hoi_addon.rig import find_hands, is_hoi_hand
-from ..hoi_addon.scene_input import PROP_MODEL
-from .menus import ADD_HAND, EXPORT_FBX, operator_exists
+from ..hoi_addon import scene_state
+from .menus import ADD_HAND, EXPORT_FBX, IMPORT_RECORDING, IMPORT_SCAN, operator_exists
 
 TRACK_HAND = "hoi.track_hand"
+TRACK_OBJECT = "hoi.track_object"
+BUILD_PRIOR = "hoi.build_prior"
+SYNTHESIZE_GRASP = "hoi.synthesize_grasp"
+TRAIN_OBJECT = "hoi.train_object"
 SYNTHESIZE_HAND = "hoi.synthesize_hand"
+RETARGET_TO_RIG = "hoi.retarget_to_rig"
+VIEW_PICTURE = "hoi.view_picture"
+
+HINT_ICON = 'INFO'
+
+#: the operators each panel offers when they are registered, in drawing order
+SECTION_OPERATORS = {
+    "HOI_PT_capture": (IMPORT_RECORDING, IMPORT_SCAN, ADD_HAND),
+    "HOI_PT_track": (TRACK_HAND, TRACK_OBJECT),
+    "HOI_PT_prior": (BUILD_PRIOR, SYNTHESIZE_GRASP),
+    "HOI_PT_animate": (TRAIN_OBJECT, SYNTHESIZE_HAND),
+    "HOI_PT_export": (EXPORT_FBX, RETARGET_TO_RIG),
+}
 
 
-class HOI_PT_main(bpy.types.Panel):
-    bl_label = "HOI Animator"
-    bl_idname = "HOI_PT_main"
+def _draw_state(layout, state):
+    """The section's lines, its hint, then its pictures."""
+    if state.lines:
+        col = layout.column(align=True)
+        for text, icon in state.lines:
+            col.label(text=text, icon=icon)
+    if state.hint:
+        layout.label(text=state.hint, icon=HINT_ICON)
+
+
+def _draw_pictures(layout, state):
+    if not state.pictures or not operator_exists(VIEW_PICTURE):
+        return
+    col = layout.column(align=True)
+    col.label(text="Pictures", icon='IMAGE_DATA')
+    for picture in state.pictures:
+        op = col.operator(VIEW_PICTURE, text=picture.label, icon='IMAGE')
+        op.filepath = picture.path
+
+
+def _operator(layout, idname, text, icon):
+    """A button for ``idname`` when it is registered (Blender greys it out with its poll's reason)."""
+    if operator_exists(idname):
+        return layout.operator(idname, text=text, icon=icon)
+    return None
+
+
+class _HOIPanel:
     bl_space_type = 'VIEW_3D'
     bl_region_type = 'UI'
     bl_category = "HOI"
 
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None
+
+
+class HOI_PT_capture(_HOIPanel, bpy.types.Panel):
+    bl_label = "Capture"
+    bl_idname = "HOI_PT_capture"
+    bl_order = 0
+
     def draw(self, context):
         layout = self.layout
         settings = getattr(context.scene, "hoi", None)
-        if settings is None:
-            layout.label(text="HOI settings are not registered", icon='ERROR')
-            return
-
+        col = layout.column(align=True)
+        _operator(col, IMPORT_RECORDING, "Import Recording", 'FILE_MOVIE')
+        _operator(col, IMPORT_SCAN, "Import Scanned Mesh", 'MESH_DATA')
         box = layout.box()
-        box.label(text="Add Hand", icon='HAND')
-        col = box.column(align=True)
-        col.prop(settings, "side", expand=False)
-        col.prop(settings, "anatomy_preset")
-        col.prop(settings, "scale")
-        op = box.operator(ADD_HAND, text="Add Hand", icon='ADD')
-        op.side = settings.side
-        op.anatomy_preset = settings.anatomy_preset
-        op.scale = settings.scale
+        if settings is not None:
+            col = box.column(align=True)
+            col.prop(settings, "side")
+            col.prop(settings, "anatomy_preset")
+            col.prop(settings, "scale")
+        op = _operator(box, ADD_HAND, "Add Hand", 'ADD')
+        if op is not None and settings is not None:
+            op.side, op.anatomy_preset, op.scale = settings.side, settings.anatomy_preset, settings.scale
+        state = scene_state.capture_state(context)
+        _draw_state(layout, state)
+        _draw_pictures(layout, state)
 
-        box = layout.box()
-        hands = find_hands(context.scene)
-        box.label(text=f"Hands in the scene: {len(hands)}", icon='ARMATURE_DATA')
-        col = box.column(align=True)
-        for rig in hands:
-            row = col.row(align=True)
-            icon = 'RESTRICT_SELECT_OFF' if rig == context.active_object else 'OBJECT_DATA'
-            row.label(text=rig.name, icon=icon)
-            row.label(text=str(rig.get("hoi_hand", "?")))
-            action = rig.animation_data.action if rig.animation_data else None
-            row.label(text=action.name if action else "no action", icon='ACTION')
 
-        if operator_exists(TRACK_HAND):
+class HOI_PT_track(_HOIPanel, bpy.types.Panel):
+    bl_label = "Track"
+    bl_idname = "HOI_PT_track"
+    bl_order = 1
+
+    def draw(self, context):
+        layout = self.layout
+        col = layout.column(align=True)
+        _operator(col, TRACK_HAND, "Track Hand", 'TRACKER')
+        _operator(col, TRACK_OBJECT, "Track Object", 'OBJECT_DATA')
+        state = scene_state.track_state(context)
+        _draw_state(layout, state)
+        _draw_pictures(layout, state)
+
+
+class HOI_PT_prior(_HOIPanel, bpy.types.Panel):
+    bl_label = "Prior & Grasp"
+    bl_idname = "HOI_PT_prior"
+    bl_order = 2
+
+    def draw(self, context):
+        layout = self.layout
+        col = layout.column(align=True)
+        built = _operator(col, BUILD_PRIOR, "Build Prior", 'POINTCLOUD_DATA')
+        grasp = _operator(col, SYNTHESIZE_GRASP, "Synthesize Grasp", 'HAND')
+        if built is None and grasp is None:
+            col.label(text="On the command line: hoi prior build, hoi grasp", icon='CONSOLE')
+        state = scene_state.prior_state(context)
+        _draw_state(layout, state)
+        _draw_pictures(layout, state)
+
+
+class HOI_PT_animate(_HOIPanel, bpy.types.Panel):
+    bl_label = "Animate"
+    bl_idname = "HOI_PT_animate"
+    bl_order = 3
+
+    def draw(self, context):
+        layout = self.layout
+        settings = getattr(context.scene, "hoi", None)
+        col = layout.column(align=True)
+        _operator(col, TRAIN_OBJECT, "Train Object", 'FILE_MOVIE')
+        _operator(col, SYNTHESIZE_HAND, "Synthesize Hand", 'HAND')
+        if settings is not None and hasattr(settings, "live_preview"):
             box = layout.box()
-            box.label(text="Track Hand", icon='TRACKER')
-            rig = context.active_object
-            recording = rig.get(PROP_RECORDING) if is_hoi_hand(rig) else None
-            if isinstance(recording, str) and recording:
-                box.label(text=os.path.basename(recording), icon='FILE_MOVIE')
-            # the button is greyed out with the poll's reason when the active object cannot be tracked
-            box.operator(TRACK_HAND, text="Track Hand", icon='TRACKER')
-
-        if operator_exists(SYNTHESIZE_HAND):
-            box = layout.box()
-            box.label(text="Animate", icon='ANIM')
-            objects = [o for o in context.scene.objects if o.get(PROP_MODEL)]
-            for obj in objects:
-                box.label(text=f"{obj.name}: {os.path.basename(str(obj[PROP_MODEL]))}", icon='OBJECT_DATA')
-            if not objects:
-                box.label(text="No object with a trained model (hoi_model)", icon='INFO')
-            if operator_exists("hoi.train_object"):
-                # greyed out with the poll's reason when the active object cannot be trained
-                box.operator("hoi.train_object", text="Train Object", icon='FILE_MOVIE')
-            # greyed out with the poll's reason when no hand or object can be paired
-            box.operator(SYNTHESIZE_HAND, text="Synthesize Hand", icon='HAND')
-
-        box = layout.box()
-        box.label(text="Export", icon='EXPORT')
-        box.prop(settings, "naming_preset")
-        if operator_exists(EXPORT_FBX):
-            box.operator(EXPORT_FBX, text="Export FBX", icon='EXPORT')
-        else:
-            box.label(text="FBX export is not available", icon='INFO')
+            box.prop(settings, "live_preview", icon='PLAY')
+            if settings.live_preview_status:
+                box.label(text=settings.live_preview_status,
+                          icon='CHECKMARK' if settings.live_preview else 'ERROR')
+        state = scene_state.animate_state(context)
+        _draw_state(layout, state)
+        _draw_pictures(layout, state)
 
 
-register, unregister = bpy.utils.register_classes_factory((HOI_PT_main,))
+class HOI_PT_export(_HOIPanel, bpy.types.Panel):
+    bl_label = "Export"
+    bl_idname = "HOI_PT_export"
+    bl_order = 4
+
+    def draw(self, context):
+        layout = self.layout
+        settings = getattr(context.scene, "hoi", None)
+        if settings is not None:
+            layout.prop(settings, "naming_preset")
+        col = layout.column(align=True)
+        op = _operator(col, EXPORT_FBX, "Export FBX", 'EXPORT')
+        if op is not None and settings is not None:
+            op.preset = settings.naming_preset
+        _operator(col, RETARGET_TO_RIG, "Retarget to Rig", 'ARMATURE_DATA')
+        state = scene_state.export_state(context)
+        _draw_state(layout, state)
+        _draw_pictures(layout, state)
+
+
+PANELS = (HOI_PT_capture, HOI_PT_track, HOI_PT_prior, HOI_PT_animate, HOI_PT_export)
+
+register, unregister = bpy.utils.register_classes_factory(PANELS)

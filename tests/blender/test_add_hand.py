@@ -108,8 +108,8 @@ def test_poll_refuses_edit_mode(fresh_file):
 def test_ui_is_registered(fresh_file):
     from hoi_animator.panels import menus
 
-    assert hasattr(bpy.types, "HOI_PT_main")
-    assert bpy.types.HOI_PT_main.bl_category == "HOI"
+    assert hasattr(bpy.types, "HOI_PT_capture")
+    assert bpy.types.HOI_PT_capture.bl_category == "HOI"
     assert menus.draw_add in bpy.types.VIEW3D_MT_add._dyn_ui_initialize()
     assert menus.draw_export in bpy.types.TOPBAR_MT_file_export._dyn_ui_initialize()
     assert menus.operator_exists("hoi.add_hand")
@@ -130,15 +130,14 @@ def test_preferences_id_is_the_root_package(addon):
 
 def test_sidebar_and_menus_draw(fresh_file):
     from hoi_animator.panels import menus
-    from hoi_animator.panels.sidebar import HOI_PT_main
+    from tests.blender.ui_stubs import draw_panels
 
     bpy.ops.hoi.add_hand(side='LEFT')
-    log = []
-    HOI_PT_main.draw(types.SimpleNamespace(layout=Layout(log)), fresh_file)
+    log = draw_panels(fresh_file).log
     operators = [(args[0], kw.get("text")) for name, args, kw in log if name == "operator"]
     assert ("hoi.add_hand", "Add Hand") in operators
     labels = [kw.get("text") for name, args, kw in log if name == "label"]
-    assert "Hands in the scene: 1" in labels and "HOI Hand.L" in labels
+    assert "Hands: 1 (HOI Hand.L)" in labels
     props = [args[1] for name, args, kw in log if name == "prop"]
     assert {"side", "anatomy_preset", "scale", "naming_preset"} <= set(props)
     if menus.operator_exists("hoi.export_fbx"):

@@ -284,17 +284,13 @@ def test_a_contact_empty_is_met_by_the_synthesized_hand(shot):
 
 
 def test_the_sidebar_has_a_synthesize_hand_button(shot):
-    import types
+    from tests.blender.ui_stubs import draw_panels
 
-    from hoi_animator.panels.sidebar import HOI_PT_main
-    from tests.blender.ui_stubs import Layout
-
-    log = []
-    HOI_PT_main.draw(types.SimpleNamespace(layout=Layout(log)), bpy.context)
+    log = draw_panels(bpy.context).log
     operators = [(args[0], kw.get("text")) for name, args, kw in log if name == "operator"]
     assert ("hoi.synthesize_hand", "Synthesize Hand") in operators
     labels = [kw.get("text") for name, args, kw in log if name == "label"]
-    assert any(text and text.startswith("Camera Body: ") and text.endswith(".hoimodel") for text in labels)
+    assert any(text and text.startswith("Camera Body: camera.hoimodel") for text in labels)
 
 
 def test_undo_removes_the_synthesized_action(shot):

@@ -12,7 +12,7 @@ import types
 import bpy
 import numpy as np
 import pytest
-from tests.blender.ui_stubs import Context, Layout
+from tests.blender.ui_stubs import Context
 
 pytestmark = pytest.mark.blender
 
@@ -464,11 +464,10 @@ def test_modal_tracker_error_changes_nothing(fresh_file, segments_only_recording
 # -- the sidebar ---------------------------------------------------------------------------------
 
 def test_the_sidebar_has_a_track_hand_button(rig):
-    from hoi_animator.panels.sidebar import HOI_PT_main
+    from tests.blender.ui_stubs import draw_panels
 
-    log = []
-    HOI_PT_main.draw(types.SimpleNamespace(layout=Layout(log)), bpy.context)
+    log = draw_panels(bpy.context).log
     operators = [(args[0], kw.get("text")) for name, args, kw in log if name == "operator"]
     assert ("hoi.track_hand", "Track Hand") in operators
     labels = [kw.get("text") for name, args, kw in log if name == "label"]
-    assert "fist.mcap" in labels
+    assert any(text.startswith("fist.mcap: ") for text in labels)
