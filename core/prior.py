@@ -523,6 +523,32 @@ def sequence_from_recording(path, mesh=None, frames=None, contact_threshold: flo
     return _make_sequence(Path(path).stem, anatomy, cam, obj, fps, vertices, faces, frames, contact_threshold)
 
 
+def sequence_from_poses(name: str, anatomy: Anatomy, segment_poses, object_poses, fps: float, mesh,
+                        frames=None, contact_threshold: float = CONTACT_THRESHOLD) -> TrainingSequence:
+    """A training sequence from per-frame poses in one fixed frame (e.g. a Blender scene's world).
+
+    segment_poses : (F, 16, 4, 4) segment -> that frame, metres (a tracked hand)
+    object_poses : (F, 4, 4) object -> that frame, rigid, metres (a tracked object)
+    fps : frames per second (the velocity criterion of :func:`firm_grasp_frames`)
+    mesh : (vertices (V, 3), faces (T, 3)) object frame, metres
+    frames : as in :func:`sequence_from_scenario` (indices into the F frames); None: the firmly
+        held frames
+    """
+    cam = _poses(segment_poses, f"sequence {name!r}: segment poses", 2)
+    obj = _poses(object_poses, f"sequence {name!r}: object poses", 1)
+    if cam.shape[1:] != (N_SEGMENTS, 4, 4) or len(obj) != len(cam):
+        raise InvalidInputError(f"sequence {name!r}: segment poses (F, 16, 4, 4) and object poses (F, 4, 4) "
+                                f"for the same frames, not {cam.shape} and {obj.shape}")
+    if not (np.isfinite(fps) and fps > 0):
+        raise InvalidInputError(f"sequence {name!r}: fps must be a positive number, not {fps!r}")
+    vertices = np.asarray(mesh[0], float)
+    faces = np.asarray(mesh[1], np.int64)
+    if vertices.ndim != 2 or vertices.shape[-1] != 3 or len(vertices) == 0 or faces.ndim != 2 or len(faces) == 0:
+        raise InvalidInputError(f"sequence {name!r}: the object mesh is empty (no vertices or no triangles)")
+    return _make_sequence(name, _check_anatomy(anatomy), cam, obj, float(fps), vertices, faces, frames,
+                          contact_threshold)
+
+
 # =====================================================================================
 # temporal segmentation (5.3, figure 5.8)
 # =====================================================================================
