@@ -32,9 +32,9 @@ from pathlib import Path
 import numpy as np
 
 from .anatomy import Anatomy
-from .errors import FileFormatError, InvalidInputError
+from .errors import FileFormatError, InvalidInputError, MappingFileError
 from .fitting import fit_anatomy
-from .handmodel import N_SEGMENTS, angles_to_dict, check_side
+from .handmodel import N_SEGMENTS, SEGMENT_NAMES, angles_to_dict, check_side
 from .kinematics import HandPose, forward_kinematics, inverse_kinematics, keypoints_from_segments
 from .transforms import invert_transform, make_transform
 
@@ -68,6 +68,43 @@ def check_fbx_file(path) -> Path:
         raise FileFormatError(f"{path}: is empty, not an FBX file")
     raise FileFormatError(f"{path}: is not an FBX file (it does not start with the binary FBX header "
                           "'Kaydara FBX Binary'); give the .fbx exported from your animation program")
+
+
+def load_mapping(path) -> dict:
+    """{segment name: bone name} from a bone mapping JSON file (``hoi_addon.foreign_rig`` uses it).
+
+    The file holds one JSON object whose keys are our segment names (``palm``, ``thumb_mc``, ...,
+    ``little_dp``) and whose values are the other rig's bone names (strings); segments it leaves out
+    are looked up under the naming presets. Raises MappingFileError naming the file for a missing or
+    unreadable file, invalid JSON, unknown segment names, non-string or empty bone names, or an empty
+    mapping.
+    """
+    import json
+
+    path = Path(path)
+    if not path.exists():
+        raise MappingFileError(f"{path}: no such bone mapping file")
+    if path.is_dir():
+        raise MappingFileError(f"{path}: is a folder, not a bone mapping JSON file")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MappingFileError(f"{path}: cannot read the bone mapping ({exc})") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise MappingFileError(f"{path}: the bone mapping is not valid JSON ({exc})") from None
+    if not isinstance(data, dict) or not data:
+        raise MappingFileError(f"{path}: the bone mapping must be a JSON object {{\"palm\": \"<bone>\", ...}} "
+                               "naming at least one segment")
+    unknown = sorted(k for k in data if k not in SEGMENT_NAMES)
+    if unknown:
+        raise MappingFileError(f"{path}: unknown segment names {', '.join(map(repr, unknown))}; our segments are "
+                               f"{', '.join(SEGMENT_NAMES)}")
+    bad = sorted(k for k, v in data.items() if not isinstance(v, str) or not v.strip())
+    if bad:
+        raise MappingFileError(f"{path}: the bone names of {', '.join(bad)} must be non-empty strings")
+    return {k: data[k] for k in SEGMENT_NAMES if k in data}
 
 
 def rigid_part(matrices: np.ndarray) -> np.ndarray:
@@ -201,5 +238,5 @@ def write_motion_recording(path, motion: HandMotion, fps: float, object_poses=No
     return Path(path)
 
 
-__all__ = ["check_fbx_file", "rigid_part", "fit_rest", "segments_from_bones", "hand_motion", "HandMotion",
+__all__ = ["check_fbx_file", "load_mapping", "rigid_part", "fit_rest", "segments_from_bones", "hand_motion", "HandMotion",
            "timestamps_ns", "write_motion_recording", "FBX_MAGIC", "PLACEHOLDER_SIZE"]

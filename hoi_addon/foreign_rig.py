@@ -24,14 +24,13 @@ This module reads names and matrices only; it never changes the scene.
 
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import AmbiguousHandError, HandNotFoundError, MappingFileError, MissingBonesError
+from ..core.errors import AmbiguousHandError, HandNotFoundError, MissingBonesError
+from ..core.fbxmotion import load_mapping  # the JSON file is read without Blender (hoi fbx-import checks it first)
 from ..core.handmodel import FINGER_SEGMENTS, SEGMENT_KEYPOINTS, SEGMENT_NAMES, SIDES, TIP_KEYPOINTS
 from ..core.naming import PRESETS, bone_names
 
@@ -255,41 +254,6 @@ def find_all_hands(armature_obj, mapping: dict | None = None, side: str | None =
     if not hands:
         match_hand_bones(names, side, None, f"armature {armature_obj.name!r}")  # raises with the full message
     return hands
-
-
-# -- the mapping file ---------------------------------------------------------------------------------------------
-def load_mapping(path) -> dict:
-    """{segment name: bone name} from a JSON mapping file.
-
-    The file holds one JSON object whose keys are our segment names (``palm``, ``thumb_mc``, ...,
-    ``little_dp``) and whose values are bone names (strings). Raises MappingFileError naming the file
-    for a missing or unreadable file, invalid JSON, unknown segment names, non-string or empty bone
-    names, or an empty mapping.
-    """
-    path = Path(path)
-    if not path.exists():
-        raise MappingFileError(f"{path}: no such bone mapping file")
-    if path.is_dir():
-        raise MappingFileError(f"{path}: is a folder, not a bone mapping JSON file")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MappingFileError(f"{path}: cannot read the bone mapping ({exc})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise MappingFileError(f"{path}: the bone mapping is not valid JSON ({exc})") from None
-    if not isinstance(data, dict) or not data:
-        raise MappingFileError(f"{path}: the bone mapping must be a JSON object {{\"palm\": \"<bone>\", ...}} "
-                               "with at least one segment")
-    unknown = sorted(k for k in data if k not in SEGMENT_NAMES)
-    if unknown:
-        raise MappingFileError(f"{path}: unknown segment names {', '.join(map(repr, unknown))}; our segments are "
-                               f"{', '.join(SEGMENT_NAMES)}")
-    bad = sorted(k for k, v in data.items() if not isinstance(v, str) or not v.strip())
-    if bad:
-        raise MappingFileError(f"{path}: the bone names of {', '.join(bad)} must be non-empty strings")
-    return {k: data[k] for k in SEGMENT_NAMES if k in data}
 
 
 # -- positions ----------------------------------------------------------------------------------------------------
