@@ -129,6 +129,24 @@ def check_shot(blend, export=None, render_dir=None, save=None) -> dict:
     return out
 
 
+def replace_folder(staged, folder) -> None:
+    """Rename the complete folder ``staged`` to ``folder`` (same file system); an earlier ``folder`` is
+    moved aside first and then removed, so that ``folder`` is always the old complete set or the new one."""
+    import shutil
+
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(staged, 0o777 & ~umask)  # mkdtemp's 0700 widened as a new folder would be
+    old = None
+    if os.path.lexists(folder):
+        old = tempfile.mkdtemp(prefix=f".{os.path.basename(folder)}.", suffix=".old", dir=os.path.dirname(folder))
+        os.rmdir(old)
+        os.rename(folder, old)
+    os.rename(staged, folder)
+    if old:
+        shutil.rmtree(old, ignore_errors=True)
+
+
 # -- the child process ---------------------------------------------------------------------------------------------
 def child_job(paths: dict, engine="cycles", frames=None, tile=(320, 240), columns=4, preset=None,
               metrics_dir=None, keep_frames=False) -> dict:
@@ -141,11 +159,13 @@ def child_job(paths: dict, engine="cycles", frames=None, tile=(320, 240), column
     return job
 
 
-def child_command(job: dict) -> list[str]:
-    if not CHILD_SCRIPT.is_file():
-        raise HoiError(f"{CHILD_SCRIPT}: the script hoi animate runs in Blender is missing; run hoi from a "
+def child_command(job: dict, script=None) -> list[str]:
+    """The child's command line: the bpy Python, ``script`` (default :data:`CHILD_SCRIPT`), the job as JSON."""
+    script = Path(script) if script is not None else CHILD_SCRIPT
+    if not script.is_file():
+        raise HoiError(f"{script}: the script hoi runs in Blender is missing; run hoi from a "
                        "checkout of the repository")
-    return [sys.executable, str(CHILD_SCRIPT), json.dumps(job)]
+    return [sys.executable, str(script), json.dumps(job)]
 
 
 def _tail(log, count: int = LOG_TAIL_LINES) -> str:
@@ -155,17 +175,19 @@ def _tail(log, count: int = LOG_TAIL_LINES) -> str:
     return "\n".join(lines[-count:])
 
 
-def run_child(job: dict, progress=None, verbose: bool = False, out=None, log=None, started=None) -> tuple[int, object]:
+def run_child(job: dict, progress=None, verbose: bool = False, out=None, log=None, started=None,
+              script=None) -> tuple[int, object]:
     """Run one shot in a child process. Returns (exit status, result dict | error message | traceback).
 
     progress : a callable taking each progress line (None: dropped); out : where crash reports go
     (default sys.stderr); verbose : let Blender's own output through to this process's stderr.
     log : an open binary file for Blender's own output (default: a temporary file, shown after a
     crash); started : a callable taking the subprocess.Popen once it runs (``hoi batch`` keeps
-    them to terminate them on Ctrl-C or SIGTERM).
+    them to terminate them on Ctrl-C or SIGTERM); script : another child script speaking the same
+    JSON-lines protocol (default :data:`CHILD_SCRIPT`).
     """
     out = out or sys.stderr
-    command = child_command(job)
+    command = child_command(job, script)
     with contextlib.ExitStack() as stack:
         if log is None:
             log = stack.enter_context(tempfile.TemporaryFile())
@@ -345,7 +367,9 @@ def add_shot_options(p, folders: bool = False) -> None:
                                                                  "camera the height follows the scene's aspect ratio")
     p.add_argument("--columns", type=int, default=4, metavar="N", help="tiles per row (default 4)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
-    p.add_argument("-v", "--verbose", action="store_true", help="show Blender's own output (on stderr)")
+    p.add_argument("-v", "--verbose", action="store_true",
+                   help="print every shot's progress lines, prefixed by its name (Blender's own output stays in "
+                        "the shot's log)" if folders else "show Blender's own output (on stderr)")
 
 
 def add_commands(sub) -> None:

@@ -35,7 +35,7 @@ import time
 
 import bpy
 
-from ..core.cli_animate import check_shot
+from ..core.cli_animate import check_shot, replace_folder
 from ..core.errors import FileFormatError, HoiError, InvalidInputError, SceneError
 from ..core.naming import PRESETS
 from . import contact_sheet
@@ -119,22 +119,6 @@ def _remove_quietly(path):
             os.remove(path)
     except OSError:
         pass
-
-
-def _replace_folder(staged, folder):
-    """Rename the complete folder ``staged`` to ``folder``; an earlier ``folder`` is moved aside first,
-    then removed, so that ``folder`` is always either the old complete set or the new one."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(staged, 0o777 & ~umask)  # mkdtemp's 0700 widened as a new folder would be
-    old = None
-    if os.path.lexists(folder):
-        old = tempfile.mkdtemp(prefix=f".{os.path.basename(folder)}.", suffix=".old", dir=os.path.dirname(folder))
-        os.rmdir(old)
-        os.rename(folder, old)
-    os.rename(staged, folder)
-    if old:
-        _remove_quietly(old)
 
 
 def measure_shot(scene, rig, obj, action=None):
@@ -280,7 +264,7 @@ def animate_shot(blend_path, export=None, render_dir=None, save=None, frames=Non
                 written.append(sheet["path"])
                 if staged:
                     folder = os.path.join(paths["render_dir"], f"{os.path.splitext(name)[0]}_frames")
-                    _replace_folder(staged, folder)
+                    replace_folder(staged, folder)
                     staged = None
                     written.append(folder)
                     result["frames_dir"] = folder
