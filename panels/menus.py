@@ -1,4 +1,4 @@
-"""Menu entries: Add > HOI Hand, File > Export > HOI Hand (.fbx), File > Import > HOI Recording and Scanned Mesh."""
+"""Menu entries: Add > HOI Hand, File > Export > HOI Hand (.fbx), File > Import > HOI Recording, Scanned Mesh and HOI Hand Animation (.fbx)."""
 
 import bpy
 
@@ -6,6 +6,7 @@ ADD_HAND = "hoi.add_hand"
 EXPORT_FBX = "hoi.export_fbx"
 IMPORT_RECORDING = "hoi.import_recording"
 IMPORT_SCAN = "hoi.import_scan"
+IMPORT_FBX_ANIMATION = "hoi.import_fbx_animation"
 
 
 def operator_exists(idname: str) -> bool:
@@ -32,6 +33,8 @@ def draw_import(self, context):
         self.layout.operator(IMPORT_RECORDING, text="HOI Recording (.mcap)")
     if operator_exists(IMPORT_SCAN):
         self.layout.operator(IMPORT_SCAN, text="Scanned Mesh (PLY/OBJ)")
+    if operator_exists(IMPORT_FBX_ANIMATION):
+        self.layout.operator(IMPORT_FBX_ANIMATION, text="HOI Hand Animation (.fbx)")
 
 
 _MENUS = (
