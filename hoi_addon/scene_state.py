@@ -158,9 +158,9 @@ def hands_with_recording(scene) -> list:
     return [h for h in find_hands(scene) if _abspath(h.get(PROP_RECORDING))]
 
 
-def tracked_actions(rig) -> list:
-    """The Actions ``HOI_<rig>_tracked_<n>`` that hoi.track_hand wrote for ``rig``, by name."""
-    base = f"{ACTION_PREFIX}{rig.name}{TRACKED_INFIX}_"
+def tracked_actions(obj) -> list:
+    """The Actions ``HOI_<name>_tracked_<n>`` that hoi.track_hand (or hoi.track_object) wrote for ``obj``."""
+    base = f"{ACTION_PREFIX}{obj.name}{TRACKED_INFIX}_"
     return sorted((a for a in bpy.data.actions if a.name.startswith(base)), key=lambda a: a.name)
 
 
@@ -451,6 +451,11 @@ def track_state(context) -> SectionState:
         stem = os.path.splitext(os.path.basename(path))[0]
         folders.append(os.path.dirname(path))
         names += [f"{stem}_error.png", f"{stem}_track_error.png", f"{stem}_tracked_error.png"]
+    for obj in sorted(scene.objects, key=lambda o: o.name):
+        if obj.type == 'MESH' and not is_hoi_hand(obj.parent) and not obj.get(PROP_RECORDING):
+            tracked = tracked_actions(obj)
+            if tracked:
+                state.add(f"{obj.name}: object tracked ({tracked[-1].name})", 'CHECKMARK')
     state.pictures = [Picture("Tracking Error", p) for p in find_pictures(names, folders)]
     if not hands:
         state.hint = "Import a recording first (Capture): tracking needs its hand rig"
