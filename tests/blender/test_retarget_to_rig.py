@@ -252,6 +252,8 @@ def test_no_hoi_hand_selected(hand):
 
 
 @pytest.mark.parametrize("case, message", [
+    ("two hands, none active", r"several HOI hands are selected \('HOI Hand', 'HOI Hand\.001'\): make the one to "
+                               r"retarget from the active object"),
     ("nothing else selected", r"no target armature: select the character's armature together with the HOI hand "
                               r"'HOI Hand', or give its name as the Target"),
     ("target is a mesh", r"object 'HOI Hand Mesh' is a mesh, not an armature: give the character's armature"),
@@ -274,7 +276,13 @@ def test_no_hoi_hand_selected(hand):
 def test_bad_input_is_refused_with_a_clear_message(hand, tmp_path, case, message):
     kwargs = {}
     target = None
-    if case == "nothing else selected":
+    active = None
+    if case == "two hands, none active":
+        from hoi_animator.core.anatomy import default_anatomy
+        from hoi_animator.hoi_addon.rig import build_hand
+        target, _ = build_hand(bpy.context, default_anatomy("right"))
+        active = _plain_armature("Robot", ("Base",))
+    elif case == "nothing else selected":
         pass
     elif case == "target is a mesh":
         kwargs["target"] = "HOI Hand Mesh"
@@ -306,11 +314,31 @@ def test_bad_input_is_refused_with_a_clear_message(hand, tmp_path, case, message
         target = character("MIXAMO")
         _connect(target, "mixamorig:RightHand")
         kwargs["hand_location"] = True
-    select(hand, target)
+    select(hand, target, active=active)
     before = fingerprint()
     with pytest.raises(RuntimeError, match=message):
         bpy.ops.hoi.retarget_to_rig(**kwargs)
     assert fingerprint() == before
+
+
+def test_connected_finger_roots_are_keyed_in_rotation_and_warned_about(hand):
+    """A root connected to the hand bone cannot take the gap's location: the Action is written, the
+    warning names the bone and the miss, and the other fingers are still exact."""
+    from hoi_animator.hoi_addon.rig_retarget import retarget_to_rig
+
+    target = character("MIXAMO")
+    _connect(target, "mixamorig:RightHandIndex1")
+    select(hand, target)
+    result = retarget_to_rig(bpy.context, hand, target, hand_location=True)
+    (warning,) = result.warnings
+    assert "'mixamorig:RightHandIndex1' are connected to the hand bone" in warning
+    assert "disconnect them (Bone Properties > Relations)" in warning
+    hoi_tips, tips, _, _ = measure(hand, target)
+    miss = np.linalg.norm(tips - hoi_tips, axis=-1)
+    assert miss[:, 1].max() > TIP_TOLERANCE  # the index finger misses by the gap
+    assert np.delete(miss, 1, axis=1).max() < TIP_TOLERANCE
+    np.testing.assert_allclose(miss, result.tip_miss, atol=1e-6)  # the reported miss is the real one
+    assert not any("RightHandIndex1" in path and path.endswith("location") for path, _ in curves_of(target))
 
 
 def test_a_mapping_file_finds_renamed_bones(hand, tmp_path):
