@@ -102,12 +102,14 @@ def _open_window(context):
     return next((w for w in wm.windows if w.as_pointer() not in before), None)
 
 
-def show_picture(context, image, open_window=_open_window) -> str:
+def show_picture(context, image, open_window=_open_window, background=None) -> str:
     """Show ``image`` in an Image Editor; return LOADED (no window), EXISTING_EDITOR or NEW_WINDOW.
 
-    open_window(context) -> the new window (a test passes a stand-in)."""
+    open_window(context) -> the new window; background: default ``bpy.app.background`` (a test
+    passes stand-ins for both)."""
     wm = getattr(context, "window_manager", None)
-    if bpy.app.background or wm is None or not list(getattr(wm, "windows", None) or ()):
+    background = bpy.app.background if background is None else background
+    if background or wm is None or not list(getattr(wm, "windows", None) or ()):
         return LOADED
     editors = image_editors(wm, getattr(context, "window", None))
     if editors:

@@ -23,6 +23,7 @@ class HOI_OT_view_picture(bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     filepath: StringProperty(name="Picture", subtype='FILE_PATH', default="",
+                             options={'PATH_SUPPORTS_BLEND_RELATIVE'},
                              description="The PNG to show (absolute or //relative to the .blend)")
 
     @classmethod
