@@ -111,8 +111,8 @@ def prior_path_of(obj, chosen: str = "") -> str:
         raise SceneError(f"prior {value!r} is relative to the .blend, which is not saved")
     path = os.path.abspath(bpy.path.abspath(value))
     if not os.path.isfile(path):
-        source = "chosen prior" if chosen else f"{obj.name!r}'s {PROP_PRIOR}"
-        raise SceneError(f"{path}: the {source} does not exist; build it again (Build Prior) or choose another")
+        source = "the chosen prior" if chosen else f"the prior in {PROP_PRIOR!r} of {obj.name!r}"
+        raise SceneError(f"{path}: {source} does not exist; build it again (Build Prior) or choose another")
     return path
 
 

@@ -1,0 +1,222 @@
+"""hoi.synthesize_grasp: a grasp of the active object from a prior, keyed on a hand as a new Action.
+
+The prior is built by the core from a small synthetic cup capture (8 frames of the lift, ground
+truth); the scene is that capture imported (its cup is the prior's own object) and, for a warp,
+the sample scene's medium cup with the committed correspondences. Synthesis runs with few
+samples and rounds: the tests check the plumbing (placement, keys, metrics, errors), the grasp's
+quality is core.grasp's (tests/core/test_grasp.py).
+"""
+
+import json
+import shutil
+import types
+from pathlib import Path
+
+import bpy
+import numpy as np
+import pytest
+from tests.blender.scene_tools import cup_capture, scene_fingerprint
+from tests.blender.ui_stubs import Context
+
+pytestmark = pytest.mark.blender
+
+ROOT = Path(__file__).resolve().parents[2]
+FAST = dict(samples=12, levels=1)
+FRAMES = 8
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory, addon):
+    return cup_capture(tmp_path_factory.mktemp("grasp") / "cup.mcap", stop=84 + FRAMES)
+
+
+@pytest.fixture(scope="module")
+def prior_file(capture, tmp_path_factory):
+    from hoi_animator.core.prior import iter_build_prior
+    from hoi_animator.hoi_addon.runner import run_job
+
+    path = tmp_path_factory.mktemp("grasp_prior") / "cup_prior.npz"
+    run_job(iter_build_prior([str(capture)])).save(path)
+    return path
+
+
+def _activate(obj, *others):
+    for o in bpy.context.view_layer.objects:
+        o.select_set(False)
+    for o in others:
+        o.select_set(True)
+    if obj is not None:
+        obj.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+
+
+@pytest.fixture
+def scene(fresh_file, capture, prior_file, tmp_path):
+    """The imported capture; its cup active and alone selected, with hoi_prior; current frame 3."""
+    path = tmp_path / "cup.mcap"
+    shutil.copyfile(capture, path)
+    assert bpy.ops.hoi.import_recording(filepath=str(path)) == {'FINISHED'}
+    obj = bpy.data.objects["cup Object"]
+    obj["hoi_prior"] = str(prior_file)
+    bpy.context.scene.frame_set(3)
+    _activate(obj)
+    return obj
+
+
+def _expected(obj, prior_file, anatomy=None, pairs=None):
+    from hoi_animator.core.grasp import GraspSettings
+    from hoi_animator.hoi_addon.grasping import grasp_job
+    from hoi_animator.hoi_addon.object_tracking import object_mesh
+    from hoi_animator.hoi_addon.runner import run_job
+
+    settings = GraspSettings(seed=0, samples=FAST["samples"], levels=FAST["levels"], keep=5)
+    return run_job(grasp_job(str(prior_file), object_mesh(obj), "expected", pairs, anatomy, settings))
+
+
+def palm_world(rig):
+    from hoi_animator.hoi_addon.rig import rig_bone_names
+
+    bpy.context.view_layer.update()
+    return np.array(rig.matrix_world) @ np.array(rig.pose.bones[rig_bone_names(rig)[0]].matrix)
+
+
+def test_a_new_hand_grasps_the_prior_s_own_object(scene, prior_file, capfd):
+    from hoi_animator.hoi_addon.actions import action_frames
+    from hoi_animator.hoi_addon.object_tracking import rigid_part
+
+    obj = scene
+    hands = {o.name for o in bpy.data.objects if o.type == 'ARMATURE'}
+    assert bpy.ops.hoi.synthesize_grasp.poll()
+    assert bpy.ops.hoi.synthesize_grasp(**FAST) == {'FINISHED'}
+    (new,) = {o.name for o in bpy.data.objects if o.type == 'ARMATURE'} - hands
+    rig = bpy.data.objects[new]
+    assert rig["hoi_object"] == "cup Object" and bpy.context.view_layer.objects.active == rig
+    action = rig.animation_data.action
+    assert action.name == "HOI_cup Object_grasp_1"
+    assert action_frames(rig).tolist() == [3.0]              # one key, on the current frame
+    result, anatomy, report = _expected(obj, prior_file)
+    assert report is None                                    # the prior's own object: no warp
+    assert json.loads(action["hoi_grasp_metrics"]) == json.loads(json.dumps(result.metrics))
+    world = rigid_part(obj.matrix_world)
+    np.testing.assert_allclose(palm_world(rig), world @ result.pose.palm, atol=1e-4)
+    out = capfd.readouterr().out
+    info = next(line for line in out.splitlines() if line.startswith("Info: Grasp of 'cup Object'"))
+    assert "max penetration" in info and "contact distances (mm): " in info and "thumb_dp" in info
+
+
+def test_the_selected_hand_gets_a_new_action(scene, prior_file):
+    from hoi_animator.hoi_addon.object_tracking import rigid_part
+    from hoi_animator.hoi_addon.rig import anatomy_of
+
+    obj = scene
+    rig = bpy.data.objects["HOI Hand.R"]
+    old = rig.animation_data.action
+    _activate(obj, rig)
+    assert bpy.ops.hoi.synthesize_grasp(**FAST) == {'FINISHED'}
+    assert rig.animation_data.action.name == "HOI_cup Object_grasp_1"
+    assert old.name in bpy.data.actions and old.use_fake_user
+    assert "hoi_object" not in rig.keys()                      # the artist's hand keeps its pairing
+    result, _, _ = _expected(obj, prior_file, anatomy=anatomy_of(rig))
+    np.testing.assert_allclose(palm_world(rig), rigid_part(obj.matrix_world) @ result.pose.palm, atol=1e-4)
+
+
+def test_another_cup_through_correspondences(fresh_file, prior_file):
+    obj_path = ROOT / "sample_scenes" / "meshes" / "cup_medium.ply"
+    pairs = ROOT / "sample_scenes" / "correspondences" / "cup_big_to_cup_medium.json"
+    assert bpy.ops.hoi.import_scan(filepath=str(obj_path)) == {'FINISHED'}
+    obj = bpy.context.view_layer.objects.active
+    obj.location = (0.1, 0.2, 0.0)
+    with pytest.raises(RuntimeError, match=r"mesh 'cup_medium' is not the prior's own object .* give a "
+                                           r"correspondence file"):
+        bpy.ops.hoi.synthesize_grasp(prior_path=str(prior_file), **FAST)
+    assert bpy.ops.hoi.synthesize_grasp(prior_path=str(prior_file), correspondences=str(pairs),
+                                        **FAST) == {'FINISHED'}
+    rig = bpy.context.view_layer.objects.active
+    assert rig.animation_data.action.name == "HOI_cup_medium_grasp_1"
+    metrics = json.loads(rig.animation_data.action["hoi_grasp_metrics"])
+    assert metrics["max_penetration_mm"] < 10.0 and metrics["contact_mm"]
+    np.testing.assert_allclose(np.array(rig.matrix_world)[:3, 3], (0.1, 0.2, 0.0), atol=1e-6)
+
+
+def test_undo_removes_the_new_hand(scene):
+    from hoi_animator.operators.synthesize_grasp import HOI_OT_synthesize_grasp
+
+    assert {'REGISTER', 'UNDO'} <= HOI_OT_synthesize_grasp.bl_options
+    before = scene_fingerprint()
+    bpy.ops.ed.undo_push(message="before")
+    assert bpy.ops.hoi.synthesize_grasp(**FAST) == {'FINISHED'}
+    bpy.ops.ed.undo_push(message="Synthesize Grasp")
+    assert bpy.ops.ed.undo() == {'FINISHED'}
+    assert scene_fingerprint() == before
+
+
+def test_modal_escape_changes_nothing(scene):
+    from hoi_animator.hoi_addon.runner import ModalJobMixin
+    from hoi_animator.operators.synthesize_grasp import HOI_OT_synthesize_grasp as Op
+
+    class Modal(ModalJobMixin):
+        job_name, make_job, finish = Op.job_name, Op.make_job, Op.finish
+        _obj_name = _rig_name = None
+        _frame = 1
+        prior_path, correspondences, seed = "", "", 0
+        samples, levels = FAST["samples"], FAST["levels"]
+        reports = []
+
+        def report(self, kind, text):
+            self.reports.append((kind, text))
+
+    op, context = Modal(), Context()
+    before = scene_fingerprint()
+    assert op.start_job(context) == {'RUNNING_MODAL'}
+    for _ in range(3):
+        assert op.step(context, budget=0.0) == {'RUNNING_MODAL'}
+    assert op.modal(context, types.SimpleNamespace(type='ESC', value='PRESS')) == {'CANCELLED'}
+    assert scene_fingerprint() == before
+    assert ("progress_end",) in context.window_manager.calls
+
+
+# -- bad input ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("case,message", [
+    ("no prior", r"object 'cup Object' has no 'hoi_prior': build its prior \(Build Prior\) or choose a prior file"),
+    ("prior missing", r"gone\.npz: the prior in 'hoi_prior' of 'cup Object' does not exist"),
+    ("not a prior", r"not_a_prior\.npz: not a prior file"),
+    ("bad pairs", r"pairs\.json: not a correspondence file"),
+    ("two hands", r"2 HOI hands are selected"),
+    ("scaled hand", r"hand 'HOI Hand\.R' has the scale .* needs scale 1"),
+    ("open mesh", r"mesh 'Plane': the mesh is flat .* needs a closed volume"),
+    ("camera active", r"'cup Camera' is a camera, not a mesh"),
+])
+def test_bad_input_is_refused_and_changes_nothing(scene, case, message, tmp_path):
+    obj = scene
+    kwargs = dict(FAST)
+    if case == "no prior":
+        del obj["hoi_prior"]
+    elif case == "prior missing":
+        obj["hoi_prior"] = str(tmp_path / "gone.npz")
+    elif case == "not a prior":
+        bad = tmp_path / "not_a_prior.npz"
+        bad.write_bytes(b"no zip at all")
+        kwargs["prior_path"] = str(bad)
+    elif case == "bad pairs":
+        pairs = tmp_path / "pairs.json"
+        pairs.write_bytes(b"\xff\xfe not json")
+        kwargs["correspondences"] = str(pairs)
+    elif case == "two hands":
+        assert bpy.ops.hoi.add_hand() == {'FINISHED'}
+        _activate(obj, bpy.data.objects["HOI Hand.R"], bpy.data.objects["HOI Hand.R.001"])
+    elif case == "scaled hand":
+        rig = bpy.data.objects["HOI Hand.R"]
+        rig.scale = (2.0, 2.0, 2.0)
+        bpy.context.view_layer.update()
+        _activate(obj, rig)
+    elif case == "open mesh":
+        bpy.ops.mesh.primitive_plane_add(size=0.1)
+        plane = bpy.context.view_layer.objects.active
+        plane["hoi_prior"] = obj["hoi_prior"]
+        _activate(plane)
+    elif case == "camera active":
+        _activate(bpy.data.objects["cup Camera"])
+    before = scene_fingerprint()
+    with pytest.raises(RuntimeError, match=message):
+        bpy.ops.hoi.synthesize_grasp(**kwargs)
+    assert scene_fingerprint() == before
