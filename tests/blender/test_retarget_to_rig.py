@@ -272,6 +272,10 @@ def test_no_hoi_hand_selected(hand):
     ("uneven scale", r"armature 'Mixamo Character': its transform scales unevenly.*Apply > Scale"),
     ("connected hand bone", r"the hand bone 'mixamorig:RightHand' is connected to its parent "
                             r"'mixamorig:RightForeArm', so its location cannot be keyed: turn off Hand Location"),
+    ("no inherited rotation", r"armature 'Mixamo Character': bone 'mixamorig:RightHandIndex2' does not inherit its "
+                              r"parent's rotation and scale fully: turn on Inherit Rotation"),
+    ("no local location", r"armature 'Mixamo Character': bone 'mixamorig:RightHand' has Local Location off; .*turn "
+                          r"on Local Location"),
 ])
 def test_bad_input_is_refused_with_a_clear_message(hand, tmp_path, case, message):
     kwargs = {}
@@ -313,6 +317,13 @@ def test_bad_input_is_refused_with_a_clear_message(hand, tmp_path, case, message
     elif case == "connected hand bone":
         target = character("MIXAMO")
         _connect(target, "mixamorig:RightHand")
+        kwargs["hand_location"] = True
+    elif case == "no inherited rotation":
+        target = character("MIXAMO")
+        target.data.bones["mixamorig:RightHandIndex2"].use_inherit_rotation = False
+    elif case == "no local location":
+        target = character("MIXAMO")
+        target.data.bones["mixamorig:RightHand"].use_local_location = False
         kwargs["hand_location"] = True
     select(hand, target, active=active)
     before = fingerprint()
