@@ -37,6 +37,7 @@ import bpy
 import numpy as np
 
 from .actions import ACTION_PREFIX
+from .grasping import PROP_GRASP_METRICS, PROP_PRIOR
 from .pointcloud import PROP_RECORDING, recording_for, resolve_path
 from .rig import PROP_ANATOMY, find_hands, is_hoi_hand
 from .scene_input import (
@@ -474,8 +475,8 @@ def prior_state(context) -> SectionState:
     scene = context.scene
     state = SectionState()
     priors = []
-    for obj in scene.objects:
-        path = _abspath(obj.get("hoi_prior"))
+    for obj in sorted(scene.objects, key=lambda o: o.name):
+        path = _abspath(obj.get(PROP_PRIOR))
         if path:
             priors.append((obj, path))
     folders, names = [_blend_dir()], []
@@ -490,7 +491,15 @@ def prior_state(context) -> SectionState:
     if stem:
         names += [f"{stem}_density.png", f"{stem}_prior_density.png"]
     state.pictures = [Picture("Prior Density", p) for p in find_pictures(names, folders)]
-    if not priors:
+    grasps = []
+    for rig in find_hands(scene):
+        action = current_action(rig)
+        if action is not None and action.get(PROP_GRASP_METRICS) is not None:
+            grasps.append(rig)
+            state.add(f"{rig.name}: grasp synthesized ({action.name})", 'CHECKMARK')
+    if grasps:
+        state.hint = "Grasp placed: export the hand (Export) or refine it by hand"
+    elif not priors:
         state.hint = ("Build a grasp prior from a tracked recording (Build Prior), then synthesize a grasp"
                       if hands_with_recording(scene) else
                       "Optional: a grasp prior comes from tracked recordings (Capture, Track)")
@@ -524,7 +533,9 @@ def animate_state(context) -> SectionState:
     stem = _blend_stem()
     if stem:
         folders = [_blend_dir(), os.path.join(_blend_dir(), "metrics")]
-        state.pictures += [Picture("Shot Metrics", p) for p in find_pictures([f"{stem}_metrics.png"], folders)]
+        found = find_pictures([f"{stem}_metrics.png", f"{stem}_contact_sheet.png"], folders)
+        state.pictures += [Picture("Shot Metrics" if p.endswith("_metrics.png") else "Contact Sheet", p)
+                           for p in found]
     try:
         pairing = find_pairing(scene, getattr(context, "active_object", None)) if hands and objects else None
     except Exception as exc:  # the synthesis's own refusal: shown as the hint

@@ -281,3 +281,35 @@ def test_other_modes_grey_out_the_buttons(cup_scene):
         assert offered(panels["HOI_PT_animate"])["hoi.synthesize_hand"] is True   # Pose Mode is fine there
     finally:
         bpy.ops.object.mode_set(mode='OBJECT')
+
+
+def test_prior_and_grasp(cup_scene):
+    """The Prior & Grasp section: Build Prior needs an animated hand and object; a prior on the object
+    (hoi_prior) is listed with its density picture (hoi report's <stem>_density.png beside it)."""
+    from hoi_animator.panels.menus import operator_exists
+
+    rig, obj, blend = cup_scene
+    _activate(obj)
+    panels = drawn()
+    check_buttons(panels)
+    before = hint(panels["HOI_PT_prior"])
+    assert before.startswith("Optional: a grasp prior")
+    if operator_exists("hoi.build_prior"):
+        assert offered(panels["HOI_PT_prior"])["hoi.build_prior"] is False      # the hand has no Action yet
+        assert bpy.ops.hoi.synthesize_hand(avoid_intersections=False) == {'FINISHED'}
+        _activate(obj)
+        assert offered(drawn()["HOI_PT_prior"])["hoi.build_prior"] is True
+    prior = blend.with_name("cup.npz")
+    prior.write_bytes(b"a prior file")
+    density = blend.with_name("cup_density.png")
+    shutil.copyfile(SAMPLES / "models" / "plots" / "cup_hand_states.png", density)
+    obj["hoi_prior"] = str(prior)
+    panels = drawn()
+    check_buttons(panels)
+    assert hint(panels["HOI_PT_prior"]) == "Select the target object and press Synthesize Grasp"
+    assert f"{obj.name}: prior cup.npz" in panels["HOI_PT_prior"].labels()
+    pictures = [(op.text, op.props.filepath) for op in panels["HOI_PT_prior"].operators
+                if op.idname == "hoi.view_picture"]
+    assert pictures == [("Prior Density", str(density))]
+    os.remove(prior)
+    assert f"{obj.name}: prior cup.npz (missing)" in drawn()["HOI_PT_prior"].labels()
