@@ -194,33 +194,32 @@ def test_the_characters_action_is_kept_and_the_frame_range_is_honoured(hand):
 
 
 def test_the_exported_fbx_carries_the_hand_motion(hand, tmp_path):
-    """Blender's FBX exporter (default options, leaf bones on) writes the character; reimported, its
-    fingertips are where they were in the scene."""
+    """Blender's FBX exporter (the selected character, leaf bones on, its current Action baked on every
+    frame) writes the character; reimported, its fingertips are where they were in the scene."""
     target = character("MIXAMO", scale=0.01)
     assert retarget(hand, target, hand_location=True) == {'FINISHED'}
     _, tips, _, _ = measure(hand, target)
     select(target, active=target)
     path = tmp_path / "character.fbx"
     assert bpy.ops.export_scene.fbx(filepath=str(path), use_selection=True, object_types={'ARMATURE'},
-                                    bake_anim_use_all_actions=False, bake_anim_use_nla_strips=False) == {'FINISHED'}
+                                    bake_anim_use_all_actions=False, bake_anim_use_nla_strips=False,
+                                    # the default simplification (1.0) drops keys: 0.9 mm off on the last frame
+                                    bake_anim_simplify_factor=0.0) == {'FINISHED'}
     bpy.ops.wm.read_homefile(use_empty=True)
-    assert bpy.ops.import_scene.fbx(filepath=str(path)) == {'FINISHED'}
+    # anim_offset 0: the importer's default (1) would shift every key one frame later
+    assert bpy.ops.import_scene.fbx(filepath=str(path), anim_offset=0.0) == {'FINISHED'}
     (imported,) = [o for o in bpy.context.scene.objects if o.type == 'ARMATURE']
     from hoi_animator.hoi_addon.foreign_rig import find_hand_bones
     names = find_hand_bones(imported, "right").names()
     scene = bpy.context.scene
-    # Blender's importer puts the file's first frame (time 1/24 s) at the scene's start plus that time:
-    # the keys arrive one frame late; the shift is read from the keys and must be that frame at most
-    first = min(fc.keyframe_points[0].co[0] for fc in curves_of(imported).values())
-    shift = int(round(first)) - 1
-    assert shift in (0, 1)
     for f in range(FRAMES):
-        scene.frame_set(f + 1 + shift)
+        scene.frame_set(f + 1)
         c = imported.evaluated_get(bpy.context.evaluated_depsgraph_get())
         # the distal bone's tip child (RightHandIndex4) keeps its head at the fingertip
         got = np.array([_world(c, [ch for ch in c.pose.bones[names[s]].children
                                      if "4" in ch.name][0].head) for s in (3, 6, 9, 12, 15)])
-        assert np.linalg.norm(got - tips[f], axis=-1).max() < TIP_TOLERANCE
+        miss = np.linalg.norm(got - tips[f], axis=-1).max()
+        assert miss < TIP_TOLERANCE, f"frame {f + 1}: a reimported fingertip misses by {miss * 1000:.3f} mm"
 
 
 def test_undo_removes_the_new_action(hand):
