@@ -313,3 +313,52 @@ def test_prior_and_grasp(cup_scene):
     assert pictures == [("Prior Density", str(density))]
     os.remove(prior)
     assert f"{obj.name}: prior cup.npz (missing)" in drawn()["HOI_PT_prior"].labels()
+
+
+# -- every button that cannot run says why -----------------------------------------------------------
+def _hoi_operator_classes():
+    found, todo = {}, list(bpy.types.Operator.__subclasses__())
+    while todo:
+        cls = todo.pop()
+        todo += cls.__subclasses__()
+        if getattr(cls, "bl_idname", "").startswith("hoi.") and "poll" in vars(cls):
+            found[cls.bl_idname] = cls
+    return found
+
+
+def _refusals(context):
+    """{idname: [messages]} of every HOI operator whose poll is False in ``context``."""
+    out = {}
+    for idname, cls in _hoi_operator_classes().items():
+        messages = []
+        stand_in = type("PollStandIn", (), {"poll_message_set": staticmethod(lambda m, *a: messages.append(m))})
+        if not vars(cls)["poll"].__func__(stand_in, context):
+            out[idname] = messages
+    return out
+
+
+def test_every_refusing_poll_says_why(cup_scene):
+    rig, obj, _blend = cup_scene
+    classes = _hoi_operator_classes()
+    assert {"hoi.add_hand", "hoi.import_recording", "hoi.synthesize_hand", "hoi.view_picture"} <= set(classes)
+    seen = set()
+    for setup in ("no active", "hand active", "object active", "pose mode", "empty file"):
+        if setup == "no active":
+            bpy.context.view_layer.objects.active = None
+        elif setup == "hand active":
+            _activate(rig)
+        elif setup == "object active":
+            _activate(obj)
+        elif setup == "pose mode":
+            _activate(rig)
+            bpy.ops.object.mode_set(mode='POSE')
+        else:
+            bpy.ops.object.mode_set(mode='OBJECT')
+            bpy.ops.wm.read_homefile(use_empty=True)
+        refusals = _refusals(bpy.context)
+        for idname, messages in refusals.items():
+            assert messages and all(isinstance(m, str) and len(m) > 10 for m in messages), (setup, idname)
+        seen |= set(refusals)
+    # the scenes above make most operators refuse at least once
+    assert {"hoi.track_hand", "hoi.synthesize_hand", "hoi.export_fbx", "hoi.train_object", "hoi.add_hand",
+            "hoi.import_recording"} <= seen
