@@ -28,7 +28,7 @@ def hand(fresh_file):
     return make_hand(fresh_file)
 
 
-def make_hand(context):
+def make_hand(context, side="right"):
     """A HOI hand away from the origin with an Action of varied curl and spread and a moving palm."""
     from hoi_animator.core.anatomy import default_anatomy
     from hoi_animator.core.kinematics import HandPose
@@ -36,7 +36,9 @@ def make_hand(context):
     from hoi_animator.hoi_addon.actions import write_pose_action
     from hoi_animator.hoi_addon.rig import build_hand
 
-    rig, _ = build_hand(context, default_anatomy("right"), location=(0.3, 0.5, 1.0))
+    from hoi_animator.core.kinematics import mirror_angles
+
+    rig, _ = build_hand(context, default_anatomy(side), location=(0.3, 0.5, 1.0))
     t = np.linspace(0.0, 1.0, FRAMES)
     angles = np.zeros((FRAMES, 15, 3))
     angles[..., 0] = np.radians(70.0) * t[:, None] * np.linspace(0.6, 1.2, 15)  # curl, finger by finger
@@ -44,12 +46,14 @@ def make_hand(context):
     angles[:, 0, 1] = -np.radians(35.0) * t  # the thumb swings out
     angles[:, 0, 2] = np.radians(8.0) * t
     palm = make_transform(joint_rotation(np.c_[0.5 * t, 0.3 * t, -0.2 * t]), np.c_[0.02 * t, 0 * t, 0.01 * t])
+    if side == "left":
+        angles = mirror_angles(angles)
     write_pose_action(rig, HandPose(palm, angles), frame_start=1)
     return rig
 
 
-def character(preset, **kwargs):
-    return foreign_rigs.build_foreign_hand(preset, "right", name=f"{preset.title()} Character", **kwargs)
+def character(preset, side="right", **kwargs):
+    return foreign_rigs.build_foreign_hand(preset, side, name=f"{preset.title()} Character", **kwargs)
 
 
 def select(hand, *others, active=None):
@@ -72,14 +76,14 @@ def _world(obj, vector):
     return matrix[:3, :3] @ np.asarray(vector, dtype=float) + matrix[:3, 3]
 
 
-def measure(hand, target, frames=range(1, FRAMES + 1)):
+def measure(hand, target, frames=range(1, FRAMES + 1), side="right"):
     """Per frame through the depsgraph: (HOI fingertips (F, 5, 3), character fingertips (F, 5, 3),
     character wrist (F, 3), character hand bone world rotation (F, 3, 3)), metres."""
     from hoi_animator.core.naming import bone_names
     from hoi_animator.hoi_addon.foreign_rig import find_hand_bones
 
-    ours = bone_names("RIGIFY", "right")
-    theirs = find_hand_bones(target, "right").names()
+    ours = bone_names("RIGIFY", side)
+    theirs = find_hand_bones(target, side).names()
     scene = bpy.context.scene
     out = ([], [], [], [])
     for frame in frames:
@@ -156,6 +160,22 @@ def test_fingertips_land_on_the_hoi_fingertips_on_every_frame(hand, preset, kwar
             assert target.pose.bones[name].rotation_mode == mode
         channels = {path.rsplit(".", 1)[1] for path, _ in curves_of(target) if '"thumb_01_r"' in path}
         assert "rotation_axis_angle" in channels
+
+
+def test_a_left_hand_onto_a_two_handed_character_keys_only_its_left_hand(fresh_file):
+    """A character with both hands (as Mixamo's are): the HOI hand's side is found and only its bones keyed."""
+    hand = make_hand(fresh_file, "left")
+    target = character("MIXAMO", "left", roll_deg=40.0)
+    foreign_rigs.build_foreign_hand("MIXAMO", "right", armature=target)
+    right = [(p.name, tuple(p.matrix_basis.col[3]), tuple(p.rotation_quaternion))
+             for p in target.pose.bones if "Right" in p.name]
+    assert retarget(hand, target, hand_location=True) == {'FINISHED'}
+    hoi_tips, tips, _, _ = measure(hand, target, side="left")
+    assert np.linalg.norm(tips - hoi_tips, axis=-1).max() < TIP_TOLERANCE
+    animated = {path.split('"')[1] for path, _ in curves_of(target)}
+    assert len(animated) == 16 and all("LeftHand" in name for name in animated)
+    assert [(p.name, tuple(p.matrix_basis.col[3]), tuple(p.rotation_quaternion))
+            for p in target.pose.bones if "Right" in p.name] == right
 
 
 def test_rotation_only_keeps_the_wrist_on_the_arm_and_the_hand_shape(hand):
