@@ -108,7 +108,9 @@ def remove_imported(created: dict, keep=()) -> None:
             store = getattr(bpy.data, kind)
             for block in created.get(kind, []):
                 try:
-                    if block.users == 0 or (kind == "collections" and not block.objects and not block.children):
+                    # the importer gives its Actions a fake user: one user left means nobody else uses it
+                    unused = block.users == 0 or (block.use_fake_user and block.users == 1)
+                    if unused or (kind == "collections" and not block.objects and not block.children):
                         store.remove(block)
                 except ReferenceError:
                     pass
@@ -274,7 +276,7 @@ def iter_read_fbx(context, filepath, mapping: dict | None = None, side: str | No
         for arm, bones in hands:
             world = np.array(arm.evaluated_get(depsgraph).matrix_world)
             rest_bones = np.array([world @ np.array(arm.data.bones[n].matrix_local) for n in bones.names()])
-            kp = hand_keypoints(arm, bones, posed=False)
+            kp = hand_keypoints(arm, bones, posed=False, leaf_tips="proportions")
             rests.append((rest_bones, kp @ world[:3, :3].T + world[:3, 3]))
         posed = [np.empty((len(frames), 16, 4, 4)) for _ in hands]
         object_poses = {o.name: np.empty((len(frames), 4, 4)) for o in candidates}
@@ -323,7 +325,7 @@ def _bone_list(bones) -> str:
 # -- into the scene -----------------------------------------------------------------------------------------------
 def iter_import_fbx_animation(context, filepath, mapping: dict | None = None, side: str | None = None,
                               armature: str | None = None, keep_character: bool = False,
-                              keep_objects: bool = True, rectify: bool = False):
+                              keep_objects: bool = True, rectify: bool = False, how_to_map: str = HOW_TO_MAP):
     """File > Import > HOI Hand Animation: a job returning a summary dict.
 
     Reads the FBX (:func:`iter_read_fbx`), then builds one HOI hand per imported hand (anatomy
@@ -333,14 +335,18 @@ def iter_import_fbx_animation(context, filepath, mapping: dict | None = None, si
     object the hand holds); everything else the importer brought in is removed. The scene's frame
     range is widened to the animation if it was shorter.
 
-    Returns {"hands": [{"rig", "action", "side", "preset", "armature"}], "frames": (start, end),
-    "fps", "kept": [object names], "objects": [animated object names]}.
+    The scene's frame rate stays as it was (Blender's importer sets the file's; the keys are on the
+    file's frames either way): ``warnings`` says so when the two differ.
+
+    Returns {"hands": [{"rig", "mesh", "action", "side", "preset", "armature"}], "frames": (start, end),
+    "fps" (the file's), "kept": [object names], "objects": [animated object names], "path",
+    "warnings": [text]}.
     """
     from ..core.kinematics import HandPose
     from .actions import write_pose_action
     from .rig import build_hand
 
-    reading = iter_read_fbx(context, filepath, mapping, side, armature, rectify)
+    reading = iter_read_fbx(context, filepath, mapping, side, armature, rectify, how_to_map)
     motion = yield from reading
     built = []
     try:
@@ -359,7 +365,7 @@ def iter_import_fbx_animation(context, filepath, mapping: dict | None = None, si
             rig, mesh = build_hand(context, hand.anatomy, name=name)
             built.append(rig)
             action = write_pose_action(rig, HandPose(hand.pose.palm, hand.pose.angles, hand.pose.root_offsets),
-                                       frame_start=start, name=_free_name(f"HOI_{rig.name}"))
+                                       frame_start=start, name=_free_name(f"HOI_{base}_{hand.side}"))
             hands.append({"rig": rig.name, "mesh": mesh.name, "action": action.name, "side": hand.side,
                           "preset": hand.info.get("preset"), "armature": hand.info.get("armature")})
         kept = sorted(o.name for o in keep)
@@ -376,8 +382,14 @@ def iter_import_fbx_animation(context, filepath, mapping: dict | None = None, si
         scene.frame_start = start
     if scene.frame_end < end:
         scene.frame_end = end
+    warnings = []
+    scene_fps = scene.render.fps / scene.render.fps_base
+    if abs(scene_fps - motion.fps) > 1e-3:
+        warnings.append(f"{os.path.basename(motion.path)} runs at {motion.fps:g} fps and the scene at {scene_fps:g} "
+                        f"fps; the hand is keyed on the file's frames: set the scene's frame rate to "
+                        f"{motion.fps:g} fps to play it at its own speed")
     return {"hands": hands, "frames": (start, end), "fps": motion.fps, "kept": kept, "objects": objects,
-            "path": motion.path}
+            "path": motion.path, "warnings": warnings}
 
 
 def _free_name(base: str) -> str:

@@ -17,7 +17,8 @@ suffix, then the first by name.
 Bone positions (:func:`hand_keypoints`): the 21 keypoints of hand-model.md from the bones'
 heads (wrist = the hand bone's head, middle_mcp = the middle finger's first bone's head) and,
 for the fingertips, the head of the distal bone's child (a tip bone such as Mixamo's
-``RightHandIndex4``, or an exporter's ``_end`` leaf) or else the distal bone's tail.
+``RightHandIndex4``, or an exporter's ``_end`` leaf) or else the distal bone's tail (a rig made
+in Blender) or, for an FBX import, a length estimated from the default hand's proportions.
 
 This module reads names and matrices only; it never changes the scene.
 """
@@ -269,11 +270,33 @@ def tip_position(bone, pose_bone=None) -> np.ndarray:
     return np.array(children[0].head_local if children else bone.tail_local, dtype=float)
 
 
-def hand_keypoints(armature_obj, hand: HandBones, posed: bool = False) -> np.ndarray:
+def _proportional_tip(kp: np.ndarray, s: int, direction: np.ndarray) -> np.ndarray:
+    """A fingertip estimated from the finger's middle phalanx by the default hand's proportions.
+
+    s : the distal segment; direction : (3,) the distal bone's axis. The default anatomy's fingers
+    follow Hamilton & Dunsmuir (PIP->DIP : DIP->tip = 1.3, little finger 1.0), its thumb Buchholz et al.
+    """
+    from ..core.anatomy import default_anatomy
+
+    lengths = default_anatomy().segment_lengths
+    middle = s - 1
+    ratio = lengths[s] / lengths[middle]
+    start, end = SEGMENT_KEYPOINTS[middle]
+    length = ratio * np.linalg.norm(kp[end] - kp[start])
+    return kp[SEGMENT_KEYPOINTS[s, 0]] + length * direction / max(np.linalg.norm(direction), 1e-12)
+
+
+def hand_keypoints(armature_obj, hand: HandBones, posed: bool = False, leaf_tips: str = "tail") -> np.ndarray:
     """(21, 3) the hand's keypoints of hand-model.md in armature space (the armature's units).
 
     posed False: the rest pose (``Bone.head_local``); True: the current pose (``PoseBone.head``).
+    leaf_tips : where the fingertip of a distal bone without a child lies: "tail" (the bone's tail,
+    right for a rig made in Blender) or "proportions" (along the bone, as long as the default hand's
+    proportions make it from the middle phalanx: an FBX does not store bone lengths, and Blender's
+    importer gives a leaf bone its parent's length, so its tail says nothing about the fingertip).
     """
+    if leaf_tips not in ("tail", "proportions"):
+        raise ValueError(f"leaf_tips must be 'tail' or 'proportions', not {leaf_tips!r}")
     kp = np.zeros((21, 3))
     for s, seg in enumerate(SEGMENT_NAMES):
         name = hand.bones[seg]
@@ -284,7 +307,12 @@ def hand_keypoints(armature_obj, hand: HandBones, posed: bool = False) -> np.nda
     for f, s in enumerate(FINGER_SEGMENTS[:, 2]):
         name = hand.bones[SEGMENT_NAMES[s]]
         bone = armature_obj.data.bones[name]
-        kp[TIP_KEYPOINTS[f]] = tip_position(bone, armature_obj.pose.bones[name] if posed else None)
+        pose_bone = armature_obj.pose.bones[name] if posed else None
+        if leaf_tips == "proportions" and not bone.children:
+            tail = np.array(pose_bone.tail if posed else bone.tail_local, dtype=float)
+            kp[TIP_KEYPOINTS[f]] = _proportional_tip(kp, s, tail - kp[SEGMENT_KEYPOINTS[s, 0]])
+        else:
+            kp[TIP_KEYPOINTS[f]] = tip_position(bone, pose_bone)
     return kp
 
 
