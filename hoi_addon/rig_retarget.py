@@ -151,7 +151,8 @@ def _anchors(context, target, names, keep_location):
     bone and its nearest mapped ancestor ``m`` (a metacarpal bone, say), unmapped bones keep their
     current basis, the new Action not animating them: ``anchor = P_m C`` with
     ``C = B_m^-1 (B_i basis_i B_i^-1) ... B``. A bone without a mapped ancestor (the hand bone)
-    hangs on its parent's current, evaluated pose (the character's arm, constraints included).
+    hangs on its parent's current, evaluated pose (the character's arm, constraints included);
+    the caller has updated the view layer.
     """
     index = {name: s for s, name in enumerate(names)}
     parents = np.full(N_SEGMENTS, -1)
@@ -171,7 +172,6 @@ def _anchors(context, target, names, keep_location):
                 links[s] = rest
                 continue
             if evaluated is None:
-                context.view_layer.update()  # pose matrices are stale until the depsgraph ran
                 evaluated = target.evaluated_get(context.evaluated_depsgraph_get())
             parent = bone.parent
             links[s] = (np.array(evaluated.pose.bones[parent.name].matrix)
@@ -244,6 +244,7 @@ def retarget_to_rig(context, hand, target, side: str | None = None, mapping_path
     names = bones.names()
     _check_inheritance(target, names)
 
+    context.view_layer.update()  # world and pose matrices set by a script are stale until the depsgraph ran
     world = np.array(target.matrix_world)
     _, target_scale, _ = similarity_parts(world, f"armature {target.name!r}")
     hand_world = np.array(hand.matrix_world)
@@ -252,7 +253,7 @@ def retarget_to_rig(context, hand, target, side: str | None = None, mapping_path
     # the character's anatomy from its rest pose, in world metres
     rest_kp_arm = hand_keypoints(target, bones, posed=False)
     rest_kp = rest_kp_arm @ world[:3, :3].T + world[:3, 3]
-    rig_hand = fit_rig_hand(rest_kp, hand_side, source=f"the rest pose of {target.name!r}'s hand bones")
+    rig_hand = fit_rig_hand(rest_kp, hand_side, source=f"the rest pose of {target.name!r}'s hand bones (in world metres)")
 
     frames = _frames(hand, frame_range)
     pose = read_pose_action(hand, frames=frames)

@@ -127,12 +127,18 @@ def fingerprint():
 
 # -- the round trip: fingertips on every frame ------------------------------------------------------------------------
 @pytest.mark.parametrize("preset, kwargs", [
-    ("MIXAMO", dict(roll_deg=30.0, scale=0.01)),  # a centimetre rig, like Mixamo's
+    ("MIXAMO", dict(roll_deg=30.0, scale=0.01)),  # a centimetre rig, turned and parented like an FBX import
     ("UNREAL", dict(roll_deg=-55.0, proportions={"thumb": 0.9, "index": 1.1, "middle": 0.95, "ring": 1.08,
                                                  "little": 0.88})),
 ])
 def test_fingertips_land_on_the_hoi_fingertips_on_every_frame(hand, preset, kwargs):
     target = character(preset, **kwargs)
+    if preset == "MIXAMO":
+        parent = bpy.data.objects.new("Character Root", None)
+        bpy.context.scene.collection.objects.link(parent)
+        parent.location, parent.rotation_euler = (0.4, -0.2, 0.1), (0.0, 0.0, np.radians(25.0))
+        target.parent = parent
+        target.rotation_euler = (np.radians(90.0), 0.0, 0.0)
     if preset == "UNREAL":  # rotation modes of the character's own choosing are kept and keyed
         modes = {"index_01_r": 'ZXY', "index_02_r": 'XYZ', "thumb_01_r": 'AXIS_ANGLE', "pinky_03_r": 'YZX'}
         for name, mode in modes.items():
