@@ -68,7 +68,7 @@ def mesh_object_problem(obj, what: str) -> str | None:
     if is_point_cloud(obj):
         return f"{obj.name!r} is a recording's depth point cloud: select the object's mesh to {what}"
     if len(obj.data.polygons) == 0:
-        return f"mesh {obj.name!r} has no faces: {what} needs a surface (import a scanned mesh)"
+        return f"mesh {obj.name!r} has no faces: an object to {what} needs a surface (import a scanned mesh)"
     return None
 
 

@@ -222,7 +222,7 @@ def test_modal_escape_before_a_frame_changes_nothing(scene):
     ("camera", r"'cup Camera' is a camera, not a mesh"),
     ("hand", r"'HOI Hand\.R' is a HOI hand"),
     ("points", r"'cup Depth' is a recording's depth point cloud"),
-    ("no faces", r"mesh 'Loose' has no faces"),
+    ("no faces", r"mesh 'Loose' has no faces: an object to track needs a surface"),
     ("no recording", r"the scene has no imported recording"),
     ("missing file", r"the scene's recording .*cup\.mcap does not exist"),
     ("edit mode", r"switch to Object Mode"),
@@ -260,7 +260,8 @@ def test_poll_refuses_with_a_reason(scene, case, message):
     ("frames", r"recording frames 3-1: the end comes before the start"),
     ("parented", r"object 'cup Object' is parented to 'cup Camera': .* clear its parent"),
     ("other recording", r"other\.mcap: this recording is not imported into the scene"),
-    ("not a recording", r"bad\.mcap"),
+    ("not a recording", r"bad\.mcap: not an MCAP file"),
+    ("two recordings", r"the scene holds 2 recordings .*: choose one \(the operator's Recording\)"),
 ])
 def test_bad_settings_are_refused_and_change_nothing(scene, case, message, tmp_path):
     obj, path = scene
@@ -271,6 +272,11 @@ def test_bad_settings_are_refused_and_change_nothing(scene, case, message, tmp_p
         obj.parent = bpy.data.objects["cup Camera"]
     elif case == "other recording":
         kwargs = dict(recording=str(tmp_path / "other.mcap"))
+    elif case == "two recordings":
+        other = tmp_path / "second.mcap"
+        shutil.copyfile(path, other)
+        assert bpy.ops.hoi.import_recording(filepath=str(other)) == {'FINISHED'}
+        _activate(obj)
     elif case == "not a recording":
         bad = tmp_path / "bad.mcap"
         bad.write_bytes(b"this is no MCAP file" * 10)
