@@ -21,6 +21,7 @@ nothing is raised into Blender's frame change.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 
@@ -72,13 +73,34 @@ def _synthesizer(rig, obj, path, anatomy):
     return model, synth
 
 
+@contextlib.contextmanager
+def _hand_still(rig):
+    """The rig's Action taken off while the scene reader steps through the frames, put back after:
+    the hand does not enter the object's motion, and a still hand spares re-skinning its mesh on
+    every frame (most of the reader's time with an animated hand)."""
+    anim = rig.animation_data
+    action = anim.action if anim is not None else None
+    if action is None:
+        yield
+        return
+    slot = getattr(anim, "action_slot", None)
+    anim.action = None
+    try:
+        yield
+    finally:
+        anim.action = action
+        if slot is not None:
+            anim.action_slot = slot
+
+
 def _synthesize(scene, rig, obj):
     """(HandPose in the rig's armature space (F frames), first frame) synthesized for ``obj``."""
     from ..core.jobs import run
     from ..core.kinematics import HandPose
 
     anatomy = anatomy_of(rig)
-    animation, path = read_object_animation(scene, obj, scene.frame_start, scene.frame_end)
+    with _hand_still(rig):
+        animation, path = read_object_animation(scene, obj, scene.frame_start, scene.frame_end)
     model, synth = _synthesizer(rig, obj, path, anatomy)
     missing = [n for n in getattr(model, "articulation_names", []) if n not in animation.articulation]
     if missing:

@@ -182,3 +182,20 @@ def test_reentry_is_ignored(cup, monkeypatch):
     monkeypatch.setattr(live_preview, "_running", True)
     scene.frame_set(9)
     assert not _previews()
+
+
+def test_a_failure_while_reading_puts_the_hands_action_back(cup):
+    """The reader runs with the hand's Action taken off (a still hand is not re-skinned on every frame);
+    a failure there leaves the Action on the hand as it was."""
+    scene, rig, obj = cup
+    assert bpy.ops.hoi.synthesize_hand(avoid_intersections=False) == {'FINISHED'}
+    final, slot = rig.animation_data.action, rig.animation_data.action_slot
+    empty = bpy.data.objects.new("Bad Contact", None)
+    scene.collection.objects.link(empty)
+    empty.parent = obj
+    empty["hoi_segment"] = "elbow"                       # not a hand segment: the reader refuses it
+    scene.hoi.live_preview = True
+    scene.frame_set(6)
+    assert not scene.hoi.live_preview and "'elbow'" in scene.hoi.live_preview_status
+    assert rig.animation_data.action == final and rig.animation_data.action_slot == slot
+    assert not _previews()
