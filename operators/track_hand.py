@@ -31,9 +31,14 @@ from bpy.props import IntProperty
 from ..core.errors import InvalidInputError, SceneError
 from ..hoi_addon.actions import ACTION_PREFIX, free_action_name, write_pose_action
 from ..hoi_addon.pointcloud import PROP_RECORDING, resolve_path
+from ..hoi_addon.preferences import apply_thread_preference, fill_from_preset
 from ..hoi_addon.rig import anatomy_of, is_hoi_hand
 from ..hoi_addon.runner import ModalJobMixin
 from ..hoi_addon.tracking import DEFAULT_FRAME_START, recording_frame_start, trackable_problem, tracked_pose
+
+#: the properties whose defaults come from the quality preset (Edit > Preferences > Add-ons)
+PRESET_PROPERTIES = {"samples": "track_samples", "levels": "track_levels"}
+
 
 class HOI_OT_track_hand(ModalJobMixin, bpy.types.Operator):
     """Track the hand of the active rig's recording and key the tracked motion as a new Action on the rig (Esc keeps the frames done)"""
@@ -45,9 +50,11 @@ class HOI_OT_track_hand(ModalJobMixin, bpy.types.Operator):
     job_name = "HOI track"
 
     samples: IntProperty(name="Samples", default=64, min=1, soft_max=512,
-                         description="Pose samples per hand segment and level (more: slower, steadier)")
+                         description="Pose samples per hand segment and level (more: slower, steadier); "
+                                     "unless set, the quality preset's (Final 64, Draft 32)")
     levels: IntProperty(name="Levels", default=10, min=1, soft_max=20,
-                        description="Levels of sampling and inference per frame (the thesis uses 10)")
+                        description="Levels of sampling and inference per frame (the thesis uses 10); "
+                                    "unless set, the quality preset's (Final 10, Draft 5)")
     start_frame: IntProperty(name="Start", default=0, min=0,
                              description="First recording frame to track (0 is the recording's first "
                                          "frame); it needs /hand/keypoints to start from")
@@ -78,6 +85,7 @@ class HOI_OT_track_hand(ModalJobMixin, bpy.types.Operator):
     def invoke(self, context, event):
         if bpy.app.background or context.window is None:
             return ModalJobMixin.execute(self, context)
+        fill_from_preset(self, PRESET_PROPERTIES, context)  # the dialog shows the preset's values
         self._modal_next = True
         return context.window_manager.invoke_props_dialog(self, title="Track Hand", confirm_text="Track")
 
@@ -113,6 +121,8 @@ class HOI_OT_track_hand(ModalJobMixin, bpy.types.Operator):
         if 0 <= self.end_frame < self.start_frame:
             raise InvalidInputError(f"recording frames {self.start_frame}-{self.end_frame}: the end "
                                     "comes before the start")
+        fill_from_preset(self, PRESET_PROPERTIES, context)
+        apply_thread_preference(context)
         samples = int(self.samples)
         settings = handtracking.HandTrackSettings(
             samples=samples, levels=int(self.levels), stride=int(self.stride),

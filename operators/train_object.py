@@ -5,7 +5,9 @@ Thin: the demonstration is a tracked recording (.mcap with /hand/segments and
 ``core.animation.iter_train_object`` named after the active object, with the
 recording's object.ply or ``mesh_path`` (PLY/OBJ) as the mesh. The model is
 written with ``TrainedObject.save`` (atomically) to ``model_path``, by default
-``//models/<object name>.hoimodel`` beside the saved .blend, and the object's
+``//models/<object name>.hoimodel`` beside the saved .blend (for an unsaved .blend
+``models/`` in the cache folder of the add-on's preferences, when there is one; never the
+add-on's own folder), and the object's
 ``hoi_model`` custom property (``shared/spec/scene.md``) is set to it, relative
 (``//``) when it lies beside the .blend. That property is the only scene change,
 so undo restores it (the model file stays on disk).
@@ -22,6 +24,7 @@ from bpy.props import StringProperty
 from bpy_extras.io_utils import ImportHelper
 
 from ..core.errors import ExportError, SceneError
+from ..hoi_addon.preferences import apply_thread_preference, cache_folder, preset_value, refuse_addon_folder
 from ..hoi_addon.recording_import import check_recording_path, read_mesh_file
 from ..hoi_addon.rig import is_hoi_hand
 from ..hoi_addon.runner import ModalJobMixin
@@ -107,11 +110,17 @@ class HOI_OT_train_object(ModalJobMixin, bpy.types.Operator, ImportHelper):
     def _resolve_model_path(self, obj):
         """(absolute model path, folder to create or None); SceneError when there is nowhere to write."""
         if not self.model_path:
-            if not bpy.data.filepath:
-                raise SceneError("the .blend file is not saved: save it (the model goes beside it, in "
-                                 f"//{MODELS_FOLDER}/) or give a model path (model_path)")
-            path = bpy.path.abspath(f"//{MODELS_FOLDER}/{_file_name(obj.name)}.hoimodel")
-            path = os.path.abspath(path)
+            if bpy.data.filepath:
+                path = os.path.abspath(bpy.path.abspath(f"//{MODELS_FOLDER}/{_file_name(obj.name)}.hoimodel"))
+            else:
+                # an unsaved .blend: the cache folder (Preferences; the extension's user folder)
+                cache = cache_folder(bpy.context, create=False)
+                if cache is None:
+                    raise SceneError("the .blend file is not saved: save it (the model goes beside it, in "
+                                     f"//{MODELS_FOLDER}/) or give a model path (model_path), or set a "
+                                     "Cache Folder in Edit > Preferences > Add-ons > HOI Animator")
+                path = os.path.join(cache, MODELS_FOLDER, f"{_file_name(obj.name)}.hoimodel")
+            refuse_addon_folder(path, "the trained model")
             folder = os.path.dirname(path)
             return path, None if os.path.isdir(folder) else folder
         if self.model_path.startswith("//") and not bpy.data.filepath:
@@ -123,10 +132,12 @@ class HOI_OT_train_object(ModalJobMixin, bpy.types.Operator, ImportHelper):
         folder = os.path.dirname(path)
         if not os.path.isdir(folder):
             raise ExportError(f"{path}: the folder {folder} does not exist; create it or choose another path")
+        refuse_addon_folder(path, "the trained model")
         return path, None
 
     def make_job(self, context):
         from ..core.animation import iter_train_object
+        from ..core.objectstates import StateSettings
 
         obj = getattr(context, "active_object", None)
         if obj is None or is_hoi_hand(obj) or obj.type not in TARGET_TYPES:
@@ -139,7 +150,11 @@ class HOI_OT_train_object(ModalJobMixin, bpy.types.Operator, ImportHelper):
             mesh = (vertices, faces)
         self._obj_name = obj.name
         self._source = os.path.basename(recording)
-        return iter_train_object([recording], mesh=mesh, name=obj.name)
+        apply_thread_preference(context)
+        # the quality preset's cost of the object-state distance matrix (thesis 6.2.2)
+        states = StateSettings(max_points=preset_value("train_scan_points", context),
+                               icp_iterations=preset_value("train_icp_iterations", context))
+        return iter_train_object([recording], mesh=mesh, name=obj.name, state_settings=states)
 
     def finish(self, context, model):
         obj = bpy.data.objects.get(self._obj_name) if self._obj_name else None
