@@ -53,6 +53,7 @@ PRESETS = ("RIGIFY", "MIXAMO", "UNREAL")  # core.naming.PRESETS, listed here to 
 SHEET_SUFFIX = "_contact_sheet.png"
 FRAMES_SUFFIX = "_frames"  # the folder of --render-frames: <stem>_frames/frame_NNNN.png
 LOG_TAIL_LINES = 40
+OUTPUT_MARK = "\n--- Blender's output (last lines) ---\n"  # between a crash's traceback and Blender's output
 
 
 class ShotError(HoiError):
@@ -226,7 +227,7 @@ def run_child(job: dict, progress=None, verbose: bool = False, out=None, log=Non
         if not verbose:
             tail = _tail(log)
             if tail:
-                report = f"{report}\n--- Blender's output (last lines) ---\n{tail}" if report else tail
+                report = f"{report}{OUTPUT_MARK}{tail}" if report else OUTPUT_MARK.lstrip("\n") + tail
         return 1, f"the Blender child process ended with exit status {status}\n{report}".rstrip()
 
 

@@ -315,7 +315,8 @@ class Batch:
                 note(f"hoi batch: finished in {seconds:.1f} s")
                 self.say(f"{self.head(shot)}: finished in {seconds:.1f} s")
                 return "finished"
-            note(f"hoi batch: failed (status {status}): {value}")
+            # the child's message and traceback; Blender's output that run_child appends is in the log already
+            note(f"hoi batch: failed (status {status}): " + str(value).split(cli_animate.OUTPUT_MARK)[0])
         if self.stopping.is_set():
             self.say(f"{self.head(shot)}: stopped after {seconds:.1f} s (log {shot.log})", always=True)
             return "stopped"

@@ -135,6 +135,9 @@ if "bad" in stem:
         print("Blender says line", i, file=sys.stderr)
     send("error", stem + ".blend: object 'Cup': its model file //models/cup.hoimodel does not exist")
     sys.exit(2)
+if "crash" in stem:
+    print("Blender's last words", file=sys.stderr, flush=True)
+    os._exit(9)
 if job["export"]:
     open(job["export"], "w").write("fbx of " + stem)
 if job["render_dir"]:
@@ -185,6 +188,16 @@ def test_a_failed_shot_is_reported_with_its_log_and_does_not_stop_the_others(sta
     assert "[3/4] bad.blend: started" in text
     assert {k: v for k, v in stamps(out).items() if not k.startswith("hoi_batch/bad")} == \
         {k: v for k, v in before.items() if not k.startswith("hoi_batch/bad")}
+
+
+def test_a_crashed_child_is_a_failure_with_blenders_output_in_its_log(stand_in, capsys):
+    shots, out = stand_in
+    (shots / "crash.blend").write_bytes(b"BLENDER crash")
+    assert cli_batch.cmd_batch(parse(shots / "a.blend", shots / "crash.blend", "--export", out)) == cli_batch.EXIT_FAILED
+    text = capsys.readouterr().out
+    assert "[2/2] crash.blend: failed after" in text and "the Blender child process ended with exit status 9" in text
+    assert "  | Blender's last words" in text and (out / "a.fbx").is_file() and not (out / "crash.fbx").exists()
+    assert (out / "hoi_batch" / "crash.log").read_text().count("Blender's last words") == 1
 
 
 def test_leftovers_of_a_killed_batch_are_cleared(stand_in, capsys):
