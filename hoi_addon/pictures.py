@@ -6,8 +6,8 @@ on disk (its modification time is kept on the Image as ``hoi_picture_stamp``).
 
 Showing changes none of the artist's editors: the picture goes into an Image Editor that is
 already open (the current window's first, else another window's); only when there is none does
-it open a NEW window (``wm.window_new``, one area of its own) and make that new window's area an
-Image Editor. In ``blender --background`` (no window) the picture is only loaded.
+it open a NEW window (``wm.window_new``; every window has its own screen) and make that new
+window's largest area an Image Editor. In ``blender --background`` (no window) the picture is only loaded.
 """
 
 from __future__ import annotations
