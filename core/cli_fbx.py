@@ -126,6 +126,8 @@ def cmd_fbx_import(args) -> int:
         print(f"{Path(job['input']).name}: {out['side']} hand of {out['armature']!r} ({out['preset']} bones, "
               f"hand length {1e3 * out['hand_length']:.0f} mm), frames {first}-{last} at {result['fps']:g} fps"
               f"{obj} -> {out['path']}")
+    for warning in result.get("warnings", []):
+        print(f"  warning: {warning}")
     if not any(out["object"] for out in result["outputs"]) and job["object"] is not False:
         print("  no animated object in the FBX: the recording has no /object/pose (hoi prior build and hoi "
               "train need one: give --object OBJECT.mcap there)")

@@ -232,6 +232,29 @@ class FbxMotion:
         self.path, self.hands, self.objects, self.frames, self.fps = path, hands, objects, frames, fps
         self.created = created
 
+    def takes(self) -> list[str]:
+        """The FBX's takes (animation stacks), from the importer's Action names ``<object>|<take>``."""
+        names = {o.name for o in self.created["objects"]}
+        found = set()
+        for action in self.created["actions"]:
+            try:
+                owner, _, take = action.name.partition("|")
+            except ReferenceError:
+                continue
+            if owner in names and take:
+                found.add(take)
+        return sorted(found)
+
+    def warnings(self) -> list[str]:
+        """What the user should know about the reading (several takes)."""
+        takes = self.takes()
+        if len(takes) > 1:
+            listed = ", ".join(repr(t) for t in takes[:8]) + (" ..." if len(takes) > 8 else "")
+            return [f"{os.path.basename(self.path)} holds {len(takes)} takes ({listed}); each object was read in "
+                    "the take Blender's importer gives it (its first); export one take (Blender's exporter: Bake Animation "
+                    "with All Actions and NLA Strips off) to choose"]
+        return []
+
 
 def iter_read_fbx(context, filepath, mapping: dict | None = None, side: str | None = None,
                   armature: str | None = None, rectify: bool = False, how_to_map: str = HOW_TO_MAP):
@@ -348,6 +371,7 @@ def iter_import_fbx_animation(context, filepath, mapping: dict | None = None, si
 
     reading = iter_read_fbx(context, filepath, mapping, side, armature, rectify, how_to_map)
     motion = yield from reading
+    warnings = motion.warnings()  # before the importer's Actions go
     built = []
     try:
         keep = set()
@@ -382,7 +406,6 @@ def iter_import_fbx_animation(context, filepath, mapping: dict | None = None, si
         scene.frame_start = start
     if scene.frame_end < end:
         scene.frame_end = end
-    warnings = []
     scene_fps = scene.render.fps / scene.render.fps_base
     if abs(scene_fps - motion.fps) > 1e-3:
         warnings.append(f"{os.path.basename(motion.path)} runs at {motion.fps:g} fps and the scene at {scene_fps:g} "

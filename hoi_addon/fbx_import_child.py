@@ -104,7 +104,7 @@ def convert(job, send):
                         "object": None if obj is None else obj.name})
     return {"outputs": written, "frames": [int(motion.frames[0]), int(motion.frames[-1])],
             "frame_count": len(motion.frames), "fps": motion.fps,
-            "animated_objects": [o.name for o in motion.objects]}
+            "animated_objects": [o.name for o in motion.objects], "warnings": motion.warnings()}
 
 
 def main(argv) -> int:

@@ -348,3 +348,60 @@ def test_missing_file_and_non_fbx_through_the_command(tmp_path):
     line = error_line(hoi("fbx-import", tmp_path / "a.fbx", "-o", tmp_path / "o.mcap"))
     assert "is an ASCII FBX file" in line
     assert not os.path.exists(tmp_path / "o.mcap")
+
+
+def test_bone_names_as_importers_leave_them_and_partial_hands(addon):
+    """Namespaces, .001 suffixes, case and DEF- are tolerated; a partial preset hand names what is missing."""
+    from hoi_animator.core.errors import HandNotFoundError
+    from hoi_animator.hoi_addon.foreign_rig import match_hand_bones
+
+    mixamo = [n.replace("mixamorig:", "mixamorig5:") for n in bone_names("MIXAMO", "left")]
+    hand = match_hand_bones(["Hips"] + mixamo)
+    assert (hand.side, hand.preset, hand.bones["palm"]) == ("left", "MIXAMO", "mixamorig5:LeftHand")
+    plain = [n.split(":")[1] + ".001" for n in bone_names("MIXAMO", "right")]
+    assert match_hand_bones(plain).bones["little_dp"] == "RightHandPinky3.001"
+    rigify = ["DEF-" + n for n in bone_names("RIGIFY", "right")] + list(bone_names("RIGIFY", "right"))
+    assert match_hand_bones(rigify).bones["index_pp"] == "f_index.01.R"  # the exact name first
+    assert match_hand_bones([n.upper() for n in bone_names("UNREAL", "right")]).preset == "UNREAL"
+    with pytest.raises(HandNotFoundError, match=r"only part of a hand under the UNREAL names \(13 of 16 bones"
+                                                r".*missing 'pinky_01_r', 'pinky_02_r', 'pinky_03_r'"):
+        match_hand_bones(bone_names("UNREAL", "right")[:13])
+
+
+def test_several_animated_objects_ask_which(addon, tmp_path):
+    fbx = tmp_path / "two_objects.fbx"
+    export_foreign(fbx, scale=1.0)  # the Cup
+    bpy.ops.mesh.primitive_cube_add(size=0.02, location=(0.0, 0.0, 1.0))
+    lid = bpy.context.active_object
+    lid.name = "Lid"
+    lid.keyframe_insert("location", frame=1)
+    lid.location.z += 0.05
+    lid.keyframe_insert("location", frame=10)
+    # one take with every object's motion (Blender's default writes a take per object and Action, and
+    # its importer gives each object the first take it has: the Lid would move with the Cup's keys)
+    assert bpy.ops.export_scene.fbx(filepath=str(fbx), bake_anim_use_all_actions=False,
+                                    bake_anim_use_nla_strips=False) == {'FINISHED'}
+    line = error_line(hoi("fbx-import", fbx, "-o", tmp_path / "o.mcap"))
+    assert "several animated objects ('Cup', 'Lid')" in line and "--object NAME" in line and "--no-object" in line
+    result = hoi("fbx-import", fbx, "-o", tmp_path / "o.mcap", "--object", "Lid", "-q")
+    assert result.returncode == 0, result.stderr
+    assert "object 'Lid'" in result.stdout
+    objects = recorded(tmp_path / "o.mcap")[2]
+    assert np.abs(objects[-1, :3, 3] - (0.0, 0.0, 1.05)).max() < 1e-5
+
+
+def test_several_takes_and_another_frame_rate_are_warned_about(foreign):
+    """Blender's default export writes a take per object and Action; the import says which it read.
+    A file at another frame rate than the scene's keeps the scene's and says so."""
+    fbx, _, _, _, result = foreign
+    assert "warning: mixamo_curl.fbx holds 3 takes" in result.stdout
+    context = fresh()
+    context.scene.render.fps = 30
+    op = bpy.ops.hoi.import_fbx_animation
+    assert op(filepath=str(fbx)) == {'FINISHED'}
+    assert context.scene.render.fps == 30 and context.scene.render.fps_base == 1.0
+    from hoi_animator.hoi_addon.fbx_import import iter_import_fbx_animation
+    from hoi_animator.hoi_addon.runner import run_job
+    summary = run_job(iter_import_fbx_animation(context, str(fbx)), out=lambda line: None)
+    assert any("runs at 24 fps and the scene at 30 fps" in w for w in summary["warnings"])
+    assert any("holds 3 takes" in w for w in summary["warnings"])
