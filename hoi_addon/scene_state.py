@@ -443,13 +443,14 @@ def track_state(context) -> SectionState:
     names = []
     for rig in hands:
         tracked = tracked_actions(rig)
-        if tracked:
-            state.add(f"{rig.name}: tracked ({tracked[-1].name})", 'CHECKMARK')
-        else:
-            state.add(f"{rig.name}: not tracked", 'TRACKER')
-            untracked.append(rig)
         path = _abspath(rig.get(PROP_RECORDING))
-        stem = os.path.splitext(os.path.basename(path))[0]
+        source = os.path.basename(path)
+        if tracked:
+            state.add(f"{rig.name}: tracked ({tracked[-1].name}, from {source})", 'CHECKMARK')
+        else:
+            state.add(f"{rig.name}: not tracked ({source})", 'TRACKER')
+            untracked.append(rig)
+        stem = os.path.splitext(source)[0]
         folders.append(os.path.dirname(path))
         names += [f"{stem}_error.png", f"{stem}_track_error.png", f"{stem}_tracked_error.png"]
     for obj in sorted(scene.objects, key=lambda o: o.name):

@@ -150,7 +150,7 @@ def test_recording_imported(imported):
     assert offered(panels["HOI_PT_track"])["hoi.track_hand"] is True
     assert hint(panels["HOI_PT_capture"]) == "Recording imported: track its hand next (Track)"
     assert hint(panels["HOI_PT_track"]) == f"Press Track Hand to track {rig.name}"
-    assert f"{rig.name}: not tracked" in panels["HOI_PT_track"].labels()
+    assert f"{rig.name}: not tracked (fist.mcap)" in panels["HOI_PT_track"].labels()
     # the recording's hand is animated: it can be exported already
     assert offered(panels["HOI_PT_export"])["hoi.export_fbx"] is True
     assert hint(panels["HOI_PT_export"]).startswith("Export the hand to FBX with Rigify")
@@ -175,8 +175,7 @@ def test_tracked(imported):
     check_buttons(panels)
     after = hint(panels["HOI_PT_track"])
     assert after != before and after.startswith("Tracked: train the object")
-    assert any(t.startswith(f"{rig.name}: tracked (HOI_{rig.name}_tracked_1)")
-               for t in panels["HOI_PT_track"].labels())
+    assert f"{rig.name}: tracked (HOI_{rig.name}_tracked_1, from fist.mcap)" in panels["HOI_PT_track"].labels()
     # the tracking error curve, when one was written beside the recording (hoi track writes <stem>_error.png)
     png = _path.with_name("fist_error.png")
     shutil.copyfile(SAMPLES / "models" / "plots" / "cup_hand_states.png", png)
