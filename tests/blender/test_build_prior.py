@@ -186,3 +186,14 @@ def test_bad_input_is_refused_and_writes_nothing(scene, case, message, tmp_path)
     assert scene_fingerprint() == before
     assert sorted(os.listdir(folder)) + sorted(os.listdir(addon_folder())) == files
     assert not (tmp_path / "cup.txt").exists()
+
+
+def test_the_dialog_draws_every_setting(scene):
+    from hoi_animator.operators.build_prior import HOI_OT_build_prior
+    from tests.blender.ui_stubs import Layout
+
+    log = []
+    HOI_OT_build_prior.draw(types.SimpleNamespace(layout=Layout(log)), bpy.context)
+    drawn = [call[1][1] for call in log if call[0] in ("prop", "prop_search")]
+    assert drawn == ["filepath", "hand", "frame_start", "frame_end", "all_frames", "contact_threshold",
+                     "sigma_factor"]

@@ -220,3 +220,13 @@ def test_bad_input_is_refused_and_changes_nothing(scene, case, message, tmp_path
     with pytest.raises(RuntimeError, match=message):
         bpy.ops.hoi.synthesize_grasp(**kwargs)
     assert scene_fingerprint() == before
+
+
+def test_the_dialog_draws_every_setting(scene):
+    from hoi_animator.operators.synthesize_grasp import HOI_OT_synthesize_grasp
+    from tests.blender.ui_stubs import Layout
+
+    log = []
+    HOI_OT_synthesize_grasp.draw(types.SimpleNamespace(layout=Layout(log)), bpy.context)
+    drawn = [call[1][1] for call in log if call[0] == "prop"]
+    assert drawn == ["prior_path", "correspondences", "seed", "samples", "levels"]

@@ -285,3 +285,18 @@ def test_bad_settings_are_refused_and_change_nothing(scene, case, message, tmp_p
     with pytest.raises(RuntimeError, match=message):
         bpy.ops.hoi.track_object(**kwargs)
     assert scene_fingerprint() == before
+
+
+def test_invoke_in_the_background_runs_synchronously(scene, capsys):
+    assert bpy.ops.hoi.track_object('INVOKE_DEFAULT', end_frame=0) == {'FINISHED'}
+    assert "HOI track object: [0/1]   0% tracking frame 0" in capsys.readouterr().out
+
+
+def test_the_dialog_draws_every_setting(scene):
+    from hoi_animator.operators.track_object import HOI_OT_track_object
+    from tests.blender.ui_stubs import Layout
+
+    log = []
+    HOI_OT_track_object.draw(types.SimpleNamespace(layout=Layout(log)), bpy.context)
+    drawn = [call[1][1] for call in log if call[0] == "prop"]
+    assert drawn == ["recording", "start_frame", "end_frame", "from_placement", "use_skin"]
