@@ -41,7 +41,9 @@ SAME_MESH_TOLERANCE = 1e-5
 # -- files --------------------------------------------------------------------------------------
 def addon_folder() -> str:
     """The add-on's own folder (nothing learned is ever written there)."""
-    return os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    from .preferences import ADDON_FOLDER
+
+    return str(ADDON_FOLDER)
 
 
 def stored_path(path: str) -> str:
@@ -92,10 +94,9 @@ def prior_output_path(obj, chosen: str = "") -> tuple:
             raise ExportError(f"{path}: the folder {os.path.dirname(path)} does not exist; create it or "
                               "choose another path")
         make = None
-    addon = addon_folder()
-    if os.path.commonpath([addon, path]) == addon:
-        raise ExportError(f"{path}: is inside the add-on's folder {addon}, which updates replace; save the "
-                          "prior beside the .blend or in another folder")
+    from .preferences import refuse_addon_folder
+
+    refuse_addon_folder(path, "the prior")
     return path, make
 
 

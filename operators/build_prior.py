@@ -25,6 +25,7 @@ from ..hoi_addon.grasping import (
 )
 from ..hoi_addon.object_tracking import object_mesh
 from ..hoi_addon.rig import anatomy_of
+from ..hoi_addon.preferences import apply_thread_preference
 from ..hoi_addon.runner import ModalJobMixin
 
 
@@ -111,6 +112,7 @@ class HOI_OT_build_prior(ModalJobMixin, bpy.types.Operator):
         mesh = object_mesh(obj)
         frames, segments, poses = read_demonstration(context.scene, rig, obj, self.frame_start, self.frame_end)
         render = context.scene.render
+        apply_thread_preference(context)
         self._obj_name, self._hand_name, self._first_frame = obj.name, rig.name, int(frames[0])
         return build_prior_job(f"{rig.name} holding {obj.name}", anatomy_of(rig), segments, poses,
                                render.fps / render.fps_base, mesh,

@@ -21,6 +21,7 @@ from ..core.errors import SceneError
 from ..hoi_addon.grasping import grasp_hand, grasp_job, grasp_problem, metrics_text, place_grasp, prior_path_of
 from ..hoi_addon.object_tracking import object_mesh
 from ..hoi_addon.rig import anatomy_of
+from ..hoi_addon.preferences import apply_thread_preference
 from ..hoi_addon.runner import ModalJobMixin
 
 
@@ -100,6 +101,7 @@ class HOI_OT_synthesize_grasp(ModalJobMixin, bpy.types.Operator):
         self._obj_name = obj.name
         self._rig_name = rig.name if rig is not None else None
         self._frame = context.scene.frame_current
+        apply_thread_preference(context)
         return grasp_job(prior, object_mesh(obj), f"mesh {obj.name!r}", pairs, anatomy, settings)
 
     def finish(self, context, result):

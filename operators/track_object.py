@@ -28,6 +28,7 @@ from ..hoi_addon.object_tracking import (
     check_unparented, choose_recording, key_object_poses, mesh_object_problem, object_mesh, pose_in_camera,
     recordings_problem,
 )
+from ..hoi_addon.preferences import apply_thread_preference
 from ..hoi_addon.runner import ModalJobMixin
 
 
@@ -110,6 +111,7 @@ class HOI_OT_track_object(ModalJobMixin, bpy.types.Operator):
         first_pose = pose_in_camera(obj, recording) if self.from_placement else None
         self._obj_name, self._recording, self._start = obj.name, recording, int(self.start_frame)
         self._sink = []
+        apply_thread_preference(context)
         stop = None if self.end_frame < 0 else int(self.end_frame) + 1
         return track_recording(recording.path, {obj.name: (vertices, faces)}, use_skin=self.use_skin,
                                start=self._start, stop=stop, sink=self._sink, first_pose=first_pose,
