@@ -70,6 +70,23 @@ def check_fbx_file(path) -> Path:
                           "'Kaydara FBX Binary'); give the .fbx exported from your animation program")
 
 
+def has_bind_pose(path) -> bool:
+    """True when the binary FBX holds a bind pose (a ``Pose`` of type "BindPose", written with skinned meshes).
+
+    Without one, Blender's importer takes the bones' transforms saved in the file -- the pose the rig
+    was in when it was exported -- as their rest. The word is searched in the file's bytes (FBX keeps
+    strings uncompressed), through a memory map, so a large file is not read into memory.
+    """
+    import mmap
+
+    with open(path, "rb") as handle:
+        try:
+            with mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) as data:
+                return data.find(b"BindPose") >= 0
+        except ValueError:  # an empty file cannot be mapped
+            return False
+
+
 def load_mapping(path) -> dict:
     """{segment name: bone name} from a bone mapping JSON file (``hoi_addon.foreign_rig`` uses it).
 
@@ -238,5 +255,5 @@ def write_motion_recording(path, motion: HandMotion, fps: float, object_poses=No
     return Path(path)
 
 
-__all__ = ["check_fbx_file", "load_mapping", "rigid_part", "fit_rest", "segments_from_bones", "hand_motion", "HandMotion",
+__all__ = ["check_fbx_file", "has_bind_pose", "load_mapping", "rigid_part", "fit_rest", "segments_from_bones", "hand_motion", "HandMotion",
            "timestamps_ns", "write_motion_recording", "FBX_MAGIC", "PLACEHOLDER_SIZE"]

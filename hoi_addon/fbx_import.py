@@ -28,7 +28,7 @@ import numpy as np
 from ..core.errors import (
     AmbiguousHandError, FileFormatError, HandNotFoundError, HoiError, InvalidInputError, SceneError,
 )
-from ..core.fbxmotion import HandMotion, check_fbx_file, hand_motion, rigid_part
+from ..core.fbxmotion import HandMotion, check_fbx_file, hand_motion, has_bind_pose, rigid_part
 from ..core.handmodel import SEGMENT_NAMES
 from .foreign_rig import HOW_TO_MAP, find_all_hands, find_hand_bones, hand_keypoints
 
@@ -246,14 +246,20 @@ class FbxMotion:
         return sorted(found)
 
     def warnings(self) -> list[str]:
-        """What the user should know about the reading (several takes)."""
+        """What the user should know about the reading (no bind pose, several takes)."""
+        name = os.path.basename(self.path)
+        out = []
+        if not has_bind_pose(self.path):
+            out.append(f"{name} has no bind pose (no skinned mesh): Blender's importer takes the pose the rig was "
+                       "saved in as its rest, and the joint angles are measured from it (with its twist taken as "
+                       "0); export the character with its mesh, or in its rest pose")
         takes = self.takes()
         if len(takes) > 1:
             listed = ", ".join(repr(t) for t in takes[:8]) + (" ..." if len(takes) > 8 else "")
-            return [f"{os.path.basename(self.path)} holds {len(takes)} takes ({listed}); each object was read in "
-                    "the take Blender's importer gives it (its first); export one take (Blender's exporter: Bake Animation "
-                    "with All Actions and NLA Strips off) to choose"]
-        return []
+            out.append(f"{name} holds {len(takes)} takes ({listed}); each object was read in the take Blender's "
+                       "importer gives it (its first); export one take (Blender's exporter: Bake Animation with "
+                       "All Actions and NLA Strips off) to choose")
+        return out
 
 
 def iter_read_fbx(context, filepath, mapping: dict | None = None, side: str | None = None,

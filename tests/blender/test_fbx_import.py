@@ -23,6 +23,7 @@ from sample_scenes._bootstrap import load_addon
 load_addon()  # importing the package registers nothing; the ``addon`` fixture does
 
 from hoi_animator.core.anatomy import default_anatomy  # noqa: E402
+from hoi_animator.core.fbxmotion import has_bind_pose  # noqa: E402
 from hoi_animator.core.handmodel import JOINT_HAS_DOF, SEGMENT_NAMES, angles_from_dict  # noqa: E402
 from hoi_animator.core.kinematics import HandPose  # noqa: E402
 from hoi_animator.core.naming import bone_names  # noqa: E402
@@ -153,6 +154,7 @@ def test_project_fbx_round_trip_keeps_joint_angles(addon, tmp_path, preset):
     path = tmp_path / f"{preset}.fbx"
     fbx_export.export_hand_fbx(context, str(path), rig=rig, preset=preset)
 
+    assert has_bind_pose(path)  # the skinned mesh brings one: the rest pose is the rig's
     context = fresh()
     assert bpy.ops.hoi.import_fbx_animation(filepath=str(path)) == {'FINISHED'}
     hands = find_hands(context.scene)
@@ -395,6 +397,7 @@ def test_several_takes_and_another_frame_rate_are_warned_about(foreign):
     A file at another frame rate than the scene's keeps the scene's and says so."""
     fbx, _, _, _, result = foreign
     assert "warning: mixamo_curl.fbx holds 3 takes" in result.stdout
+    assert "warning: mixamo_curl.fbx has no bind pose (no skinned mesh)" in result.stdout
     context = fresh()
     context.scene.render.fps = 30
     op = bpy.ops.hoi.import_fbx_animation
@@ -405,3 +408,22 @@ def test_several_takes_and_another_frame_rate_are_warned_about(foreign):
     summary = run_job(iter_import_fbx_animation(context, str(fbx)), out=lambda line: None)
     assert any("runs at 24 fps and the scene at 30 fps" in w for w in summary["warnings"])
     assert any("holds 3 takes" in w for w in summary["warnings"])
+
+
+def test_two_characters_with_a_right_hand_ask_for_the_armature(addon, tmp_path):
+    fresh()
+    hero = foreign_rigs.build_foreign_hand("MIXAMO", "right", name="Hero", scale=0.01)
+    villain = foreign_rigs.build_foreign_hand("UNREAL", "right", name="Villain", roll_deg=-50.0)
+    foreign_rigs.key_finger_curl(hero, range(1, 11), CURL)
+    expected = foreign_rigs.key_finger_curl(villain, range(1, 11), CURL[::-1])
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 10
+    bpy.context.scene.frame_set(10)  # Villain's rest (curl 0): an FBX without a mesh has no bind pose
+    fbx = tmp_path / "duel.fbx"
+    assert bpy.ops.export_scene.fbx(filepath=str(fbx)) == {'FINISHED'}
+    line = error_line(hoi("fbx-import", fbx, "-o", tmp_path / "o.mcap"))
+    assert "several armatures have a right hand ('Hero', 'Villain')" in line and "--armature NAME" in line
+    result = hoi("fbx-import", fbx, "-o", tmp_path / "o.mcap", "--armature", "Villain", "--no-object", "-q")
+    assert result.returncode == 0, result.stderr
+    assert "of 'Villain' (UNREAL bones" in result.stdout
+    angles = recorded(tmp_path / "o.mcap")[0]
+    assert np.degrees(np.abs(angles - expected))[:, JOINT_HAS_DOF].max() < 0.5

@@ -16,7 +16,7 @@ import pytest
 from core.anatomy import default_anatomy
 from core.errors import FileFormatError, InvalidInputError, MappingFileError
 from core.fbxmotion import (
-    FBX_MAGIC, check_fbx_file, hand_motion, load_mapping, rigid_part, segments_from_bones, timestamps_ns,
+    FBX_MAGIC, check_fbx_file, hand_motion, has_bind_pose, load_mapping, rigid_part, segments_from_bones, timestamps_ns,
     write_motion_recording,
 )
 from core.handmodel import JOINT_HAS_DOF, SEGMENT_NAMES, angles_from_dict
@@ -125,7 +125,10 @@ def test_recording_of_a_motion_reads_back(tmp_path):
 def test_fbx_file_check(tmp_path):
     good = tmp_path / "good.fbx"
     good.write_bytes(FBX_MAGIC + b"\x00" * 10)
-    assert check_fbx_file(good) == good
+    assert check_fbx_file(good) == good and not has_bind_pose(good)
+    posed = tmp_path / "posed.fbx"
+    posed.write_bytes(FBX_MAGIC + b"\x00Pose\x00BindPose\x00")
+    assert has_bind_pose(posed)
     cases = {
         "missing.fbx": (None, "no such FBX file"),
         "text.fbx": (b"hello, I am not an FBX", "is not an FBX file .*Kaydara FBX Binary"),
