@@ -190,7 +190,7 @@ def test_foreign_mixamo_fbx_matches_the_known_curl(foreign):
 
 
 def test_foreign_recording_carries_the_object_and_feeds_the_prior(foreign, tmp_path):
-    """The cup's keyed motion as /object/pose with its mesh; hoi prior build reads the recording."""
+    """The cup's keyed motion as /object/pose with its mesh; hoi prior build and hoi train read it."""
     fbx, mcap, _, _, result = foreign
     assert result.returncode == 0, result.stderr
     _, _, objects, facts = recorded(mcap)
@@ -204,6 +204,10 @@ def test_foreign_recording_carries_the_object_and_feeds_the_prior(foreign, tmp_p
     built = hoi("prior", "build", mcap, "--frames", "0:10", "-o", prior, "-q")
     assert built.returncode == 0, built.stderr
     assert "10 samples of 1 sequences" in built.stdout and prior.is_file()
+    model = tmp_path / "cup.hoimodel"
+    trained = hoi("train", mcap, "--single-state", "-o", model, "-q")
+    assert trained.returncode == 0, trained.stderr
+    assert "1 states (single)" in trained.stdout and model.is_file()
 
 
 def test_foreign_recording_is_read_by_foxglove_reader(foreign):
