@@ -26,9 +26,9 @@ import bpy
 import numpy as np
 
 from ..core.errors import (
-    AmbiguousHandError, FileFormatError, HandNotFoundError, HoiError, InvalidInputError, SceneError,
+    AmbiguousHandError, FileFormatError, HandNotFoundError, InvalidInputError, SceneError,
 )
-from ..core.fbxmotion import HandMotion, check_fbx_file, hand_motion, has_bind_pose, rigid_part
+from ..core.fbxmotion import check_fbx_file, hand_motion, has_bind_pose, rigid_part
 from ..core.handmodel import SEGMENT_NAMES
 from .foreign_rig import HOW_TO_MAP, find_all_hands, find_hand_bones, hand_keypoints
 

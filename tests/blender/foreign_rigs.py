@@ -31,7 +31,7 @@ from mathutils import Matrix, Vector
 
 from hoi_animator.core.anatomy import build_rest_keypoints, default_anatomy, rest_directions, Anatomy
 from hoi_animator.core.handmodel import (
-    ATTACHMENT_KEYPOINTS, FINGER_SEGMENTS, FINGERS, N_SEGMENTS, SEGMENT_KEYPOINTS, SEGMENT_NAMES, SEGMENT_PARENT,
+    ATTACHMENT_KEYPOINTS, FINGER_SEGMENTS, FINGERS, N_SEGMENTS, SEGMENT_KEYPOINTS, SEGMENT_PARENT,
     side_sign,
 )
 from hoi_animator.core.kinematics import HandPose, forward_kinematics, keypoints_from_segments
