@@ -354,12 +354,12 @@ def _bone_list(bones) -> str:
 # -- into the scene -----------------------------------------------------------------------------------------------
 def iter_import_fbx_animation(context, filepath, mapping: dict | None = None, side: str | None = None,
                               armature: str | None = None, keep_character: bool = False,
-                              keep_objects: bool = True, rectify: bool = False, how_to_map: str = HOW_TO_MAP):
+                              keep_objects: bool = False, rectify: bool = False, how_to_map: str = HOW_TO_MAP):
     """File > Import > HOI Hand Animation: a job returning a summary dict.
 
     Reads the FBX (:func:`iter_read_fbx`), then builds one HOI hand per imported hand (anatomy
     fitted to the rig's rest pose, at the world origin; its palm follows the character's hand in
-    the world) with a new Action ``HOI_<hand>`` keyed on the FBX's frames. keep_character keeps the
+    the world) with a new Action ``HOI_<file>_<side>_<n>`` on the FBX's frames. keep_character keeps the
     FBX's armatures and meshes they skin; keep_objects keeps its other objects (e.g. the animated
     object the hand holds); everything else the importer brought in is removed. The scene's frame
     range is widened to the animation if it was shorter.

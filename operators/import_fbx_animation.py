@@ -1,9 +1,9 @@
 """File > Import > HOI Hand Animation (.fbx): a thin operator over hoi_addon.fbx_import.
 
 Blender's FBX importer brings the file in, the hand's bones are found by the Rigify, Mixamo or Unreal
-names (or the Bone Mapping file), and a new HOI hand with a new Action carries the motion; the FBX's
-character is removed again unless Keep Character is on (its other objects stay unless Keep Objects is
-off). One undo step takes it all back. The reading is a job with console progress; it runs
+names (or the Bone Mapping file), and a new HOI hand with a new Action carries the motion; what the
+importer brought in is removed again unless Keep Character (the armatures and the meshes they deform)
+or Keep Objects (the other objects, e.g. the cup the hand holds) is on. One undo step takes it all back. The reading is a job with console progress; it runs
 synchronously (a few hundred frames read in about a second).
 """
 
@@ -51,7 +51,7 @@ class HOI_OT_import_fbx_animation(ModalJobMixin, bpy.types.Operator, ImportHelpe
                              description="The armature to read when several carry a hand (empty: the only one)")
     keep_character: BoolProperty(name="Keep Character", default=False,
                                  description="Keep the FBX's armatures and the meshes they deform")
-    keep_objects: BoolProperty(name="Keep Objects", default=True,
+    keep_objects: BoolProperty(name="Keep Objects", default=False,
                                description="Keep the FBX's other objects (e.g. the object the hand holds)")
     rectify: BoolProperty(name="Rectify Phalanges", default=False,
                           description="Fit the anatomy with Hamilton & Dunsmuir's phalanx proportions "

@@ -256,15 +256,19 @@ def test_operator_keeps_what_is_asked_and_undo_takes_it_back(foreign):
     hands = find_hands(context.scene)
     assert len(hands) == 1 and hands[0].name.startswith("HOI mixamo_curl right")
     assert hands[0].animation_data.action.name.startswith("HOI_")
-    assert "Cup" in bpy.data.objects and "Character" not in bpy.data.objects  # the object kept, the rig not
+    # by default nothing of the FBX stays: no character, no cup, none of their data
+    assert "Cup" not in bpy.data.objects and "Character" not in bpy.data.objects
+    assert sorted(o.type for o in bpy.data.objects) == ["ARMATURE", "MESH", "MESH"]  # the hand and the sphere
+    assert len(bpy.data.actions) == 1 and len(bpy.data.armatures) == 1
     assert context.scene.frame_end == 10  # widened to the animation
     bpy.ops.ed.undo_push(message="Import HOI Hand Animation")
     assert bpy.ops.ed.undo() == {'FINISHED'}
     assert scene_fingerprint() == before
 
-    assert bpy.ops.hoi.import_fbx_animation(filepath=str(fbx), keep_character=True, keep_objects=False) \
-        == {'FINISHED'}
+    assert bpy.ops.hoi.import_fbx_animation(filepath=str(fbx), keep_character=True) == {'FINISHED'}
     assert "Character" in bpy.data.objects and "Cup" not in bpy.data.objects
+    assert bpy.ops.hoi.import_fbx_animation(filepath=str(fbx), keep_objects=True) == {'FINISHED'}
+    assert "Cup" in bpy.data.objects and bpy.data.objects["Cup"].animation_data.action is not None
 
 
 def test_operator_refuses_a_bad_file_and_leaves_the_scene(addon, tmp_path):
