@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .errors import ExportError, FileFormatError
+from .errors import FileFormatError
 
 
 def read_json(path: str) -> object:
@@ -20,16 +20,9 @@ def read_json(path: str) -> object:
 
 
 def write_text_atomically(path: str, text: str) -> None:
-    """Write atomically: a temporary file beside the target, then rename."""
-    target = Path(path)
-    if not target.parent.is_dir():
-        raise ExportError(f"{path}: the folder {target.parent} does not exist; create it or choose another path")
-    temporary = target.with_name(f".{target.name}.tmp")
-    try:
-        temporary.write_text(text)
-        temporary.replace(target)
-    except OSError as exc:
-        temporary.unlink(missing_ok=True)
-        raise ExportError(f"{path}: cannot be written ({exc.strerror})") from None
+    """Write atomically (core.files.write_atomic: a temporary file beside the target, then rename)."""
+    from .files import write_atomic
+
+    write_atomic(path, lambda fh: fh.write(text), mode="w")
 
 

@@ -1002,10 +1002,12 @@ def _check_fingers_apart(shape: _HandShape, verts: np.ndarray, faces: np.ndarray
 
 
 def save_template(arrays: dict, path: str | Path = TEMPLATE_PATH) -> Path:
+    from .files import write_atomic
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as fh:  # a file handle keeps np.savez from renaming the suffix
-        np.savez_compressed(fh, **arrays)
+    # a file handle keeps np.savez from renaming the suffix; atomic, so a failed build keeps the old one
+    write_atomic(path, lambda fh: np.savez_compressed(fh, **arrays))
     _TEMPLATE_CACHE.pop(str(path), None)
     return path
 

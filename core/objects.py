@@ -666,7 +666,7 @@ def make_object(name: str, color=None) -> ObjectModel:
 # PLY output
 # =====================================================================================
 def write_ply(path, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray | None = None) -> None:
-    """Binary little-endian PLY with optional (V, 3) 0..1 vertex colours."""
+    """Binary little-endian PLY with optional (V, 3) 0..1 vertex colours, written atomically."""
     vertices = np.asarray(vertices, dtype="<f4")
     faces = np.asarray(faces, dtype="<i4")
     header = ["ply", "format binary_little_endian 1.0", "comment HOI Animator procedural object, metres",
@@ -682,10 +682,14 @@ def write_ply(path, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray 
     frec = np.empty(len(faces), dtype=[("n", "u1"), ("i", "<i4", 3)])
     frec["n"] = 3
     frec["i"] = faces
-    with open(path, "wb") as fh:
+    from .files import write_atomic
+
+    def write(fh):
         fh.write(("\n".join(header) + "\n").encode("ascii"))
         fh.write(vrec.tobytes())
         fh.write(frec.tobytes())
+
+    write_atomic(path, write)
 
 
 def write_sample_meshes(directory) -> list:

@@ -711,13 +711,9 @@ def write_mesh_ply(path, vertices, faces, colors=None) -> None:
     mesh = trimesh.Trimesh(np.asarray(vertices), np.asarray(faces), process=False)
     if colors is not None and len(colors) == len(vertices):
         mesh.visual.vertex_colors = np.clip(np.asarray(colors) * 255, 0, 255).astype(np.uint8)
-    temporary = target.with_name(f".{target.name}.tmp")
-    try:
-        temporary.write_bytes(mesh.export(file_type="ply"))
-        temporary.replace(target)
-    except OSError as exc:
-        temporary.unlink(missing_ok=True)
-        raise ExportError(f"{path}: cannot be written ({exc.strerror})") from None
+    from .files import write_atomic
+
+    write_atomic(target, lambda fh: fh.write(mesh.export(file_type="ply")))
 
 
 def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:

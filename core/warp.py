@@ -337,10 +337,9 @@ def write_correspondences(path, correspondences: Correspondences) -> None:
                                     correspondences.labels)]
     text = (f'{{"format": "{CORRESPONDENCE_FORMAT}", "format_version": {CORRESPONDENCE_VERSION},\n'
             ' "pairs": [\n  ' + ",\n  ".join(lines) + "\n ]\n}")
-    file = Path(path)
-    tmp = file.with_name(file.name + ".tmp")
-    tmp.write_text(text + "\n", encoding="utf-8")
-    tmp.replace(file)
+    from .files import write_atomic
+
+    write_atomic(path, lambda fh: fh.write(text + "\n"), mode="w")
 
 
 # =====================================================================================
