@@ -54,20 +54,32 @@ def load_addon():
     return module
 
 
+_stopped = []  # the signal that asked this child to stop, once it came
+
+
 def _interrupt(signum, frame):
+    _stopped.append(signum)
     raise KeyboardInterrupt(f"signal {signum}")
 
 
 def main(argv) -> int:
     # SIGTERM (hoi batch stopping its children) ends the shot as Ctrl-C does: animate_shot removes
     # the outputs it wrote. Python runs the handler between bytecodes, so a render that is running
-    # finishes its frame first; the parent kills the child after a grace period.
+    # finishes its frame first; the parent kills the child after a grace period. Blender swallows an
+    # exception raised inside its own handlers (e.g. a load_post handler while the .blend opens), so
+    # the signal is also remembered: the next progress line raises again, and a stopped child never
+    # answers with a result.
     signal.signal(signal.SIGTERM, _interrupt)
     channel = _channel()
 
     def send(kind, value):
         channel.write(json.dumps({kind: value}) + "\n")
         channel.flush()
+
+    def progress(line):
+        send("progress", line)
+        if _stopped:
+            raise KeyboardInterrupt(f"signal {_stopped[0]}")
 
     if len(argv) != 1:
         send("crash", f"usage: {Path(__file__).name} JOB_JSON (got {len(argv)} arguments)")
@@ -90,7 +102,9 @@ def main(argv) -> int:
         send("crash", traceback.format_exc())
         return 1
     try:
-        result = shots.animate_shot(**job, progress=lambda line: send("progress", line))
+        result = shots.animate_shot(**job, progress=progress)
+        if _stopped:
+            raise KeyboardInterrupt(f"signal {_stopped[0]}")
     except errors.HoiError as exc:
         send("error", str(exc))
         return 2

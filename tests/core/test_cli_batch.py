@@ -6,6 +6,7 @@ a shot that fails on purpose, --resume after fixing it, and a batch stopped by S
 import importlib.util
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -239,7 +240,8 @@ def test_four_sample_shots_two_at_a_time_then_resume_redoes_only_the_failed_one(
         assert f"{name}.blend: started" in first.stdout and f"{name}.blend: finished in" in first.stdout
         for output in (f"{name}.fbx", f"{name}_contact_sheet.png", f"{name}_metrics.json", f"{name}_metrics.png"):
             assert (out / output).stat().st_size > 0, output
-        assert sorted(p.name for p in (out / f"{name}_frames").iterdir()) != []
+        frames = sorted(p.name for p in (out / f"{name}_frames").iterdir())
+        assert len(frames) == 2 and all(re.fullmatch(r"frame_\d{4}\.png", f) for f in frames), frames
         manifest = json.loads((out / "hoi_batch" / f"{name}.json").read_text())
         assert manifest["action"].startswith("HOI_") and set(manifest["outputs"]) == \
             {"fbx", "png", "frames_dir", "metrics_json", "metrics_png"}
@@ -271,19 +273,20 @@ def test_a_batch_stopped_by_sigterm_leaves_no_partial_outputs_and_resume_finishe
     out = tmp_path / "out"
     out.mkdir()
     options = ["--export", out, "--render", out, "--jobs", "1", *CHEAP]
-    process = subprocess.Popen(hoi_command() + ["batch", *map(str, shots), *map(str, options)],
+    # -v: the shots' own progress lines, so that the signal comes while the second shot's Blender works
+    process = subprocess.Popen(hoi_command() + ["batch", *map(str, shots), *map(str, options), "-v"],
                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                env=dict(os.environ, PYTHONHASHSEED="0"))
     lines = []
     for line in process.stdout:
         lines.append(line)
-        if "[2/3] second.blend: started" in line:
-            time.sleep(2.0)  # the second shot's Blender is running
+        if line.startswith("second: hoi animate: open"):  # opening, synthesis, export and render to come
             process.send_signal(signal.SIGTERM)
     process.wait(timeout=60)
     text = "".join(lines)
     assert process.returncode == 128 + signal.SIGTERM, text
     assert "[1/3] first.blend: finished in" in text and "stopping (SIGTERM)" in text
+    assert "[2/3] second.blend: stopped after" in text
     assert "third.blend: started" not in text
     # only the finished shot has outputs under final names, complete and named by its manifest
     finished = {p.name for p in out.iterdir()}
