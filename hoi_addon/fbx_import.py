@@ -183,8 +183,8 @@ def _sample_frames(path, hand_armatures, objects):
     return np.arange(start, max(end, start) + 1)
 
 
-def _candidate_objects(created, armatures):
-    """Meshes of the import that are not the character's skin (no Armature modifier on its armatures)."""
+def _candidate_objects(created):
+    """Meshes of the import that are not a character's skin (no Armature modifier)."""
     out = []
     for obj in created["objects"]:
         if obj.type != "MESH":
@@ -294,7 +294,7 @@ def iter_read_fbx(context, filepath, mapping: dict | None = None, side: str | No
             raise HandNotFoundError(f"{path}: the FBX holds no armature (its objects are {others}); a hand "
                                     "animation needs the hand's skeleton")
         hands = _armature_hands(path, armatures, side, mapping, armature, how_to_map)
-        candidates = _candidate_objects(created, armatures)
+        candidates = _candidate_objects(created)
         frames = _sample_frames(path, {a for a, _ in hands}, candidates)
         fps = scene.render.fps / scene.render.fps_base
         depsgraph = context.evaluated_depsgraph_get()

@@ -73,6 +73,22 @@ def test_bones_of_any_axes_and_rest_pose_give_our_joint_angles():
     assert motion.segments.shape == (6, 16, 4, 4) and motion.keypoints.shape == (6, 21, 3)
 
 
+def test_rectified_anatomy_keeps_the_angles():
+    """--rectify: Hamilton & Dunsmuir's proportions move the joints, the orientations stay."""
+    from core.anatomy import HAMILTON_DUNSMUIR_RATIO
+
+    rng = np.random.default_rng(7)
+    rest_kp, rest_bones, bones, angles, _, _ = foreign_bones(rng, frames=2)
+    rest_kp = rest_kp.copy()
+    rest_kp[8] += (rest_kp[8] - rest_kp[7]) * 0.3  # a longer index fingertip than the proportions allow
+    motion = hand_motion(rest_kp, rest_bones, bones, [0, 1], "right", rectify=True)
+    lengths = motion.anatomy.segment_lengths
+    assert abs(lengths[5] / lengths[6] - HAMILTON_DUNSMUIR_RATIO["index"]) < 1e-9
+    assert abs(lengths[4] - lengths[5] - lengths[6]) < 1e-9
+    assert motion.fit_residual.max() > 1e-3  # the joints moved
+    assert np.abs(motion.angles - angles).max() < 1e-6
+
+
 def test_left_hand_and_the_carry_formula():
     rng = np.random.default_rng(4)
     rest_kp, rest_bones, bones, angles, _, _ = foreign_bones(rng, "left", frames=3)
