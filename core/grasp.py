@@ -440,16 +440,25 @@ class _DistanceGrid:
         return out
 
 
-def _culled_signed_distance(surface, points: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """Signed distances where they can matter: exact for points whose distance may be below
-    their radius, a lower bound above the radius elsewhere (penetration there is zero either way)."""
+def signed_distance_lower_bound(surface, points: np.ndarray) -> np.ndarray | None:
+    """(N,) metres, at most each point's signed distance to ``surface`` (negative inside), from
+    the surface's coarse grid (:class:`_DistanceGrid`, built on first use and kept while the
+    surface lives); None for a surface that cannot be weakly referenced (no grid)."""
     try:
         grid = _GRIDS.get(surface)
         if grid is None:
             grid = _GRIDS[surface] = _DistanceGrid(surface)
-    except TypeError:   # a surface that cannot be weakly referenced: no culling
+    except TypeError:
+        return None
+    return grid.lower_bound(points)
+
+
+def _culled_signed_distance(surface, points: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Signed distances where they can matter: exact for points whose distance may be below
+    their radius, a lower bound above the radius elsewhere (penetration there is zero either way)."""
+    bound = signed_distance_lower_bound(surface, points)
+    if bound is None:   # no culling
         return np.asarray(surface.signed_distance(points), dtype=float)
-    bound = grid.lower_bound(points)
     near = np.flatnonzero(bound < radii)
     if len(near):
         bound[near] = np.asarray(surface.signed_distance(points[near]), dtype=float)

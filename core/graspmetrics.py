@@ -186,15 +186,25 @@ class _Solid:
         self.scene = _scene(vertices, faces)
         comps = _components(faces, len(vertices)) if split else [None]
         self.parts = [self.scene] if len(comps) == 1 else [_scene(vertices, faces[c]) for c in comps]
+        # each component's bounding box: a point outside it is not inside the component
+        used = [np.unique(faces if c is None else faces[c]) for c in comps]
+        self.boxes = np.stack([np.stack([vertices[u].min(axis=0), vertices[u].max(axis=0)]) for u in used])
         self.nsamples = nsamples
 
-    def occupancy(self, q) -> np.ndarray:
-        """(C, N) bool: inside each component."""
-        return np.stack([s.compute_occupancy(q, nsamples=self.nsamples).numpy() > 0.5 for s in self.parts])
+    def occupancy(self, points: np.ndarray) -> np.ndarray:
+        """(C, N) bool: inside each component (ray parity), tested only for the points inside the
+        component's bounding box (the phone has 14 shells; most points lie in one box or none)."""
+        out = np.zeros((len(self.parts), len(points)), bool)
+        for c, s in enumerate(self.parts):
+            box = self.boxes[c]
+            idx = np.flatnonzero(np.all((points >= box[0]) & (points <= box[1]), axis=1))
+            if len(idx):
+                out[c, idx] = s.compute_occupancy(_tensor(points[idx]), nsamples=self.nsamples).numpy() > 0.5
+        return out
 
     def signed(self, points: np.ndarray) -> np.ndarray:
         q = _tensor(points)
-        occ = self.occupancy(q)
+        occ = self.occupancy(points)
         out = self.scene.compute_distance(q).numpy().astype(np.float64)
         inside = occ.any(axis=0)
         if len(self.parts) > 1 and inside.any():
@@ -212,15 +222,14 @@ class _Solid:
 
     def below(self, points: np.ndarray, radius: float) -> np.ndarray:
         """(N,) bool: signed distance < radius (distances computed only for outside points)."""
-        q = _tensor(points)
-        keep = self.occupancy(q).any(axis=0)
+        keep = self.occupancy(points).any(axis=0)
         if radius > 0 and not keep.all():
             idx = np.flatnonzero(~keep)
             keep[idx] = self.scene.compute_distance(_tensor(points[idx])).numpy() < radius
         return keep
 
     def inside(self, points: np.ndarray) -> np.ndarray:
-        return self.occupancy(_tensor(points)).any(axis=0)
+        return self.occupancy(points).any(axis=0)
 
 
 class ObjectSurface:

@@ -53,8 +53,8 @@ from scipy.spatial.transform import Rotation
 
 from .anatomy import Anatomy
 from .errors import InvalidInputError
-from .grasp import hand_volume
-from .handmodel import JOINT_HAS_DOF, N_JOINTS, N_SEGMENTS, joint_limits_deg
+from .grasp import hand_volume, signed_distance_lower_bound
+from .handmodel import JOINT_HAS_DOF, N_JOINTS, N_SEGMENTS, SEGMENT_PARENT, joint_limits_deg
 from .kinematics import HandPose, forward_kinematics
 
 
@@ -202,10 +202,13 @@ def _blend(poses: np.ndarray, seg: np.ndarray, local: np.ndarray, weight: np.nda
     return out
 
 
-def _gathered(poses: np.ndarray, seg: np.ndarray, local: np.ndarray, weight: np.ndarray) -> np.ndarray:
-    """Per-row points: poses (M, [J,] 16, 4, 4), seg (M, 4), local (M, 4, 3), weight (M, 4) ->
-    (M, [J,] 3)."""
-    rows = np.arange(len(seg))
+def _gathered(poses: np.ndarray, seg: np.ndarray, local: np.ndarray, weight: np.ndarray,
+              rows: np.ndarray) -> np.ndarray:
+    """Per-row points: row m is point (seg[m], local[m], weight[m]) skinned by poses[rows[m]]:
+    poses (N, [J,] 16, 4, 4), seg (M, 4), local (M, 4, 3), weight (M, 4), rows (M,) -> (M, [J,] 3).
+
+    (Indexing the poses per influence, never poses[rows] whole: that copy, (M, J, 16, 4, 4), was
+    most of the avoidance's time.)"""
     out = 0.0
     extra = poses.ndim - 4            # 1 when there is a J axis
     for i in range(seg.shape[1]):
@@ -217,6 +220,83 @@ def _gathered(poses: np.ndarray, seg: np.ndarray, local: np.ndarray, weight: np.
             t = poses[rows, seg[:, i]]                                     # (M, 4, 4)
             p = np.einsum("mab,mb->ma", t[:, :3, :3], local[:, i]) + t[:, :3, 3]
             out = out + weight[:, i, None] * p
+    return out
+
+
+def _ancestry() -> np.ndarray:
+    """(16, 16) bool: [s, t] when segment s is t or one of its ancestors (s's joint moves t)."""
+    out = np.eye(N_SEGMENTS, dtype=bool)
+    for t in range(N_SEGMENTS):
+        s = SEGMENT_PARENT[t]
+        while s >= 0:
+            out[s, t] = True
+            s = SEGMENT_PARENT[s]
+    return out
+
+
+_MOVES = _ancestry()
+#: the segment each avoided joint DoF rotates (joint j is the joint of segment j + 1)
+_DOF_SEGMENT = np.array([j + 1 for j, _ in _DOFS])
+
+
+def _dof_axes(anatomy: Anatomy, poses: np.ndarray, angles: np.ndarray):
+    """World axes (N, D, 3) and pivots (N, D, 3) of the avoided DoFs (_DOFS) of N hand poses.
+
+    poses : (N, 16, 4, 4) segment -> object; angles : (N, 15, 3) radians. A segment's rotation
+    is parent · rest_local · Rx(flex) Rz(abd) Ry(twist) (core.transforms.joint_rotation), so
+    flexion turns about the x axis of parent · rest_local and abduction about the z axis of
+    that frame after Rx(flex), both about the segment's origin.
+    """
+    from .transforms import rot_x
+
+    seg = _DOF_SEGMENT
+    before = poses[:, SEGMENT_PARENT[seg], :3, :3] @ anatomy.rest_local[seg, :3, :3]     # (N, D, 3, 3)
+    joint = seg - 1
+    flexed = before @ rot_x(angles[:, joint, 0])
+    dof = np.array([d for _, d in _DOFS])
+    axes = np.where((dof == 0)[None, :, None], before[..., :, 0], flexed[..., :, 2])
+    return axes, poses[:, seg][:, :, :3, 3]
+
+
+def _left_jacobian(rotvec: np.ndarray) -> np.ndarray:
+    """(N, 3) rotation vectors -> (N, 3, 3): d exp(phi + d phi) = [J d phi]x exp(phi) (SO(3)'s left
+    Jacobian, I + (1 - cos t) / t^2 [phi]x + (t - sin t) / t^3 [phi]x^2 with t = |phi|)."""
+    t = np.linalg.norm(rotvec, axis=1)
+    k = np.zeros((len(rotvec), 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -rotvec[:, 2], rotvec[:, 1], -rotvec[:, 0]
+    k -= np.swapaxes(k, 1, 2)
+    small = t < 1e-6
+    ts = np.where(small, 1.0, t)
+    a = np.where(small, 0.5, (1.0 - np.cos(ts)) / ts ** 2)
+    b = np.where(small, 1.0 / 6.0, (ts - np.sin(ts)) / ts ** 3)
+    return np.eye(3)[None] + a[:, None, None] * k + b[:, None, None] * (k @ k)
+
+
+def _point_jacobian(poses, axes, pivots, spin, seg, local, weight, rows) -> np.ndarray:
+    """(M, 6 + D, 3): derivatives of skinned points by x of :func:`_apply` (palm translation,
+    palm rotation vector about the palm's origin, the avoided joint DoFs), analytically (the
+    finite differences before cost a forward kinematics per parameter and most of the time).
+
+    poses : (N, 16, 4, 4); axes, pivots : (N, D, 3) of :func:`_dof_axes`; spin : (N, 3, 3) the
+    left Jacobians of the palm's rotation vectors x[3:6]; seg (M, 4), local (M, 4, 3), weight
+    (M, 4) the points' influences, rows (M,) their pose. A point is sum_i w_i T_{seg_i} local_i;
+    a DoF of segment s turns the influences of s and its descendants about its axis through its
+    pivot: d q_i = axis x (q_i - pivot); the palm's rotation turns the whole hand about the
+    palm's origin o: d q = (spin e_k) x (q - o).
+    """
+    m = len(rows)
+    out = np.zeros((m, 6 + len(_DOFS), 3))
+    out[:, 0], out[:, 1], out[:, 2] = np.eye(3)                                 # translation
+    blended = np.zeros((m, 3))
+    for i in range(seg.shape[1]):
+        t = poses[rows, seg[:, i]]                                             # (M, 4, 4)
+        q = np.einsum("mab,mb->ma", t[:, :3, :3], local[:, i]) + t[:, :3, 3]    # (M, 3)
+        blended += weight[:, i, None] * q
+        moves = _MOVES[_DOF_SEGMENT[None, :], seg[:, i, None]]                  # (M, D)
+        arm = q[:, None, :] - pivots[rows]                                     # (M, D, 3)
+        out[:, 6:] += (weight[:, i, None] * moves)[..., None] * np.cross(axes[rows], arm)
+    arm = blended - poses[rows, 0, :3, 3]
+    out[:, 3:6] = np.cross(np.swapaxes(spin[rows], 1, 2), arm[:, None, :])
     return out
 
 
@@ -233,10 +313,12 @@ def _points(anatomy, palm, angles, volume, extra=()):
     return centres, ext
 
 
-def _distance(parts, frames: np.ndarray, points: np.ndarray):
+def _distance(parts, frames: np.ndarray, points: np.ndarray, reach):
     """Signed distance (M,) and outward normals (M, 3) of points (M, 3), point m on frame frames[m]
-    (one query of :class:`_TrackedDistance`: every point is queried the first time)."""
-    return _TrackedDistance(parts, np.asarray(frames), np.zeros(len(points)))(np.asarray(points, float))
+    (one query of :class:`_TrackedDistance`): exact where it is below ``reach`` (M,) or scalar,
+    metres; beyond, a lower bound above ``reach``, the normal zero."""
+    reach = np.broadcast_to(np.asarray(reach, float), (len(points),))
+    return _TrackedDistance(parts, np.asarray(frames), reach)(np.asarray(points, float))
 
 
 class _TrackedDistance:
@@ -245,7 +327,10 @@ class _TrackedDistance:
     A point that has moved less since its last query than its distance to a part minus ``reach``
     (its radius and margin) can neither penetrate that part nor have crossed its surface: its
     distance is then reported as the last one minus the motion (a lower bound, still beyond
-    ``reach``, so the point is not penetrating) without a query. Queried points get the closest
+    ``reach``, so the point is not penetrating) without a query. The first call starts from a
+    cheap lower bound of the signed distance (core.grasp.signed_distance_lower_bound: a 4 mm grid,
+    trilinear, minus its error bound) and queries only the points that may be within ``reach`` or
+    inside: on the sample shots most of the hand is centimetres away. Queried points get the closest
     point (distance and normal in one ray-casting call) and, where they may have crossed, an
     inside test (the occupancy tests of a many-shelled mesh dominate: the phone has 14 shells).
     Signed distance: minus the unsigned distance inside.
@@ -255,9 +340,18 @@ class _TrackedDistance:
         self.parts, self.frames, self.reach = parts, frames, np.asarray(reach, float)
         self.inside = self.slack = self.last = self.previous = self.normal = None
 
+    def _local(self, part, rows: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """Points (R, 3) of the rows ``rows`` in the part's frame."""
+        if part.poses is None:
+            return points
+        pose = part.poses[self.frames[rows]]
+        # R^T (p - t) as the row vector (p - t) R: one batched matmul (einsum was slower)
+        return np.matmul((points - pose[:, :3, 3])[:, None, :], pose[:, :3, :3])[:, 0]
+
     def __call__(self, points: np.ndarray):
         n_parts, m = len(self.parts), len(points)
-        if self.previous is None:
+        first = self.previous is None
+        if first:
             self.inside = np.zeros((n_parts, m), bool)
             self.slack = np.full((n_parts, m), -1.0)        # inside/outside test due at <= 0
             self.last = np.zeros((n_parts, m))               # unsigned distance at the last query
@@ -271,14 +365,20 @@ class _TrackedDistance:
         best = np.full(m, np.inf)
         normal = np.zeros((m, 3))
         for i, part in enumerate(self.parts):
+            if first:
+                # a cheap lower bound of the signed distance first (core.grasp's coarse grid of the
+                # part): a point whose bound exceeds its reach is outside and out of reach, and is
+                # not queried; its distance stays that bound, its inside test due once it has
+                # moved by it
+                bound = signed_distance_lower_bound(part.surface, self._local(part, np.arange(m), points))
+                sure = np.zeros(m, bool) if bound is None else bound > self.reach
+                self.last[i] = np.where(sure, bound, -np.inf) if bound is not None else -np.inf   # -inf: query
+                self.moved[i] = 0.0
+                self.slack[i] = np.where(sure, bound, -1.0) if bound is not None else -1.0
             query = np.flatnonzero(self.inside[i] | (self.last[i] - self.moved[i] <= self.reach))
             if len(query):
-                if part.poses is None:
-                    local, rot = points[query], None
-                else:
-                    pose = part.poses[self.frames[query]]
-                    rot = pose[:, :3, :3]
-                    local = np.einsum("mji,mj->mi", rot, points[query] - pose[:, :3, 3])
+                local = self._local(part, query, points[query])
+                rot = None if part.poses is None else part.poses[self.frames[query], :3, :3]
                 diff = local - part.surface.closest_points(local)
                 unsigned = np.linalg.norm(diff, axis=1)
                 check = self.slack[i, query] <= 0.0
@@ -306,10 +406,21 @@ def sphere_penetration(anatomy: Anatomy, palm, angles, parts, frames=None) -> np
     volume = _volume(anatomy)
     rad = volume[3]
     palm, angles = np.asarray(palm, float), np.asarray(angles, float)
-    centres, _ = _points(anatomy, palm, angles, volume)                  # (F, K, 3)
     frames = np.arange(len(palm)) if frames is None else np.asarray(frames)
-    d, _ = _distance(parts, np.repeat(frames, len(rad)), centres.reshape(-1, 3))
-    return np.maximum(rad[None] - d.reshape(len(palm), len(rad)), 0.0).max(axis=1)
+    # a hold repeats one pose of hand and parts over many frames: each distinct frame once
+    columns = [palm.reshape(len(palm), -1), angles.reshape(len(palm), -1)]
+    columns += [np.asarray(pt.poses)[frames].reshape(len(palm), -1) for pt in parts if pt.poses is not None]
+    _, first, back = np.unique(_signature(columns), axis=0, return_index=True, return_inverse=True)
+    centres, _ = _points(anatomy, palm[first], angles[first], volume)     # (U, K, 3)
+    d, _ = _distance(parts, np.repeat(frames[first], len(rad)), centres.reshape(-1, 3),
+                     np.tile(rad, len(first)))
+    worst = np.maximum(rad[None] - d.reshape(len(first), len(rad)), 0.0).max(axis=1)
+    return worst[back.reshape(-1)]
+
+
+def _signature(columns) -> np.ndarray:
+    """(F, C) int64 rows equal where the frames' values (columns of (F, c) arrays) agree to 1e-7."""
+    return np.round(np.concatenate(columns, axis=1) / 1e-7).astype(np.int64)
 
 
 def _weights(settings: AvoidanceSettings) -> np.ndarray:
@@ -345,7 +456,7 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None):
     p0, a0 = _apply(base_p, base_a, x)
     c0, _ = _points(anatomy, p0, a0, volume)
     reach = settings.reach
-    d0, _ = _distance(parts, np.repeat(frames, len(rad)), c0.reshape(-1, 3))
+    d0, _ = _distance(parts, np.repeat(frames, len(rad)), c0.reshape(-1, 3), np.tile(rad + reach, n))
     near = (d0.reshape(n, len(rad)) - rad[None]) < reach
     rows, cols = np.nonzero(near)
     # neighbours in time among the solved frames (the smoothness term)
@@ -359,41 +470,45 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None):
     for _ in range(settings.iterations):
         p0, a0 = _apply(base_p, base_a, x)
         poses0 = forward_kinematics(anatomy, HandPose(p0, a0))           # (N, 16, 4, 4)
-        centre = _gathered(poses0[rows], seg[cols], local[cols], weight[cols])            # (M, 3)
+        centre = _gathered(poses0, seg[cols], local[cols], weight[cols], rows)            # (M, 3)
         dn, normal = tracked(centre)
         depth = rad[cols] + settings.margin - dn                         # (M,) metres
         on = np.flatnonzero(depth > 0)
         jtj = np.zeros((n, dim, dim))
         jtr = np.zeros((n, dim))
-        # finite differences only for the frames that need them: a point penetrates, or a wish is active
-        need = np.flatnonzero(np.isin(np.arange(n), rows[on]) | wished)
-        slot = np.full(n, -1)
-        slot[need] = np.arange(len(need))
-        if len(need):
-            trial = np.repeat(x[need, None, :], dim, axis=1) + settings.step * eye[None]     # (K, dim, dim)
-            p, a = _apply(base_p[need, None], base_a[need, None], trial)
-            poses = forward_kinematics(anatomy, HandPose(p, a))         # (K, dim, 16, 4, 4)
+        if len(on) or wished.any():
+            axes, pivots = _dof_axes(anatomy, poses0, a0)
+            spin = _left_jacobian(x[:, 3:6])
         if len(on):
             # derivatives only where a sphere penetrates: (A, dim, 3)
             r_on, c_on = rows[on], cols[on]
-            moved = _gathered(poses[slot[r_on]], seg[c_on], local[c_on], weight[c_on])    # (A, dim, 3)
-            dc = (moved - centre[on][:, None]) / settings.step
+            dc = _point_jacobian(poses0, axes, pivots, spin, seg[c_on], local[c_on], weight[c_on], r_on)
             # residual w (r - d): d(d)/dx = normal . dc/dx
             r_m = settings.w_pen * 1e3 * depth[on]
             j_m = -settings.w_pen * 1e3 * np.einsum("mc,mjc->mj", normal[on], dc)
-            # r_on is sorted (np.nonzero): sums per frame by reduceat over the row starts
+            # r_on is sorted (np.nonzero): each frame's rows padded into one block, J^T J per
+            # frame by one batched matmul (a reduceat over the outer products was slower)
             starts = np.r_[0, np.flatnonzero(np.diff(r_on)) + 1]
-            jtj[r_on[starts]] = np.add.reduceat(j_m[:, :, None] * j_m[:, None, :], starts, axis=0)
+            counts = np.diff(np.r_[starts, len(r_on)])
+            group = np.repeat(np.arange(len(starts)), counts)
+            block = np.zeros((len(starts), counts.max(), dim))
+            block[group, np.arange(len(r_on)) - starts[group]] = j_m
+            jtj[r_on[starts]] = np.swapaxes(block, 1, 2) @ block
             jtr[r_on[starts]] = np.add.reduceat(j_m * r_m[:, None], starts, axis=0)
         if extra and wished.any():
             w = np.flatnonzero(wished)
             base_pads = np.einsum("neab,eb->nea", poses0[w][:, extra_seg, :3, :3], extra_pts) \
                 + poses0[w][..., :3, 3][:, extra_seg]                        # (W, E, 3)
-            var = poses[slot[w]]                                          # (W, dim, 16, 4, 4)
-            pads = np.einsum("njeab,eb->njea", var[:, :, extra_seg, :3, :3], extra_pts) \
-                + var[..., :3, 3][:, :, extra_seg]                        # (W, dim, E, 3)
+            n_e = len(extra_seg)
+            one = np.zeros((len(w) * n_e, INFLUENCES), int)
+            one[:, 0] = np.tile(extra_seg, len(w))
+            at = np.zeros((len(w) * n_e, INFLUENCES, 3))
+            at[:, 0] = np.tile(extra_pts, (len(w), 1))
+            only = np.zeros((len(w) * n_e, INFLUENCES))
+            only[:, 0] = 1.0
+            jac = _point_jacobian(poses0, axes, pivots, spin, one, at, only, np.repeat(w, n_e))   # (W E, dim, 3)
+            dp = np.swapaxes(jac.reshape(len(w), n_e, dim, 3), 1, 2) * 1e3 * settings.w_contact  # (W, dim, E, 3)
             miss = (base_pads - target[w]) * 1e3 * settings.w_contact                      # (W, E, 3)
-            dp = (pads - base_pads[:, None]) / settings.step * 1e3 * settings.w_contact   # (W, dim, E, 3)
             miss = np.where(active[w][..., None], miss, 0.0)
             dp = np.where(active[w][:, None, :, None], dp, 0.0)
             jtj[w] += np.einsum("njec,niec->nji", dp, dp)
@@ -516,7 +631,7 @@ def avoid_penetration(anatomy: Anatomy, palm, angles, parts, wishes=(), settings
     columns = [palm.reshape(frames, -1), angles.reshape(frames, -1)]
     columns += [np.asarray(pt.poses).reshape(frames, -1) for pt in parts if pt.poses is not None]
     columns += [np.c_[a, p] for _, a, p in wishes]
-    signature = np.round(np.concatenate(columns, axis=1) / 1e-7).astype(np.int64)
+    signature = _signature(columns)
     same_prev = np.r_[False, np.all(signature[1:] == signature[:-1], axis=1)]
     # one node per run of identical bad frames, linked to the next node when adjacent in time
     starts = np.flatnonzero(bad & ~(same_prev & np.r_[False, bad[:-1]]))

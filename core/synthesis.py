@@ -416,6 +416,23 @@ def _finger_dofs(segment: int):
     return [(int(j), d) for j in joints for d in (0, 1) if JOINT_HAS_DOF[j, d]]
 
 
+#: metres or radians: inputs of the iterative stages are rounded to this (:func:`_settled`)
+SETTLE = 1e-9
+
+
+def _settled(values: np.ndarray) -> np.ndarray:
+    """``values`` rounded to SETTLE: the same result on every run.
+
+    numpy's sums are not bitwise reproducible (their SIMD order follows the arrays' alignment in
+    memory), so the grasp synthesis returns poses that differ by 1e-16 from run to run; the
+    iterative stages after it (polish_contacts' least squares with finite differences and a budget
+    of evaluations, the Gauss-Newton of core.intersection with its thresholds) amplified that to
+    tens of degrees. Rounding their inputs to a nanometre / nanoradian removes the difference
+    (unless a value lies within 1e-16 of a rounding boundary).
+    """
+    return np.round(np.asarray(values, float) / SETTLE) * SETTLE
+
+
 def polish_contacts(anatomy, surface, pose: HandPose, wishes) -> HandPose:
     """The key pose with each wished segment's pad point on its wish point (module docstring).
 
@@ -616,7 +633,7 @@ class Synthesizer:
             extra = tuple(n for n, _ in wishes if n not in gs.contact_segments and n != "palm")
             gs = dataclasses.replace(gs, seed=int(self.settings.seed), contact_segments=gs.contact_segments + extra)
             result = synthesize_grasp(wished, self.anatomy, surface, gs)
-            start = HandPose(result.pose.palm, result.pose.angles)
+            start = HandPose(_settled(result.pose.palm), _settled(result.pose.angles))
             self.misses += 1
         pose = polish_contacts(self.anatomy, surface, start, targets) if self.settings.polish else start
         if self.settings.avoid_penetration and parts:
@@ -861,7 +878,7 @@ class Synthesizer:
             if parts:
                 yield total - 1, total, "intersection avoidance"
                 wishes = [(SEGMENT_NAMES.index(w.segment), w.active, w.point) for w in animation.contacts]
-                palm, angles, avoided = avoid_penetration(self.anatomy, palm, angles, parts, wishes,
+                palm, angles, avoided = avoid_penetration(self.anatomy, _settled(palm), _settled(angles), parts, wishes,
                                                           settings.avoidance)
                 keys_out.append((avoided["worst_frame"], "intersection avoidance", avoided))
             else:
