@@ -3,7 +3,7 @@
 - **Quality** (DRAFT / FINAL): the defaults of the costly settings an operator takes when the
   user did not set them (:data:`QUALITY_PRESETS`; docs/workflow.md lists the values). FINAL is
   the thesis's settings (hand tracking, thesis 4.3.4: 10 levels of sampling and inference);
-  DRAFT is about four times faster for a first look.
+  DRAFT tracks about twice as fast (measured in docs/workflow.md) for a first look.
 - **Threads** (0 = automatic): applied when a job starts (:func:`apply_threads`) to the OpenBLAS
   libraries loaded in Blender's process (numpy's and scipy's; through their own
   ``*_set_num_threads`` calls, as threadpoolctl does, which Blender does not ship) and, through
@@ -68,7 +68,7 @@ class HOI_AddonPreferences(bpy.types.AddonPreferences):
         description="Defaults of the costly settings (tracking samples and levels, training scan "
                     "points and ICP iterations) where an operator's own value is not set",
         items=(('DRAFT', "Draft", "32 samples and 5 levels per tracked frame, 100 scan points and 5 ICP "
-                                  "iterations in training: about 4x faster, for a first look"),
+                                  "iterations in training: tracking about twice as fast, for a first look"),
                ('FINAL', "Final", "The thesis's settings: 64 samples and 10 levels per tracked frame, "
                                   "200 scan points and 10 ICP iterations in training")),
         default=DEFAULT_QUALITY,
