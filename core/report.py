@@ -138,11 +138,18 @@ class Pictures:
         self.page = Path(page).absolute()
         self.folder = self.page.parent / f"{self.page.stem}_pictures"
         self.placed = {}  # source -> path beside the page
+        self.taken = set()  # names used in the picture folder by this page
 
     def new(self, name: str) -> Path:
-        """A path in the page's picture folder for a picture drawn for the page."""
+        """A free path in the page's picture folder (``name``, else ``<stem>_2<suffix>``, ...) for a
+        picture drawn or copied for the page: two runs' pictures of the same name both stay."""
         self.folder.mkdir(exist_ok=True)
-        return self.folder / name
+        target, n = self.folder / name, 1
+        while target.name in self.taken:
+            n += 1
+            target = self.folder / f"{Path(name).stem}_{n}{Path(name).suffix}"
+        self.taken.add(target.name)
+        return target
 
     def place(self, source) -> Path:
         """``source`` itself when it is inside the page's folder, else its copy beside the page."""
@@ -154,11 +161,6 @@ class Pictures:
             target = source
         else:
             target = self.new(source.name)
-            taken = {p for p in self.placed.values()}
-            n = 1
-            while target in taken:
-                n += 1
-                target = self.folder / f"{source.stem}_{n}{source.suffix}"
             data = source.read_bytes()
             write_atomic(target, lambda fh: fh.write(data))
         self.placed[source] = target

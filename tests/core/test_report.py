@@ -89,6 +89,18 @@ def test_a_track_reports_its_error_against_the_recording_it_came_from(tmp_path):
     assert curve == "track_pictures/track_error.png"
 
 
+def test_two_runs_of_the_same_name_keep_their_own_pictures(tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    write_recordings(tmp_path / "a", offset_m=0.003)
+    write_recordings(tmp_path / "b", offset_m=0.005)
+    page = tmp_path / "both.md"
+    report.write_report([tmp_path / "a" / "track.mcap", tmp_path / "b" / "track.mcap"], page)
+    assert links(page) == ["both_pictures/track_error.png", "both_pictures/track_error_2.png"]
+    text = page.read_text()
+    assert "| mean | 3.00 |" in text and "| mean | 5.00 |" in text
+
+
 def test_a_ground_truth_recording_is_described_without_an_error_curve(tmp_path):
     truth, _ = write_recordings(tmp_path)
     page = tmp_path / "gt.html"
