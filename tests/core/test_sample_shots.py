@@ -128,11 +128,10 @@ def test_phone_dial_sqrt_profile_between_contact_keys(synthesized):
 
 def test_no_jump_at_the_transition_boundaries(synthesized):
     """Blending: at most 5 degrees between the frame before a hand transition and its first frame,
-    and between its last frame and the next. Not phone_dial: where its closing replay leaves the
-    last dialled key, the intersection avoidance keeps the thumb's pad on the key on the key's last
-    frame and lets it go on the next, a step of 7-20 degrees (measured; a known miss in
-    docs/animation.md)."""
-    for name in ("camera_zoom", "cup_pour"):
+    and between its last frame and the next, on all three shots with transitions (phone_dial's
+    closing replay leaves the last dialled key with 3.2 degrees; it jumped by 7-20 degrees while
+    the synthesis was not reproducible, docs/animation.md)."""
+    for name in ("camera_zoom", "cup_pour", "phone_dial"):
         shot, animation, model, hand = synthesized[name]
         steps = np.degrees(np.abs(np.diff(hand.angles, axis=0))).reshape(len(hand.angles) - 1, -1).max(axis=1)
         for f, kind, k in hand.keys:
