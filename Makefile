@@ -41,8 +41,8 @@ $(STAMP): requirements.lock Makefile
 	@touch $(STAMP)
 	@echo "setup: done ($(VENV), $(VENV)/bin/hoi)"
 
-# PYTHONHASHSEED fixed: the synthesis's results vary by tenths of a millimetre from run to run
-# otherwise (docs/animation.md, known limits); the tests check one reproducible run
+# PYTHONHASHSEED fixed so that every run of the suite sees the same set orders (the synthesis is
+# reproducible without it since its iterative stages settle their inputs: docs/animation.md)
 TEST_ENV := PYTHONHASHSEED=0
 
 test: setup
