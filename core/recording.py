@@ -329,6 +329,16 @@ def parse_ply(data: bytes, what: str = "PLY") -> tuple[np.ndarray, np.ndarray]:
     Vertex properties other than x, y, z are allowed and ignored; faces must be
     triangles. Raises InvalidInputError naming ``what``.
     """
+    try:
+        return _parse_ply(data, what)
+    except (ValueError, IndexError, TypeError, OverflowError, MemoryError) as exc:
+        if isinstance(exc, InvalidInputError):
+            raise
+        # a safety net: damage the checks below did not foresee is still the user's file's fault
+        raise InvalidInputError(f"{what}: damaged PLY ({type(exc).__name__}: {exc})") from None
+
+
+def _parse_ply(data: bytes, what: str) -> tuple[np.ndarray, np.ndarray]:
     end = data.find(b"end_header")
     if not data.startswith(b"ply") or end < 0:
         raise InvalidInputError(f"{what}: not a PLY file (no 'ply' ... 'end_header' header)")
@@ -342,7 +352,7 @@ def parse_ply(data: bytes, what: str = "PLY") -> tuple[np.ndarray, np.ndarray]:
             fmt = words[1] if len(words) > 1 else None
         elif words[0] == "element" and len(words) == 3 and words[2].isdigit():
             elements.append((words[1], int(words[2]), []))
-        elif words[0] == "property" and elements:
+        elif words[0] == "property" and elements and (len(words) == 3 or words[1:2] == ["list"]):
             elements[-1][2].append(words[1:])
         else:
             raise InvalidInputError(f"{what}: unreadable PLY header line {line!r}")
@@ -368,7 +378,11 @@ def parse_ply(data: bytes, what: str = "PLY") -> tuple[np.ndarray, np.ndarray]:
             elif name == "face":
                 if any(len(r) < 1 or r[0] != "3" or len(r) < 4 for r in table):
                     raise InvalidInputError(f"{what}: only triangle faces are supported")
-                faces = np.array([[int(v) for v in r[1:4]] for r in table], dtype=np.int64)
+                try:
+                    faces = np.array([[int(v) for v in r[1:4]] for r in table], dtype=np.int64)
+                except (ValueError, OverflowError):
+                    raise InvalidInputError(f"{what}: PLY faces with vertex indices that are not whole "
+                                            f"numbers") from None
         return _checked_mesh(vertices, faces, what)
     order = "<" if fmt == "binary_little_endian" else ">"
     pos = body_start
@@ -385,7 +399,11 @@ def parse_ply(data: bytes, what: str = "PLY") -> tuple[np.ndarray, np.ndarray]:
                 fields.append((p[1], order + _PLY_TYPES[p[0]]))
             else:
                 raise InvalidInputError(f"{what}: unreadable PLY property {' '.join(p)}")
-        dtype = np.dtype(fields)
+        try:
+            dtype = np.dtype(fields)
+        except (ValueError, TypeError):      # e.g. a property named twice
+            raise InvalidInputError(f"{what}: unreadable PLY properties of element {name} "
+                                    f"({', '.join(' '.join(p) for p in props)})") from None
         size = dtype.itemsize * count
         if pos + size > len(data):
             raise InvalidInputError(f"{what}: the PLY ends inside its {name} element")

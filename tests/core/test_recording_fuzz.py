@@ -67,7 +67,17 @@ def base(tmp_path_factory):
         writer.attach(recmod.ANATOMY_ATTACHMENT, recmod.ANATOMY_MEDIA_TYPE, b'{"format": "hoi.anatomy"}')
     data = path.read_bytes()
     exercise_bytes(data, folder / "check.mcap", allowed=())      # the base itself reads cleanly
-    return data, folder / "case.mcap"
+    return Base(data, folder / "case.mcap")
+
+
+class Base(tuple):
+    """(bytes of the valid recording, scratch path); a short repr keeps hypothesis's reports short."""
+
+    def __new__(cls, data, path):
+        return super().__new__(cls, (data, path))
+
+    def __repr__(self):
+        return f"Base(<{len(self[0])} bytes>, {self[1]})"
 
 
 def _alarm(signum, frame):
@@ -289,3 +299,68 @@ def test_the_harness_catches_foreign_errors_and_hangs(base, monkeypatch):
     monkeypatch.setattr(module, "HANG_S", 0.2)
     with pytest.raises(Hang):
         exercise_bytes(data, path)
+
+
+def ascii_ply(vertices, faces) -> bytes:
+    header = ("ply\nformat ascii 1.0\ncomment fuzz\n"
+              f"element vertex {len(vertices)}\nproperty float x\nproperty float y\nproperty float z\n"
+              f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n")
+    rows = [" ".join(f"{c:g}" for c in v) for v in vertices] + ["3 " + " ".join(map(str, f)) for f in faces]
+    return (header + "\n".join(rows) + "\n").encode("ascii")
+
+
+PLY_WORDS = ["x", "-1", "3.5", "nan", "inf", "", "list", "uchar", "float", "int", "99999999999", "0", "3",
+             "vertex", "face", "property", "element", "end_header", "binary_big_endian", "ascii", "4"]
+
+
+@settings(max_examples=200, **FUZZ)
+@given(binary=st.booleans(), edits=st.lists(st.tuples(
+    st.sampled_from(["word", "drop word", "drop line", "cut", "flip"]), st.integers(0, 2 ** 16),
+    st.integers(0, 2 ** 16), st.sampled_from(PLY_WORDS)), min_size=1, max_size=4))
+def test_mesh_attachments_raise_only_hoi_errors(base, binary, edits):
+    """The object.ply attachment (ascii or binary PLY) with header words replaced or dropped,
+    lines dropped, the file cut or its bytes flipped."""
+    data, path = base
+    messages, attachments, metadata = read_records(data)
+    vertices, faces = np.array([[0.0, 0, 0], [0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.1]]), [[0, 1, 2], [0, 2, 3]]
+    ply = recmod.ply_bytes(vertices, np.array(faces)) if binary else ascii_ply(vertices, faces)
+    for kind, where, which, word in edits:
+        end = ply.find(b"end_header") + len(b"end_header\n")
+        lines = ply[:end].split(b"\n") if binary else ply.split(b"\n")
+        line = where % len(lines)
+        if kind == "word" or kind == "drop word":
+            words = lines[line].split(b" ")
+            i = which % len(words)
+            words[i:i + 1] = [] if kind == "drop word" else [word.encode()]
+            lines[line] = b" ".join(words)
+        elif kind == "drop line":
+            del lines[line]
+        joined = b"\n".join(lines)
+        ply = joined + (ply[end:] if binary else b"")
+        if kind == "cut":
+            ply = ply[:where % (len(ply) + 1)]
+        elif kind == "flip" and ply:
+            flipped = bytearray(ply)
+            flipped[where % len(ply)] ^= (which % 255) + 1
+            ply = bytes(flipped)
+    attachments = [(n, m, ply if n == recmod.MESH_ATTACHMENT else d) for n, m, d in attachments]
+    exercise_bytes(write_records(messages, attachments, metadata), path)
+
+
+def test_the_mesh_damage_the_fuzzing_found_is_named():
+    """What the attachment fuzzing found in parse_ply (each raised IndexError or ValueError)."""
+    from core.errors import InvalidInputError
+
+    vertices, faces = np.array([[0.0, 0, 0], [0.1, 0, 0], [0, 0.1, 0]]), [[0, 1, 2]]
+    good = ascii_ply(vertices, faces)
+    cases = {
+        b"3 0 1 2\n": (b"3 0 1 x\n", "PLY faces with vertex indices that are not whole numbers"),
+        b"property float x\n": (b"property\n", "unreadable PLY header line 'property'"),
+    }
+    for old, (new, message) in cases.items():
+        with pytest.raises(InvalidInputError, match=f"attachment 'object.ply': {message}"):
+            recmod.parse_ply(good.replace(old, new), "attachment 'object.ply'")
+    twice = recmod.ply_bytes(vertices, np.array(faces)).replace(b"property float y", b"property float x")
+    with pytest.raises(InvalidInputError, match="unreadable PLY properties of element vertex"):
+        recmod.parse_ply(twice, "attachment 'object.ply'")
+    assert recmod.parse_ply(good)[1].tolist() == faces
