@@ -8,7 +8,9 @@ an anatomy attachment, one chunk per frame) is mutated by hypothesis in four way
 - messages dropped and duplicated, the file re-written with mcap's own writer (chunked or not,
   compressed with zstd, lz4 or not at all, with or without index and summary);
 - wrong sizes inside messages: depth and color images whose width, height, step, encoding or
-  byte count disagree, calibrations with a wrong K or size, pose lists of the wrong length.
+  byte count disagree, calibrations with a wrong K or size, pose lists of the wrong length;
+- the object.ply attachment damaged (ascii or binary PLY: header words replaced or dropped,
+  lines dropped, cut, bytes flipped); the "hoi.recording" metadata's entries dropped or changed.
 
 Each mutated file goes through everything ``hoi info`` does (open_recording, the description,
 ``verify``'s decoding of every frame and attachment, the text) plus iteration, indexed frame
@@ -195,13 +197,24 @@ def test_byte_flips_raise_only_hoi_errors(base, region, flips):
 @given(layout=layouts(), edits=st.lists(
     st.tuples(st.sampled_from(["drop", "duplicate", "move"]), st.integers(0, 255), st.integers(0, 255)),
     min_size=1, max_size=6),
-       drop_attachments=st.booleans(), drop_metadata=st.booleans())
+       drop_attachments=st.booleans(), drop_metadata=st.booleans(),
+       meta_edit=st.none() | st.tuples(st.sampled_from(["format_version", "hand_side", "ground_truth", "source"]),
+                                       st.none() | st.sampled_from(["", "2", "1 ", "left", "both", "true",
+                                                                     "TRUE", "\x00", "1" * 200])))
 def test_dropped_and_duplicated_messages_raise_only_hoi_errors(base, layout, edits, drop_attachments,
-                                                               drop_metadata):
-    """Messages dropped, duplicated (the copy at the same or another place) or moved, then the
-    file re-written with mcap's writer in one of several layouts."""
+                                                               drop_metadata, meta_edit):
+    """Messages dropped, duplicated (the copy at the same or another place) or moved, the
+    metadata's entries dropped or changed, then the file re-written with mcap's writer in one of
+    several layouts."""
     data, path = base
     messages, attachments, metadata = read_records(data)
+    if meta_edit is not None:
+        key, value = meta_edit
+        for _, values in metadata:
+            if value is None:
+                values.pop(key, None)
+            else:
+                values[key] = value
     for kind, which, where in edits:
         if not messages:
             break
