@@ -1,10 +1,11 @@
 """Fuzzing the recording reader (issue #7's bad-input suite): mutated recordings raise only HoiErrors.
 
 A small valid recording (RecordingWriter: 4 frames of 16x12 pixels, every channel, the mesh and
-an anatomy attachment, one chunk per frame) is mutated by hypothesis in four ways:
+an anatomy attachment, one chunk per frame) is mutated by hypothesis (1250 cases) in five ways:
 
 - truncations at any byte;
-- byte flips (1-8 bytes anywhere, or inside one region: header, chunks, summary, footer);
+- byte flips (1-8 bytes anywhere, or within the first or last 400 bytes: header and metadata,
+  summary and footer);
 - messages dropped and duplicated, the file re-written with mcap's own writer (chunked or not,
   compressed with zstd, lz4 or not at all, with or without index and summary);
 - wrong sizes inside messages: depth and color images whose width, height, step, encoding or
