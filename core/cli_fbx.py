@@ -20,19 +20,15 @@ with status 1.
 
 from __future__ import annotations
 
-import json
 import os
-import subprocess
-import sys
-import tempfile
 from pathlib import Path
 
+from . import cli_animate
 from .errors import ExportError, HoiError, InvalidInputError
 
 #: the child process's script, relative to the repository (see the module docstring)
 CHILD_SCRIPT = Path(__file__).resolve().parent.parent / "hoi_addon" / "fbx_import_child.py"
 SIDES = ("auto", "right", "left", "both")
-LOG_TAIL_LINES = 40
 
 
 class FbxImportError(HoiError):
@@ -68,52 +64,17 @@ def make_job(args) -> dict:
             "rectify": bool(args.rectify)}
 
 
-def _tail(log, count: int = LOG_TAIL_LINES) -> str:
-    log.seek(0)
-    return "\n".join(log.read().decode("utf-8", "replace").splitlines()[-count:])
-
-
 def run_child(job: dict, progress=None, verbose: bool = False) -> dict:
-    """Run the child on ``job``; return its result dict. FbxImportError for its refusals, HoiError for a crash."""
-    if not CHILD_SCRIPT.is_file():
-        raise HoiError(f"{CHILD_SCRIPT}: the script hoi fbx-import runs in Blender is missing; run hoi from a "
-                       "checkout of the repository")
-    command = [sys.executable, str(CHILD_SCRIPT), json.dumps(job)]
-    with tempfile.TemporaryFile() as log:
-        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=None if verbose else log,
-                                   stdin=subprocess.DEVNULL, text=True, encoding="utf-8", errors="replace",
-                                   bufsize=1)
-        answer = {}
-        try:
-            for line in process.stdout:
-                try:
-                    message = json.loads(line)
-                except json.JSONDecodeError:
-                    message = None
-                if not isinstance(message, dict):
-                    continue
-                if "progress" in message:
-                    if progress is not None:
-                        progress(str(message["progress"]))
-                else:
-                    answer.update(message)
-            status = process.wait()
-        except KeyboardInterrupt:
-            process.terminate()
-            process.wait()
-            raise
-        finally:
-            process.stdout.close()
-        if status == 0 and "result" in answer:
-            return answer["result"]
-        if status == 2 and "error" in answer:
-            raise FbxImportError(answer["error"])
-        report = answer.get("crash") or answer.get("error") or ""
-        if not verbose:
-            tail = _tail(log)
-            if tail:
-                report = f"{report}\n--- Blender's output (last lines) ---\n{tail}" if report else tail
-        raise HoiError(f"the Blender child process ended with exit status {status}\n{report}".rstrip())
+    """Run the child on ``job``; return its result dict. FbxImportError for its refusals, HoiError for a crash.
+
+    The child protocol is ``hoi animate``'s (:func:`core.cli_animate.run_child` with this command's script).
+    """
+    status, value = cli_animate.run_child(job, progress=progress, verbose=verbose, script=CHILD_SCRIPT)
+    if status == 0:
+        return value
+    if status == 2:
+        raise FbxImportError(value)
+    raise HoiError(value)
 
 
 def cmd_fbx_import(args) -> int:
