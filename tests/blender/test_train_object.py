@@ -132,12 +132,9 @@ def test_poll_needs_an_object_that_is_not_a_hand(fresh_file):
 
 
 def test_the_sidebar_has_a_train_object_button_above_synthesize(fresh_file):
-    from hoi_animator.panels.sidebar import HOI_PT_main
-    from tests.blender.ui_stubs import Layout
+    from tests.blender.ui_stubs import draw_panels
 
-    log = []
-    HOI_PT_main.draw(types.SimpleNamespace(layout=Layout(log)), bpy.context)
-    operators = [(args[0], kw.get("text")) for name, args, kw in log if name == "operator"]
+    operators = [(op.idname, op.text) for op in draw_panels(fresh_file).operators]
     train = operators.index(("hoi.train_object", "Train Object"))
     assert operators.index(("hoi.synthesize_hand", "Synthesize Hand")) == train + 1
 
