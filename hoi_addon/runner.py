@@ -16,12 +16,18 @@ may be 0 or None when unknown; ``label`` says what is being done
   bar text follow it, Esc cancels, and ``cleanup`` runs however it ends. An
   operator whose job keeps what it has done (e.g. frames tracked so far) can
   apply that after Esc in ``finish_cancelled``.
+* :class:`DialogJobMixin` (a ModalJobMixin) asks for the operator's settings in
+  a dialog first and runs modally after it; :class:`FileJobMixin` does the same
+  after ImportHelper's file browser. Both run synchronously in the background.
 """
 
 from __future__ import annotations
 
 import sys
 import time
+
+import bpy
+from bpy_extras.io_utils import ImportHelper
 
 from ..core.errors import HoiError
 
@@ -281,4 +287,59 @@ class ModalJobMixin:
         self._job = None
 
 
-__all__ = ["run_job", "format_progress", "ModalJobMixin"]
+def _no_window(context) -> bool:
+    """True in ``--background`` or without a window: a job then runs synchronously."""
+    return bpy.app.background or context.window is None
+
+
+class DialogJobMixin(ModalJobMixin):
+    """A ModalJobMixin whose button first asks for the operator's settings in a dialog.
+
+    ``invoke`` opens ``invoke_props_dialog`` (titled ``bl_label``, its button ``dialog_confirm``;
+    ``prepare_dialog`` fills the properties it shows first); the ``execute`` right after the dialog
+    runs the job modally (progress bar, Esc). Scripts (``bpy.ops.hoi.x(...)``), ``--background``
+    and a redo from Adjust Last Operation run it synchronously with console progress, as does
+    ``invoke`` without a window.
+    """
+
+    dialog_confirm = "OK"
+    _modal_next = False  # set by invoke: the execute after its dialog runs modally
+
+    def prepare_dialog(self, context):
+        """Set what the dialog shows before it opens; by default nothing."""
+
+    def invoke(self, context, event):
+        if _no_window(context):
+            return ModalJobMixin.execute(self, context)
+        self.prepare_dialog(context)
+        self._modal_next = True
+        return context.window_manager.invoke_props_dialog(self, title=self.bl_label,
+                                                          confirm_text=self.dialog_confirm)
+
+    def execute(self, context):
+        modal, self._modal_next = self._modal_next, False
+        if not modal or _no_window(context):
+            # scripts, --background, and a redo from Adjust Last Operation: synchronous
+            return ModalJobMixin.execute(self, context)
+        # right after the dialog: run modally with a progress bar (Esc cancels)
+        return self.start_modal(context)
+
+
+class FileJobMixin(ModalJobMixin):
+    """A ModalJobMixin for an ImportHelper operator: the file browser first, then the job modally.
+
+    Use as ``class HOI_OT_x(FileJobMixin, bpy.types.Operator, ImportHelper)``. In ``--background``
+    or without a window ``execute`` runs the job synchronously with console progress.
+    """
+
+    def invoke(self, context, event):
+        return ImportHelper.invoke(self, context, event)
+
+    def execute(self, context):
+        if _no_window(context):
+            return ModalJobMixin.execute(self, context)
+        # after the file browser: run modally with a progress bar (Esc cancels)
+        return self.start_modal(context)
+
+
+__all__ = ["run_job", "format_progress", "ModalJobMixin", "DialogJobMixin", "FileJobMixin"]

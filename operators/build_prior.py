@@ -26,10 +26,11 @@ from ..hoi_addon.grasping import (
 from ..hoi_addon.object_tracking import object_mesh
 from ..hoi_addon.rig import anatomy_of
 from ..hoi_addon.preferences import apply_thread_preference
-from ..hoi_addon.runner import ModalJobMixin
+from ..hoi_addon.runner import DialogJobMixin
+from .polls import mode_and_problem
 
 
-class HOI_OT_build_prior(ModalJobMixin, bpy.types.Operator):
+class HOI_OT_build_prior(DialogJobMixin, bpy.types.Operator):
     """Build the active object's hand pose prior from the scene's tracked hand and object (the firmly held frames), save it beside the .blend and set the object's 'hoi_prior'"""
 
     bl_idname = "hoi.build_prior"
@@ -37,6 +38,7 @@ class HOI_OT_build_prior(ModalJobMixin, bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     job_name = "HOI prior"
+    dialog_confirm = "Build"
 
     filepath: StringProperty(
         name="Prior File", subtype='FILE_PATH', default="",
@@ -60,7 +62,6 @@ class HOI_OT_build_prior(ModalJobMixin, bpy.types.Operator):
         description="Factor on the samples' maximum nearest-neighbour distance giving the kernel width "
                     "(the thesis uses 10)")
 
-    _modal_next = False
     _obj_name = None
     _path = None
     _make_folder = None
@@ -69,26 +70,7 @@ class HOI_OT_build_prior(ModalJobMixin, bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if context.scene is None or context.mode != 'OBJECT':
-            cls.poll_message_set("switch to Object Mode to build a prior")
-            return False
-        problem = build_prior_problem(context)
-        if problem is not None:
-            cls.poll_message_set(problem)
-            return False
-        return True
-
-    def invoke(self, context, event):
-        if bpy.app.background or context.window is None:
-            return ModalJobMixin.execute(self, context)
-        self._modal_next = True
-        return context.window_manager.invoke_props_dialog(self, title="Build Prior", confirm_text="Build")
-
-    def execute(self, context):
-        modal, self._modal_next = self._modal_next, False
-        if not modal or bpy.app.background or context.window is None:
-            return ModalJobMixin.execute(self, context)
-        return self.start_modal(context)
+        return mode_and_problem(cls, context, "switch to Object Mode to build a prior", build_prior_problem)
 
     def draw(self, context):
         layout = self.layout

@@ -13,11 +13,11 @@ from bpy.props import BoolProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
 from ..hoi_addon.recording_import import build_import, read_recording_job
-from ..hoi_addon.runner import ModalJobMixin
+from ..hoi_addon.runner import FileJobMixin
 from .polls import object_mode_scene
 
 
-class HOI_OT_import_recording(ModalJobMixin, bpy.types.Operator, ImportHelper):
+class HOI_OT_import_recording(FileJobMixin, bpy.types.Operator, ImportHelper):
     """Import a HOI recording (.mcap): camera, streamed depth point cloud, keyed object and animated hand in one new collection"""
 
     bl_idname = "hoi.import_recording"
@@ -42,15 +42,6 @@ class HOI_OT_import_recording(ModalJobMixin, bpy.types.Operator, ImportHelper):
     @classmethod
     def poll(cls, context):
         return object_mode_scene(cls, context, "import a recording")
-
-    def invoke(self, context, event):
-        return ImportHelper.invoke(self, context, event)
-
-    def execute(self, context):
-        if bpy.app.background or context.window is None:
-            return ModalJobMixin.execute(self, context)
-        # after the file browser: read modally with a progress bar (Esc cancels)
-        return self.start_modal(context)
 
     def make_job(self, context):
         return read_recording_job(self.filepath, object_mesh_path=self.object_mesh or None,

@@ -22,10 +22,11 @@ from ..hoi_addon.grasping import grasp_hand, grasp_job, grasp_problem, metrics_t
 from ..hoi_addon.object_tracking import object_mesh
 from ..hoi_addon.rig import anatomy_of
 from ..hoi_addon.preferences import apply_thread_preference
-from ..hoi_addon.runner import ModalJobMixin
+from ..hoi_addon.runner import DialogJobMixin
+from .polls import mode_and_problem
 
 
-class HOI_OT_synthesize_grasp(ModalJobMixin, bpy.types.Operator):
+class HOI_OT_synthesize_grasp(DialogJobMixin, bpy.types.Operator):
     """Synthesize a grasp of the active object from its hand pose prior and key it on the selected HOI hand (or a new one) as a new Action on the current frame"""
 
     bl_idname = "hoi.synthesize_grasp"
@@ -33,6 +34,7 @@ class HOI_OT_synthesize_grasp(ModalJobMixin, bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     job_name = "HOI grasp"
+    dialog_confirm = "Grasp"
 
     prior_path: StringProperty(
         name="Prior", subtype='FILE_PATH', default="",
@@ -47,33 +49,13 @@ class HOI_OT_synthesize_grasp(ModalJobMixin, bpy.types.Operator):
     levels: IntProperty(name="Rounds", default=10, min=0, soft_max=20,
                         description="Rounds of local sampling and belief propagation")
 
-    _modal_next = False
     _obj_name = None
     _rig_name = None
     _frame = 1
 
     @classmethod
     def poll(cls, context):
-        if context.scene is None or context.mode != 'OBJECT':
-            cls.poll_message_set("switch to Object Mode to synthesize a grasp")
-            return False
-        problem = grasp_problem(context)
-        if problem is not None:
-            cls.poll_message_set(problem)
-            return False
-        return True
-
-    def invoke(self, context, event):
-        if bpy.app.background or context.window is None:
-            return ModalJobMixin.execute(self, context)
-        self._modal_next = True
-        return context.window_manager.invoke_props_dialog(self, title="Synthesize Grasp", confirm_text="Grasp")
-
-    def execute(self, context):
-        modal, self._modal_next = self._modal_next, False
-        if not modal or bpy.app.background or context.window is None:
-            return ModalJobMixin.execute(self, context)
-        return self.start_modal(context)
+        return mode_and_problem(cls, context, "switch to Object Mode to synthesize a grasp", grasp_problem)
 
     def draw(self, context):
         layout = self.layout

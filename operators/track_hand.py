@@ -33,14 +33,15 @@ from ..hoi_addon.actions import ACTION_PREFIX, free_action_name, write_pose_acti
 from ..hoi_addon.pointcloud import PROP_RECORDING, resolve_path
 from ..hoi_addon.preferences import apply_thread_preference, fill_from_preset
 from ..hoi_addon.rig import anatomy_of, is_hoi_hand
-from ..hoi_addon.runner import ModalJobMixin
+from ..hoi_addon.runner import DialogJobMixin
 from ..hoi_addon.tracking import DEFAULT_FRAME_START, recording_frame_start, trackable_problem, tracked_pose
+from .polls import mode_and_problem
 
 #: the properties whose defaults come from the quality preset (Edit > Preferences > Add-ons)
 PRESET_PROPERTIES = {"samples": "track_samples", "levels": "track_levels"}
 
 
-class HOI_OT_track_hand(ModalJobMixin, bpy.types.Operator):
+class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
     """Track the hand of the active rig's recording and key the tracked motion as a new Action on the rig (Esc keeps the frames done)"""
 
     bl_idname = "hoi.track_hand"
@@ -48,6 +49,7 @@ class HOI_OT_track_hand(ModalJobMixin, bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     job_name = "HOI track"
+    dialog_confirm = "Track"
 
     samples: IntProperty(name="Samples", default=64, min=1, soft_max=512,
                          description="Pose samples per hand segment and level (more: slower, steadier); "
@@ -65,7 +67,6 @@ class HOI_OT_track_hand(ModalJobMixin, bpy.types.Operator):
                         description="Compare every n-th depth pixel in x and y (2 is about four times "
                                     "faster)")
 
-    _modal_next = False  # set by invoke: the execute after its dialog runs modally
     _sink = None
     _rig_name = None
     _path = None
@@ -73,29 +74,12 @@ class HOI_OT_track_hand(ModalJobMixin, bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if context.mode not in {'OBJECT', 'POSE'}:
-            cls.poll_message_set("switch to Object or Pose Mode to track the hand")
-            return False
-        problem = trackable_problem(context.active_object)
-        if problem is not None:
-            cls.poll_message_set(problem)
-            return False
-        return True
+        return mode_and_problem(cls, context, "switch to Object or Pose Mode to track the hand",
+                                lambda c: trackable_problem(c.active_object), modes=('OBJECT', 'POSE'),
+                                need_scene=False)
 
-    def invoke(self, context, event):
-        if bpy.app.background or context.window is None:
-            return ModalJobMixin.execute(self, context)
+    def prepare_dialog(self, context):
         fill_from_preset(self, PRESET_PROPERTIES, context)  # the dialog shows the preset's values
-        self._modal_next = True
-        return context.window_manager.invoke_props_dialog(self, title="Track Hand", confirm_text="Track")
-
-    def execute(self, context):
-        modal, self._modal_next = self._modal_next, False
-        if not modal or bpy.app.background or context.window is None:
-            # scripts, --background, and a redo from Adjust Last Operation: synchronous
-            return ModalJobMixin.execute(self, context)
-        # right after the dialog: track modally with a progress bar (Esc keeps the frames done)
-        return self.start_modal(context)
 
     def draw(self, context):
         layout = self.layout

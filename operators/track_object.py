@@ -29,10 +29,16 @@ from ..hoi_addon.object_tracking import (
     recordings_problem,
 )
 from ..hoi_addon.preferences import apply_thread_preference
-from ..hoi_addon.runner import ModalJobMixin
+from ..hoi_addon.runner import DialogJobMixin
+from .polls import mode_and_problem
 
 
-class HOI_OT_track_object(ModalJobMixin, bpy.types.Operator):
+def _track_problem(context):
+    """Why the active object cannot be tracked in this scene, or None."""
+    return mesh_object_problem(context.active_object, "track") or recordings_problem(context.scene)
+
+
+class HOI_OT_track_object(DialogJobMixin, bpy.types.Operator):
     """Track the active mesh's pose in every frame of the scene's imported recording (ICP on the depth points) and key it as a new Action on the object (Esc keeps the frames done)"""
 
     bl_idname = "hoi.track_object"
@@ -40,6 +46,7 @@ class HOI_OT_track_object(ModalJobMixin, bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     job_name = "HOI track object"
+    dialog_confirm = "Track"
 
     recording: StringProperty(
         name="Recording", subtype='FILE_PATH', default="",
@@ -55,7 +62,6 @@ class HOI_OT_track_object(ModalJobMixin, bpy.types.Operator):
     use_skin: BoolProperty(name="Remove Skin", default=True,
                            description="Leave skin-coloured depth points out of the fit (the hand)")
 
-    _modal_next = False
     _sink = None
     _obj_name = None
     _recording = None
@@ -63,26 +69,7 @@ class HOI_OT_track_object(ModalJobMixin, bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if context.scene is None or context.mode != 'OBJECT':
-            cls.poll_message_set("switch to Object Mode to track an object")
-            return False
-        problem = mesh_object_problem(context.active_object, "track") or recordings_problem(context.scene)
-        if problem is not None:
-            cls.poll_message_set(problem)
-            return False
-        return True
-
-    def invoke(self, context, event):
-        if bpy.app.background or context.window is None:
-            return ModalJobMixin.execute(self, context)
-        self._modal_next = True
-        return context.window_manager.invoke_props_dialog(self, title="Track Object", confirm_text="Track")
-
-    def execute(self, context):
-        modal, self._modal_next = self._modal_next, False
-        if not modal or bpy.app.background or context.window is None:
-            return ModalJobMixin.execute(self, context)
-        return self.start_modal(context)
+        return mode_and_problem(cls, context, "switch to Object Mode to track an object", _track_problem)
 
     def draw(self, context):
         layout = self.layout

@@ -27,7 +27,7 @@ from ..core.errors import ExportError, SceneError
 from ..hoi_addon.preferences import apply_thread_preference, cache_folder, preset_value, refuse_addon_folder
 from ..hoi_addon.recording_import import check_recording_path, read_mesh_file
 from ..hoi_addon.rig import is_hoi_hand
-from ..hoi_addon.runner import ModalJobMixin
+from ..hoi_addon.runner import FileJobMixin
 from ..hoi_addon.scene_input import PROP_MODEL
 
 TARGET_TYPES = {'MESH', 'EMPTY', 'ARMATURE'}
@@ -53,7 +53,7 @@ def _stored_path(path: str) -> str:
     return path
 
 
-class HOI_OT_train_object(ModalJobMixin, bpy.types.Operator, ImportHelper):
+class HOI_OT_train_object(FileJobMixin, bpy.types.Operator, ImportHelper):
     """Train the active object's model (states, transitions, hand priors) from a tracked recording (.mcap) and set its 'hoi_model'"""
 
     bl_idname = "hoi.train_object"
@@ -97,15 +97,6 @@ class HOI_OT_train_object(ModalJobMixin, bpy.types.Operator, ImportHelper):
             cls.poll_message_set(f"the active object is a {obj.type.lower()}: select a mesh, empty or armature")
             return False
         return True
-
-    def invoke(self, context, event):
-        return ImportHelper.invoke(self, context, event)
-
-    def execute(self, context):
-        if bpy.app.background or context.window is None:
-            return ModalJobMixin.execute(self, context)
-        # after the file browser: train modally with a progress bar (Esc cancels)
-        return self.start_modal(context)
 
     def _resolve_model_path(self, obj):
         """(absolute model path, folder to create or None); SceneError when there is nowhere to write."""
