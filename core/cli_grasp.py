@@ -25,7 +25,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .errors import ExportError, InvalidInputError
-from .jobs import Progress, drive
+from .jobs import Progress, drive, nested
 
 
 def _int_at_least(name, lo):
@@ -79,14 +79,7 @@ def grasp_job(prior_path, mesh_path, pairs_path, out_path, hand_path=None, setti
     adapted = prior.retargeted(anatomy).warped(warp)
     surface = ObjectSurface(vertices, faces, what=str(mesh_path))
     yield 3, steps, "synthesizing"
-    job = iter_synthesize_grasp(adapted, anatomy, surface, settings)
-    while True:
-        try:
-            step, _, label = next(job)
-        except StopIteration as stop:
-            result = stop.value
-            break
-        yield min(3 + step, steps - 1), steps, label
+    result = yield from nested(iter_synthesize_grasp(adapted, anatomy, surface, settings), 3, steps)
     write_grasp(out_path, anatomy, result.segment_poses, result.metrics)
     yield steps, steps, f"written {out_path}"
     return result, anatomy

@@ -71,6 +71,21 @@ def run_with(job, callback=None):
             callback(*step)
 
 
+def nested(job, offset: int, total: int):
+    """Run ``job`` as part of another job: yield its items as ``(offset + step, total, label)``, the step
+    at most ``total - 1`` (the outer job's last step is its own), and return its result (use as
+    ``result = yield from nested(job, offset, total)``). ``job`` is closed however it ends."""
+    try:
+        while True:
+            try:
+                step, _, label = next(job)
+            except StopIteration as stop:
+                return stop.value
+            yield min(offset + step, total - 1), total, label
+    finally:
+        job.close()
+
+
 def drive(job, progress: Progress | None):
     """Step a job generator to its end, reporting progress; return its result."""
     try:

@@ -779,14 +779,19 @@ def _side_offset(lid: float) -> np.ndarray:
 def _lifted_thumb(anatomy, palm, pressed, height):
     """The pressing pose with the thumb lifted off the key (its MCP and IP extended
     in the ratio 1 : 2) until its tip is at ``height`` (object frame z)."""
-    from .kinematics import pose_keypoints
-
     lift = np.zeros((N_JOINTS, 3))
     _, m, i = _FINGER_JOINTS["thumb"]
     lift[m, 0], lift[i, 0] = np.radians([-10.0, -20.0])
+    return _lifted_until(anatomy, palm, pressed, lift, 4, height)
+
+
+def _lifted_until(anatomy, palm, pressed, lift, tip: int, height: float) -> np.ndarray:
+    """``pressed + u * lift`` (joint angles (15, 3), radians) with u in [0, 3] found by bisection so that
+    keypoint ``tip`` is at ``height`` (object frame z, metres); the tip rises as u grows."""
+    from .kinematics import pose_keypoints
 
     def tip_z(u):
-        return pose_keypoints(anatomy, HandPose(palm, pressed + u * lift))[4, 2]
+        return pose_keypoints(anatomy, HandPose(palm, pressed + u * lift))[tip, 2]
 
     lo, hi = 0.0, 3.0
     for _ in range(40):
@@ -908,20 +913,10 @@ def camera_grip(camera, anatomy: Anatomy):
 def _raised_index(anatomy, palm, pressed, height):
     """The pressing pose with the index lifted (its MCP, PIP and DIP extended in the ratio
     12 : 10 : 5) until its tip is at ``height`` (object frame z)."""
-    from .kinematics import pose_keypoints
-
     lift = np.zeros((N_JOINTS, 3))
     m, p, d = _FINGER_JOINTS["index"]
     lift[m, 0], lift[p, 0], lift[d, 0] = np.radians([-12.0, -10.0, -5.0])
-
-    def tip_z(u):
-        return pose_keypoints(anatomy, HandPose(palm, pressed + u * lift))[8, 2]
-
-    lo, hi = 0.0, 3.0
-    for _ in range(40):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if tip_z(mid) < height else (lo, mid)
-    return pressed + 0.5 * (lo + hi) * lift
+    return _lifted_until(anatomy, palm, pressed, lift, 8, height)
 
 
 def _camera_scenario(frames, anatomy, rng, color=None):

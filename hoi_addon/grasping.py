@@ -26,6 +26,7 @@ import bpy
 import numpy as np
 
 from ..core.errors import ExportError, InvalidInputError, SceneError
+from ..core.jobs import nested
 from .object_tracking import mesh_object_problem, object_mesh, rigid_part
 from .rig import anatomy_of, find_hands, is_hoi_hand
 
@@ -59,9 +60,20 @@ def stored_path(path: str) -> str:
     return path
 
 
-def _file_name(name: str) -> str:
+def file_name(name: str) -> str:
+    """An object's name as a file name (path separators replaced)."""
     cleaned = "".join("_" if c in '/\\:' else c for c in name).strip()
     return cleaned or "object"
+
+
+def make_folder(folder) -> None:
+    """Create ``folder`` and its parents (nothing when None or empty); ExportError naming it when that fails."""
+    if not folder:
+        return
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError as exc:
+        raise ExportError(f"{folder}: cannot create the folder ({exc.strerror or exc})") from None
 
 
 def prior_output_path(obj, chosen: str = "") -> tuple:
@@ -76,7 +88,7 @@ def prior_output_path(obj, chosen: str = "") -> tuple:
             raise SceneError("the .blend file is not saved: save it (the prior goes beside it, in "
                              f"//{PRIORS_FOLDER}/) or choose a prior file (filepath)")
         folder = os.path.abspath(bpy.path.abspath(f"//{PRIORS_FOLDER}"))
-        base = _file_name(obj.name)
+        base = file_name(obj.name)
         path, n = os.path.join(folder, f"{base}.npz"), 2
         while os.path.exists(path):
             path, n = os.path.join(folder, f"{base}_{n}.npz"), n + 1
@@ -285,17 +297,7 @@ def grasp_job(prior_path, mesh, what: str, pairs_path=None, anatomy=None, settin
             "prior onto it")
     surface = ObjectSurface(vertices, faces, what=what)
     yield 2, steps, "synthesizing"
-    job = iter_synthesize_grasp(adapted, anatomy, surface, settings)
-    try:
-        while True:
-            try:
-                step, _, label = next(job)
-            except StopIteration as stop:
-                result = stop.value
-                break
-            yield min(2 + step, steps - 1), steps, label
-    finally:
-        job.close()
+    result = yield from nested(iter_synthesize_grasp(adapted, anatomy, surface, settings), 2, steps)
     yield steps, steps, "done"
     return result, anatomy, report
 

@@ -31,6 +31,7 @@ import numpy as np
 from ..core.errors import HoiError, SceneError
 from .actions import ACTION_PREFIX, write_pose_action
 from .pointcloud import suspended
+from .registration import add_handlers, remove_handlers
 from .rig import anatomy_of, find_hands
 from .scene_input import check_model_fits, find_objects, find_pairing, read_object_animation
 from .scene_state import PROP_INPUTS, PROP_PREVIEW, PROP_SYNTH_OBJECT, current_action, synthesis_fingerprint
@@ -183,16 +184,14 @@ def on_load_pre(*_args):
     _synthesizers.clear()
 
 
+def _handlers():
+    return ((bpy.app.handlers.frame_change_post, on_frame_change), (bpy.app.handlers.load_pre, on_load_pre))
+
+
 def register():
-    if on_frame_change not in bpy.app.handlers.frame_change_post:
-        bpy.app.handlers.frame_change_post.append(on_frame_change)
-    if on_load_pre not in bpy.app.handlers.load_pre:
-        bpy.app.handlers.load_pre.append(on_load_pre)
+    add_handlers(_handlers())
 
 
 def unregister():
-    for handlers, fn in ((bpy.app.handlers.frame_change_post, on_frame_change),
-                         (bpy.app.handlers.load_pre, on_load_pre)):
-        while fn in handlers:
-            handlers.remove(fn)
+    remove_handlers(_handlers())
     _synthesizers.clear()

@@ -29,6 +29,7 @@ import bpy
 import numpy as np
 
 from ..core.errors import HoiError
+from .registration import add_handlers, remove_handlers
 
 PROP_RECORDING = "hoi_recording"
 PROP_FRAME_START = "hoi_recording_frame_start"
@@ -185,18 +186,16 @@ def on_load_pre(*_args):
     _reported.clear()
 
 
+def _handlers():
+    return ((bpy.app.handlers.frame_change_post, on_frame_change), (bpy.app.handlers.load_pre, on_load_pre))
+
+
 def register():
-    if on_frame_change not in bpy.app.handlers.frame_change_post:
-        bpy.app.handlers.frame_change_post.append(on_frame_change)
-    if on_load_pre not in bpy.app.handlers.load_pre:
-        bpy.app.handlers.load_pre.append(on_load_pre)
+    add_handlers(_handlers())
 
 
 def unregister():
-    for handlers, fn in ((bpy.app.handlers.frame_change_post, on_frame_change),
-                         (bpy.app.handlers.load_pre, on_load_pre)):
-        while fn in handlers:
-            handlers.remove(fn)
+    remove_handlers(_handlers())
     close_all()
     _reported.clear()
 

@@ -18,10 +18,10 @@ import os
 import bpy
 from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
-from ..core.errors import ExportError, SceneError
+from ..core.errors import SceneError
 from ..hoi_addon.grasping import (
-    PROP_PRIOR, build_prior_job, build_prior_problem, prior_hand, prior_output_path, read_demonstration,
-    stored_path,
+    PROP_PRIOR, build_prior_job, build_prior_problem, make_folder, prior_hand, prior_output_path,
+    read_demonstration, stored_path,
 )
 from ..hoi_addon.object_tracking import object_mesh
 from ..hoi_addon.rig import anatomy_of
@@ -107,11 +107,7 @@ class HOI_OT_build_prior(DialogJobMixin, bpy.types.Operator):
         obj = bpy.data.objects.get(self._obj_name) if self._obj_name else None
         if obj is None:
             raise SceneError(f"object {self._obj_name!r} is gone; the prior was not written")
-        if self._make_folder:
-            try:
-                os.makedirs(self._make_folder, exist_ok=True)
-            except OSError as exc:
-                raise ExportError(f"{self._make_folder}: cannot create the folder ({exc.strerror or exc})") from None
+        make_folder(self._make_folder)
         replaced = os.path.exists(self._path)
         prior.save(self._path)
         stored = stored_path(self._path)

@@ -24,6 +24,7 @@ from bpy.props import StringProperty
 from bpy_extras.io_utils import ImportHelper
 
 from ..core.errors import ExportError, SceneError
+from ..hoi_addon.grasping import file_name, make_folder, stored_path
 from ..hoi_addon.preferences import apply_thread_preference, cache_folder, preset_value, refuse_addon_folder
 from ..hoi_addon.recording_import import check_recording_path, read_mesh_file
 from ..hoi_addon.rig import is_hoi_hand
@@ -32,25 +33,6 @@ from ..hoi_addon.scene_input import PROP_MODEL
 
 TARGET_TYPES = {'MESH', 'EMPTY', 'ARMATURE'}
 MODELS_FOLDER = "models"
-
-
-def _file_name(name: str) -> str:
-    """The object's name as a file name (path separators replaced)."""
-    cleaned = "".join("_" if c in '/\\:' else c for c in name).strip()
-    return cleaned or "object"
-
-
-def _stored_path(path: str) -> str:
-    """``path`` as ``hoi_model`` stores it: ``//``-relative when it lies in the .blend's folder."""
-    if bpy.data.filepath:
-        blend_dir = os.path.dirname(os.path.abspath(bpy.data.filepath))
-        try:
-            inside = os.path.commonpath([blend_dir, path]) == blend_dir
-        except ValueError:  # another drive (Windows)
-            inside = False
-        if inside:
-            return bpy.path.relpath(path)
-    return path
 
 
 class HOI_OT_train_object(FileJobMixin, bpy.types.Operator, ImportHelper):
@@ -102,7 +84,7 @@ class HOI_OT_train_object(FileJobMixin, bpy.types.Operator, ImportHelper):
         """(absolute model path, folder to create or None); SceneError when there is nowhere to write."""
         if not self.model_path:
             if bpy.data.filepath:
-                path = os.path.abspath(bpy.path.abspath(f"//{MODELS_FOLDER}/{_file_name(obj.name)}.hoimodel"))
+                path = os.path.abspath(bpy.path.abspath(f"//{MODELS_FOLDER}/{file_name(obj.name)}.hoimodel"))
             else:
                 # an unsaved .blend: the cache folder (Preferences; the extension's user folder)
                 cache = cache_folder(bpy.context, create=False)
@@ -110,7 +92,7 @@ class HOI_OT_train_object(FileJobMixin, bpy.types.Operator, ImportHelper):
                     raise SceneError("the .blend file is not saved: save it (the model goes beside it, in "
                                      f"//{MODELS_FOLDER}/) or give a model path (model_path), or set a "
                                      "Cache Folder in Edit > Preferences > Add-ons > HOI Animator")
-                path = os.path.join(cache, MODELS_FOLDER, f"{_file_name(obj.name)}.hoimodel")
+                path = os.path.join(cache, MODELS_FOLDER, f"{file_name(obj.name)}.hoimodel")
             refuse_addon_folder(path, "the trained model")
             folder = os.path.dirname(path)
             return path, None if os.path.isdir(folder) else folder
@@ -151,13 +133,9 @@ class HOI_OT_train_object(FileJobMixin, bpy.types.Operator, ImportHelper):
         obj = bpy.data.objects.get(self._obj_name) if self._obj_name else None
         if obj is None:
             raise SceneError(f"object {self._obj_name!r} is gone; the trained model was not written")
-        if self._make_folder:
-            try:
-                os.makedirs(self._make_folder, exist_ok=True)
-            except OSError as exc:
-                raise ExportError(f"{self._make_folder}: cannot create the folder ({exc.strerror or exc})") from None
+        make_folder(self._make_folder)
         model.save(self._model_path)
-        stored = _stored_path(self._model_path)
+        stored = stored_path(self._model_path)
         previous = obj.get(PROP_MODEL)
         obj[PROP_MODEL] = stored
         names = [s.name for s in model.states]
