@@ -68,6 +68,36 @@ def adjacency_gaps(anatomy: Anatomy, segment_poses: np.ndarray) -> np.ndarray:
     return np.linalg.norm(poses[..., 1:, :3, 3] - expected, axis=-1)
 
 
+def errors_against_recording(anatomy: Anatomy, frames, segments, truth_path):
+    """Frame errors of tracked segment poses against the keypoints a recording carries for the
+    same frames (a synthetic capture's ground truth): (frames (G,), errors (G,) metres) over the
+    frames where the recording has keypoints; None when it has them on at most one of the tracked
+    frames (a real recording carries only the first frame's, to start from).
+
+    frames : (F,) recording frame indices; segments : (F, 16, 4, 4) segment -> camera poses.
+    """
+    from .recording import open_recording
+
+    frames = np.asarray(frames, int)
+    segments = np.asarray(segments, float).reshape(len(frames), N_SEGMENTS, 4, 4)
+    kept, est, true = [], [], []
+    with open_recording(truth_path) as truth:
+        if not truth.channels.get("/hand/keypoints"):
+            return None
+        for f, poses in zip(frames, segments):
+            if not 0 <= f < truth.frame_count:
+                continue
+            keypoints = truth.frame(int(f)).hand_keypoints
+            if keypoints is None:
+                continue
+            kept.append(int(f))
+            est.append(segment_endpoints(poses, anatomy.segment_lengths))
+            true.append(keypoint_endpoints(keypoints))
+    if len(kept) < 2:
+        return None
+    return np.array(kept), segment_errors(np.array(est), np.array(true)).mean(axis=1)
+
+
 @dataclass
 class ErrorSummary:
     """mean, median, min, max of per-frame errors, metres; frames: how many were compared."""

@@ -27,6 +27,7 @@ from ..hoi_addon.object_tracking import object_mesh
 from ..hoi_addon.rig import anatomy_of
 from ..hoi_addon.preferences import apply_thread_preference
 from ..hoi_addon.runner import DialogJobMixin
+from ..hoi_addon.step_pictures import report_pictures, write_prior_density
 from .polls import mode_and_problem
 
 
@@ -120,6 +121,7 @@ class HOI_OT_build_prior(DialogJobMixin, bpy.types.Operator):
                               f"contacts on {', '.join(touched) or 'no segment'}, kernel widths "
                               f"{1e3 * prior.sigma.min():.1f}-{1e3 * prior.sigma.max():.1f} mm -> {stored!r}"
                               f"{' (replaced)' if replaced else ''}, set as its {PROP_PRIOR!r}")
+        report_pictures(self, "Prior density", write_prior_density, prior, self._path)
         return {'FINISHED'}
 
     def cleanup(self, context):

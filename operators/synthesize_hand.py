@@ -12,6 +12,8 @@ per frame; the previous Action keeps a fake user. The Action carries
 ``hoi_synthesis_inputs``, the fingerprint of its inputs (``hoi_addon.scene_state``; the sidebar
 calls the Action stale when they change). ``avoid_intersections`` (on by default)
 runs core.intersection over the shot; off, the synthesis is the thesis's alone (a preview).
+``write_metrics`` (on by default) measures the new Action (hoi_addon.step_pictures) and writes
+``<blend>_metrics.json`` / ``.png`` beside a saved .blend.
 
 From a button the job runs modally (progress bar, Esc cancels and leaves the
 scene unchanged); in ``blender --background`` and from scripts it runs
@@ -28,6 +30,7 @@ from ..hoi_addon.actions import ACTION_PREFIX, free_action_name, write_pose_acti
 from ..hoi_addon.rig import anatomy_of, find_hands, is_hoi_hand
 from ..hoi_addon.runner import ModalJobMixin
 from ..hoi_addon.scene_input import check_model_fits, find_objects, find_pairing, read_object_animation
+from ..hoi_addon.step_pictures import report_pictures, write_shot_metrics
 from ..hoi_addon.scene_state import PROP_INPUTS, PROP_SYNTH_OBJECT, synthesis_fingerprint
 
 
@@ -44,6 +47,10 @@ class HOI_OT_synthesize_hand(ModalJobMixin, bpy.types.Operator):
         name="Avoid Intersections", default=True,
         description="Keep the hand out of the object on every frame (core.intersection; a few seconds a shot). "
                     "Off: the thesis's synthesis alone, under a second, for a quick preview")
+    write_metrics: BoolProperty(
+        name="Write Metrics", default=True,
+        description="Measure the new Action on every frame (penetration, contact distances, joint steps) and "
+                    "write <blend>_metrics.json and .png beside the saved .blend (shown in the sidebar)")
 
     _rig_name = None
     _obj_name = None
@@ -113,6 +120,9 @@ class HOI_OT_synthesize_hand(ModalJobMixin, bpy.types.Operator):
         self.report({'INFO'}, f"Synthesized {count} frame{'s' * (count != 1)} of {rig.name!r} for "
                               f"{self._obj_name!r}: new action {action.name!r}, frames {self._frame_start}-"
                               f"{self._frame_start + count - 1}{kept}")
+        if getattr(self, "write_metrics", True) and bpy.data.filepath:
+            obj = bpy.data.objects.get(self._obj_name)
+            report_pictures(self, "Shot metrics", write_shot_metrics, context.scene, rig, obj, action)
         return {'FINISHED'}
 
     def cleanup(self, context):

@@ -33,6 +33,7 @@ from ..hoi_addon.actions import ACTION_PREFIX, free_action_name, write_pose_acti
 from ..hoi_addon.pointcloud import PROP_RECORDING, resolve_path
 from ..hoi_addon.preferences import apply_thread_preference, fill_from_preset
 from ..hoi_addon.rig import anatomy_of, is_hoi_hand
+from ..hoi_addon.step_pictures import report_pictures, write_tracking_error
 from ..hoi_addon.runner import DialogJobMixin
 from ..hoi_addon.tracking import DEFAULT_FRAME_START, recording_frame_start, trackable_problem, tracked_pose
 from .polls import mode_and_problem
@@ -156,6 +157,8 @@ class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
                               f"{os.path.basename(self._path)}, {per_frame}): new action "
                               f"{action.name!r} on {rig.name!r}, scene frames {first}-{first + count - 1}"
                               f"{kept}")
+        if bpy.data.filepath:
+            report_pictures(self, "Tracking error curve", write_tracking_error, anatomy_of(rig), self._path, result)
         return {'FINISHED'}
 
 

@@ -30,6 +30,7 @@ from ..hoi_addon.recording_import import check_recording_path, read_mesh_file
 from ..hoi_addon.rig import is_hoi_hand
 from ..hoi_addon.runner import FileJobMixin
 from ..hoi_addon.scene_input import PROP_MODEL
+from ..hoi_addon.step_pictures import report_pictures, write_training_plots
 
 TARGET_TYPES = {'MESH', 'EMPTY', 'ARMATURE'}
 MODELS_FOLDER = "models"
@@ -145,6 +146,7 @@ class HOI_OT_train_object(FileJobMixin, bpy.types.Operator, ImportHelper):
                               f"{'s' * (len(names) != 1)} ({', '.join(names)}), {len(transitions)} transition"
                               f"{'s' * (len(transitions) != 1)} ({', '.join(transitions) or 'none'}); "
                               f"model {stored!r} set as its {PROP_MODEL!r}{replaced}")
+        report_pictures(self, "Training plots", write_training_plots, model, self._model_path)
         return {'FINISHED'}
 
     def cleanup(self, context):
