@@ -408,6 +408,12 @@ def _overlap_volume(a: _Solid, a_bounds: np.ndarray, b: _Solid, b_bounds: np.nda
     return int(np.count_nonzero(b.inside(points))) * voxel ** 3
 
 
+def _longest_edge(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Metres: the longest edge of a triangle mesh."""
+    tri = vertices[faces]
+    return float(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max())
+
+
 def _penetration(anatomy: Anatomy, poses: np.ndarray, surface: ObjectSurface, contacts=()):
     """The deepest point of either surface inside the other (module docstring), metres, and what
     grasp_metrics reuses: (depth, skin vertices (V, 3), their sdf (V,) (inf where not needed),
@@ -420,6 +426,13 @@ def _penetration(anatomy: Anatomy, poses: np.ndarray, surface: ObjectSurface, co
     # hand vertices in the object: distances only where they matter
     inside = np.zeros(len(verts), bool)
     in_box = np.all((verts >= surface.bounds[0]) & (verts <= surface.bounds[1]), axis=1)
+    # the object's coarse distance grid (core.grasp) proves most vertices outside at once: only
+    # those whose lower bound is not above zero get the ray-parity test (a shot measures every frame)
+    from .grasp import signed_distance_lower_bound
+
+    bound = signed_distance_lower_bound(surface, verts)
+    if bound is not None:
+        in_box &= bound <= 0.0
     if in_box.any():
         inside[in_box] = obj.inside(verts[in_box])
     wanted = inside | np.isin(owner, contacts)
@@ -432,6 +445,10 @@ def _penetration(anatomy: Anatomy, poses: np.ndarray, surface: ObjectSurface, co
     hand_bounds = np.stack([verts.min(axis=0), verts.max(axis=0)])
     ov = surface.vertices
     near = ov[np.all((ov >= hand_bounds[0]) & (ov <= hand_bounds[1]), axis=1)]
+    # the object can enter the hand only where its surface crosses the hand's, within an edge of a
+    # hand vertex: when every vertex is proven farther than the hand's longest edge, it does not
+    if bound is not None and len(near) and bound.min() > 0.002 and bound.min() > _longest_edge(verts, mesh.faces):
+        near = near[:0]
     if len(near):
         near = near[hand.inside(near)]
         if len(near):

@@ -136,13 +136,24 @@ def contact_distance(anatomy: Anatomy, segment_poses: np.ndarray, segment: int, 
 
 
 def shot_metrics(anatomy: Anatomy, palm_object, angles, surfaces, contacts=(), progress=None) -> ShotMetrics:
-    """Metrics of a shot, every frame (module docstring).
+    """Metrics of a shot, every frame (module docstring): :func:`iter_shot_metrics` run to the end.
+
+    progress : optional callable(done, total, label)
+    """
+    from .jobs import run_with
+
+    return run_with(iter_shot_metrics(anatomy, palm_object, angles, surfaces, contacts), progress)
+
+
+def iter_shot_metrics(anatomy: Anatomy, palm_object, angles, surfaces, contacts=()):
+    """Metrics of a shot, every frame (module docstring); a job: yields (frames done, frames,
+    label) every 10 frames and returns the ShotMetrics.
 
     anatomy : the animated hand; palm_object : (F, 4, 4) palm -> object, metres;
     angles : (F, 15, 3) radians; surfaces : ObjectSurface, or a callable frame -> ObjectSurface
     (object frame), or a list of core.intersection.Part (the object's rigid parts as the scene
     animates them: the deepest penetration over the parts); contacts : core.synthesis.ContactWish
-    list (points in the object frame); progress : optional callable(done, total, label)
+    list (points in the object frame)
     """
     if not isinstance(anatomy, Anatomy):
         raise InvalidInputError(f"shot_metrics needs an Anatomy, not {type(anatomy).__name__}")
@@ -186,8 +197,8 @@ def shot_metrics(anatomy: Anatomy, palm_object, angles, surfaces, contacts=(), p
             if wish.active[f]:
                 seg = SEGMENT_NAMES.index(wish.segment)
                 contact_mm[i][f] = contact_distance(anatomy, segment_poses[f], seg, wish.point[f]) * 1000.0
-        if progress is not None and (f % 10 == 9 or f == frames - 1):
-            progress(f + 1, frames, f"metrics of frame {f + 1} of {frames}")
+        if f % 10 == 9 or f == frames - 1:
+            yield f + 1, frames, f"metrics of frame {f + 1} of {frames}"
     step = np.degrees(np.abs(np.diff(angles, axis=0)).reshape(max(frames - 1, 0), -1).max(axis=1)) \
         if frames > 1 else np.zeros(0)
     return ShotMetrics(pen, contact_mm, names, step)
@@ -239,5 +250,5 @@ def plot_shot_metrics(metrics: ShotMetrics, path, title: str = "shot metrics", f
     save_png(fig, path)
 
 
-__all__ = ["ShotMetrics", "articulated_surfaces", "contact_distance", "shot_metrics", "write_shot_metrics",
+__all__ = ["ShotMetrics", "articulated_surfaces", "contact_distance", "iter_shot_metrics", "shot_metrics", "write_shot_metrics",
            "plot_shot_metrics"]

@@ -225,7 +225,7 @@ def animate_shot(blend_path, export=None, render_dir=None, save=None, frames=Non
         lines = _Lines(say)
         try:
             with contextlib.redirect_stdout(lines):
-                state = bpy.ops.hoi.synthesize_hand()
+                state = bpy.ops.hoi.synthesize_hand(write_metrics=False)   # its own --metrics, never beside the input
         except RuntimeError as exc:
             raise _operator_error(exc) from None
         finally:

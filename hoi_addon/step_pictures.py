@@ -11,7 +11,8 @@ under the names ``hoi_addon.scene_state`` looks for (``docs/sidebar.md``):
   ``_object_speed.png``), ``_hand_states.png`` and ``<object>_state<i>_poses.png``;
 * Build Prior: where the prior puts the hand, ``<prior>_density.png`` beside the prior;
 * Synthesize Hand: the shot's metrics of every frame (penetration, contact distances, joint
-  steps; core.shotmetrics), ``<blend>_metrics.json`` and ``<blend>_metrics.png`` beside the .blend.
+  steps; core.shotmetrics, measured as the last part of its job, with progress),
+  ``<blend>_metrics.json`` and ``<blend>_metrics.png`` beside the .blend.
 
 Pictures beside the .blend need a saved .blend (an unsaved one has no folder: nothing is written
 and the step says so). A picture that cannot be written never undoes its step: the functions
@@ -68,21 +69,19 @@ def write_prior_density(prior, prior_path: str) -> str:
     return path
 
 
-def write_shot_metrics(scene, rig, obj, action) -> tuple[str, str] | None:
-    """The metrics of the hand's ``action`` against ``obj`` on every frame: (JSON path, PNG path)
-    beside the .blend, or None for an unsaved .blend."""
+def write_shot_metrics(metrics, first_frame: int, title: str) -> tuple[str, str] | None:
+    """A shot's core.shotmetrics.ShotMetrics (measured by the synthesis's job, frame ``first_frame``
+    first): (JSON path, PNG path) beside the .blend, or None for an unsaved .blend."""
     from ..core.shotmetrics import plot_shot_metrics, write_shot_metrics as write_json
-    from .shots import measure_shot
 
     folder = blend_folder()
     if folder is None:
         return None
     stem = os.path.splitext(os.path.basename(bpy.data.filepath))[0]
-    metrics, first = measure_shot(scene, rig, obj, action)
     json_path = os.path.join(folder, f"{stem}_metrics.json")
     png_path = os.path.join(folder, f"{stem}_metrics.png")
     write_json(json_path, metrics, shot=stem)
-    plot_shot_metrics(metrics, png_path, title=f"{stem}: {action.name}", first_frame=first)
+    plot_shot_metrics(metrics, png_path, title=f"{stem}: {title}", first_frame=first_frame)
     return json_path, png_path
 
 

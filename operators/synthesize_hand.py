@@ -98,10 +98,13 @@ class HOI_OT_synthesize_hand(ModalJobMixin, bpy.types.Operator):
         self._frame_start = int(scene.frame_start)
         from ..core.synthesis import SynthesisSettings
 
-        return iter_synthesize_hand(model, animation, anatomy,
-                                    SynthesisSettings(avoid_penetration=bool(getattr(self, "avoid_intersections", True))))
+        job = iter_synthesize_hand(model, animation, anatomy,
+                                   SynthesisSettings(avoid_penetration=bool(getattr(self, "avoid_intersections", True))))
+        measure = getattr(self, "write_metrics", True) and bool(bpy.data.filepath) and bool(animation.parts)
+        return _measured(job, anatomy, animation) if measure else _measured(job)
 
-    def finish(self, context, result):
+    def finish(self, context, measured):
+        result, metrics = measured
         rig = bpy.data.objects.get(self._rig_name) if self._rig_name else None
         if rig is None or not is_hoi_hand(rig):
             raise SceneError(f"hand {self._rig_name!r} is gone; the synthesized motion was not written")
@@ -120,13 +123,25 @@ class HOI_OT_synthesize_hand(ModalJobMixin, bpy.types.Operator):
         self.report({'INFO'}, f"Synthesized {count} frame{'s' * (count != 1)} of {rig.name!r} for "
                               f"{self._obj_name!r}: new action {action.name!r}, frames {self._frame_start}-"
                               f"{self._frame_start + count - 1}{kept}")
-        if getattr(self, "write_metrics", True) and bpy.data.filepath:
-            obj = bpy.data.objects.get(self._obj_name)
-            report_pictures(self, "Shot metrics", write_shot_metrics, context.scene, rig, obj, action)
+        if metrics is not None:
+            report_pictures(self, "Shot metrics", write_shot_metrics, metrics, self._frame_start, action.name)
         return {'FINISHED'}
 
     def cleanup(self, context):
         self._warnings = None
+
+
+def _measured(job, anatomy=None, animation=None):
+    """The synthesis job, then (with an anatomy and the animation) its metrics on every frame: a job
+    returning (HandAnimation, ShotMetrics or None)."""
+    from ..core.shotmetrics import iter_shot_metrics
+
+    result = yield from job
+    if anatomy is None:
+        return result, None
+    metrics = yield from iter_shot_metrics(anatomy, result.palm_object, result.angles, animation.parts,
+                                           animation.contacts)
+    return result, metrics
 
 
 register, unregister = bpy.utils.register_classes_factory((HOI_OT_synthesize_hand,))

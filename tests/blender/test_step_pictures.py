@@ -58,7 +58,7 @@ def test_pictures_beside_an_unsaved_blend_are_skipped(fresh_file):
     from hoi_animator.hoi_addon.step_pictures import blend_folder, write_shot_metrics, write_tracking_error
 
     assert blend_folder() is None
-    assert write_shot_metrics(bpy.context.scene, None, None, None) is None
+    assert write_shot_metrics(None, 1, "HOI_Cup_1") is None
     assert write_tracking_error(None, "missing.mcap", []) is None
 
 

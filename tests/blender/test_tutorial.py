@@ -3,8 +3,9 @@
 The code blocks of the README's section "Tutorial: the four sample scenes" that start with
 ``# tutorial step N`` are run in order in ONE fresh Python process with the bpy module (a Python
 block is executed, a shell block run with bash), from a working folder that holds the repository's
-``sample_scenes`` and ``.venv`` as links, so the tutorial's relative paths and its outputs
-(``out/tutorial/``) land there and the repository is not touched. After every step the process
+``.venv`` and ``sample_scenes`` (its .blend files copied, the rest linked), so the tutorial's
+relative paths and its outputs (``out/tutorial/``, the metrics Synthesize Hand writes beside a
+.blend) land there and the repository is not touched (checked). After every step the process
 writes what the scene and the folder hold; the tests below check each step's outputs against
 what the tutorial says it makes. Nothing here is the tutorial's own code: change the README and
 these checks run the new text.
@@ -13,6 +14,7 @@ these checks run the new text.
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -99,12 +101,19 @@ Path(sys.argv[2]).write_text(json.dumps(out))
 def tutorial(tmp_path_factory):
     """{step number: what the process recorded after it} of one run of the whole tutorial."""
     work = tmp_path_factory.mktemp("tutorial")
-    (work / "sample_scenes").symlink_to(ROOT / "sample_scenes")
+    # the scenes copied (what the steps write beside a .blend lands here), the rest linked
+    scenes = work / "sample_scenes"
+    scenes.mkdir()
+    for entry in (ROOT / "sample_scenes").iterdir():
+        if entry.suffix == ".blend":
+            shutil.copyfile(entry, scenes / entry.name)
+        elif not entry.name.endswith(".blend1") and entry.name != "__pycache__":
+            (scenes / entry.name).symlink_to(entry)
     (work / ".venv").symlink_to(ROOT / ".venv")
     steps = tutorial_steps()
     (work / "steps.json").write_text(json.dumps(steps))
     (work / "runner.py").write_text(RUNNER)
-    before = {p.name: p.stat().st_mtime_ns for p in (ROOT / "sample_scenes").glob("*.blend")}
+    before = {p.name: p.stat().st_mtime_ns for p in (ROOT / "sample_scenes").iterdir()}
     env = dict(os.environ, PYTHONHASHSEED="0")
     run = subprocess.run([sys.executable, "runner.py", "steps.json", "state.json"], cwd=work, env=env,
                          capture_output=True, text=True, timeout=1200)
@@ -112,8 +121,8 @@ def tutorial(tmp_path_factory):
     records = json.loads((work / "state.json").read_text())
     failed = [r for r in records if "error" in r]
     assert not failed, failed[0]["error"]
-    after = {p.name: p.stat().st_mtime_ns for p in (ROOT / "sample_scenes").glob("*.blend")}
-    assert after == before, "the tutorial wrote into sample_scenes/"
+    after = {p.name: p.stat().st_mtime_ns for p in (ROOT / "sample_scenes").iterdir()}
+    assert after == before, "the tutorial wrote into the repository's sample_scenes/"
     return {r["step"]: r for r in records}, work
 
 
