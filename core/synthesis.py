@@ -237,8 +237,11 @@ class SynthesisSettings:
     """
 
     alpha: float = 10.0
+    # no contact-closing stage (core.grasp, step 5): polish brings the wished segments onto their
+    # points, and closing the others onto the recording's contacts made phone_dial jump 46 degrees
+    # at a transition boundary
     grasp: GraspSettings = GraspSettings(samples=32, hand_samples=16, init_samples=64, levels=6, keep=5,
-                                         refine_rounds=2)
+                                         refine_rounds=2, closing_rounds=0)
     seed: int = 0
     contact_sigma: float = 0.002
     split_distance: float = 0.001
