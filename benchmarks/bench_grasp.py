@@ -20,7 +20,19 @@ Targets: the committed meshes ``sample_scenes/meshes`` and correspondences
 distance on the skinned hand) is within TOUCH_MM = 1 mm of the training cup in the middle
 firmly held frame; the prior's own contact sets (tracker capsules within 3 mm) are wider
 (e.g. ring_pp on cup_big, whose skin stays 4.6 mm away in the ground truth itself).
-Metrics are those of core.graspmetrics on the closed (snapped) hand.
+Metrics are those of core.graspmetrics on the closed (snapped) hand, plus the fingers'
+self-intersection: core.grasp.finger_overlap, the deepest overlap of two different fingers' swept
+spheres (middle and distal phalanges), mm.
+
+Flag rule (figure 5.16): a grasp is flagged when the hand enters the object by more than
+PENETRATION_MM, or two of its fingers enter each other by more than SELF_INTERSECTION_MM (the
+same 2 mm), or its anatomical violation exceeds VIOLATION_DEG. The thesis describes its failure
+as "strong self-intersection of two fingers in the tiny handle (violating intersection
+constraints)"; the depth of that self-intersection is the intersection metric between the hand's
+own parts, as the penetration depth is between the hand and the object. Measured (seeds 0-2):
+the flagged two-finger grasps 4.2-5.0 mm, every valid grasp of this benchmark at most 0.4 mm. The
+penetration volume is reported but not part of the rule: the third seed's failure has 0.18 cm^3,
+the valid grasps up to 0.08 cm^3, too close for a threshold that would not be fitted to these runs.
 """
 
 import sys
@@ -33,6 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import ROOT, bench_main, statistics, summary  # noqa: E402
 
 PENETRATION_MM = 2.0
+SELF_INTERSECTION_MM = 2.0
 CONTACT_MM = 2.0
 VIOLATION_DEG = 10.0
 SPEED_S = 2.0
@@ -93,13 +106,21 @@ def synthesize(adapted, hand, surface, seed=0, contact_segments=None):
     return result, seconds
 
 
-def judge(result, touched) -> tuple[bool, str]:
+def self_intersection_mm(result, hand) -> float:
+    """The deepest overlap of two different fingers of the grasp (core.grasp.finger_overlap), mm."""
+    from core.grasp import finger_overlap
+
+    return 1000.0 * float(finger_overlap(hand, result.segment_poses[None])[0])
+
+
+def judge(result, touched, hand) -> tuple[bool, str]:
     m = result.metrics
     worst = max((m["contact_mm"][n] for n in touched), default=0.0)
+    fingers = self_intersection_mm(result, hand)
     ok = (m["max_penetration_mm"] <= PENETRATION_MM and worst <= CONTACT_MM
-          and m["anatomical_violation_deg"] <= VIOLATION_DEG)
+          and m["anatomical_violation_deg"] <= VIOLATION_DEG and fingers <= SELF_INTERSECTION_MM)
     return ok, (f"penetration {m['max_penetration_mm']:.2f} mm, worst contact {worst:.2f} mm, "
-                f"violation {m['anatomical_violation_deg']:.1f} deg")
+                f"violation {m['anatomical_violation_deg']:.1f} deg, fingers into each other {fingers:.2f} mm")
 
 
 def picture(path, adapted, result, surface, title):
@@ -156,7 +177,7 @@ def run():
         for seed in SEEDS:
             result, seconds = synthesize(adapted, hand, surface, seed, touched)
             times.append(seconds)
-            ok, text = judge(result, touched)
+            ok, text = judge(result, touched, hand)
             ok_all &= ok
             verdicts.append((ok, text, result))
         label = (f"{source} (person {person}, {1000 * people[person].hand_length:.0f} mm hand) -> {target}, "
@@ -164,7 +185,8 @@ def run():
         for seed, (ok, text, _) in zip(SEEDS, verdicts):
             rows.append((f"{label}, seed {seed}",
                          f"penetration <= {PENETRATION_MM:g} mm, touched segments <= {CONTACT_MM:g} mm, "
-                         f"violation <= {VIOLATION_DEG:g} deg", text + (" (met)" if ok else " (MISSED)")))
+                         f"violation <= {VIOLATION_DEG:g} deg (fingers into each other <= "
+                         f"{SELF_INTERSECTION_MM:g} mm)", text + (" (met)" if ok else " (MISSED)")))
         contacts = verdicts[0][2].metrics["contact_mm"]
         notes.append(f"{source} -> {target}: touched in training ({TOUCH_MM:g} mm): {', '.join(touched)}; "
                      "seed 0 contact distances (mm): "
@@ -179,7 +201,7 @@ def run():
     adapted, surface = transfer(build_prior(sequences), source, target, hand)
     result, seconds = synthesize(adapted, hand, surface, 0, touched)
     times.append(seconds)
-    _, text = judge(result, touched)
+    _, text = judge(result, touched, hand)
     worst = max(touched, key=lambda n: result.metrics["contact_mm"][n])
     rows.append((f"{source} (person {person}) -> {target}, the large hand of person {hand_index} "
                  f"({1000 * hand.hand_length:.0f} mm), seed 0", "- (informative)",
@@ -203,15 +225,19 @@ def run():
         pens = [r.metrics["max_penetration_mm"] for r in results]
         vols = [r.metrics["penetration_volume_cm3"] for r in results]
         viol = [r.metrics["anatomical_violation_deg"] for r in results]
+        selfs = [self_intersection_mm(r, hand) for r in results]
         in_handle = [handle_fingers(r, "cup_tiny") for r in results]
-        valid = [p <= PENETRATION_MM and v <= VIOLATION_DEG for p, v in zip(pens, viol)]
+        valid = [p <= PENETRATION_MM and v <= VIOLATION_DEG and f <= SELF_INTERSECTION_MM
+                 for p, v, f in zip(pens, viol, selfs)]
         if want == "flag":
             ok = not any(valid)
-            goal = f"flagged: max penetration > {PENETRATION_MM:g} mm (or violation > {VIOLATION_DEG:g} deg)"
+            goal = (f"flagged: max penetration > {PENETRATION_MM:g} mm or fingers into each other > "
+                    f"{SELF_INTERSECTION_MM:g} mm (or violation > {VIOLATION_DEG:g} deg)")
             verdict = f"{len(valid) - sum(valid)} of {len(valid)} seeds flagged"
         elif want == "valid":
             ok = all(valid)
-            goal = f"valid: penetration <= {PENETRATION_MM:g} mm, violation <= {VIOLATION_DEG:g} deg"
+            goal = (f"valid: penetration <= {PENETRATION_MM:g} mm, fingers into each other <= "
+                    f"{SELF_INTERSECTION_MM:g} mm, violation <= {VIOLATION_DEG:g} deg")
             verdict = f"{sum(valid)} of {len(valid)} seeds valid"
         else:
             ok, goal, verdict = True, "- (informative)", f"{sum(valid)} of {len(valid)} seeds valid"
@@ -220,7 +246,8 @@ def run():
                      goal,
                      f"max penetration {', '.join(f'{p:.2f}' for p in pens)} mm, volume "
                      f"{', '.join(f'{v:.2f}' for v in vols)} cm^3, violation "
-                     f"{', '.join(f'{v:.1f}' for v in viol)} deg, fingers through the handle "
+                     f"{', '.join(f'{v:.1f}' for v in viol)} deg, fingers into each other "
+                     f"{', '.join(f'{v:.2f}' for v in selfs)} mm, fingers through the handle "
                      f"{', '.join(str(n) for n in in_handle)}: {verdict}"
                      + ("" if want is None else " (met)" if ok else " (MISSED)")))
         if want is not None:
@@ -234,7 +261,8 @@ def run():
                  f"{1000 * info['handle_opening_height']:.0f} mm high; the default hand's index phalanges are "
                  f"{', '.join(f'{1000 * hand.thickness[s]:.1f}' for s in (4, 5, 6))} mm thick (proximal, middle, "
                  "distal): one finger's middle and distal phalanges pass, two fingers do not (unless they "
-                 "overlap each other, which the closed-hand refinement's finger_overlap term forbids).")
+                 "overlap each other: the closed-hand refinement's finger_overlap term penalises that, "
+                 "but a two-finger prior whose contacts all lie inside the handle outweighs it, figure 5.16).")
 
     # -- speed ---------------------------------------------------------------------------
     median = statistics.median(times)
@@ -242,11 +270,12 @@ def run():
     rows.append(("grasp synthesis (one grasp, metrics included)", f"<= {SPEED_S:g} s (thesis about 30 s on a GPU)",
                  summary(times, "s", 2) + (" (met)" if median <= SPEED_S else " (MISSED)")))
     notes.insert(0, "Default GraspSettings (256 initial rows, 10 rounds of 64 + 32 whole-hand samples per "
-                    "segment, 6 rounds of closed-hand refinement); wall-clock time of synthesize_grasp over the "
+                    "segment, 6 rounds of closed-hand refinement from two starts, 4 rounds of contact closing); "
+                    "wall-clock time of synthesize_grasp over the "
                     "transfer runs (the first run of a surface includes its distance grid, about 0.2 s), "
                     "warping and retargeting excluded (they are the prior's); CPU time "
                     f"{summary(CPU_SECONDS[:len(times)], 's', 2)} (open3d and BLAS use both cores). The "
-                    "machine is shared: the wall time varies 0.6-1.8 s with the load. Pictures: "
+                    "machine is shared: the wall time varies with the load. Pictures: "
                     "docs/images/grasp_*.png.")
     return {"title": "Grasp synthesis (transfer, failure and cure, speed)", "rows": rows, "notes": notes,
             "ok": bool(ok_all)}

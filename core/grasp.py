@@ -71,6 +71,30 @@ times", the anatomical constraints enforced as during tracking. Here:
    The closed-hand energy also keeps fingers from sharing space (:func:`finger_overlap`). Measured on the
    benchmark's cases (seeds 0-2): the cup_tiny grasps' penetration 2.6-4.4 mm
    without it, 0.3-2.8 mm with it; the transfers' within 0.15 mm either way.
+5. ``closing_rounds`` rounds of contact closing (ours): the winner of step 4 refined by the
+   same coordinate descent (kernels from ``refine_scale`` again) with one more term,
+   (gap_s / ``contact_closing``)^2 for every segment of :func:`closing_segments`, gap_s the
+   distance from the segment's swept spheres to the nearest of its warped contact points
+   (:func:`contact_gap`). Why: eq. 5.7 exists because "finger tips in contact with the
+   original mesh do not always touch the mesh after warping", but its kernel (sigma_c 3-4.5 mm
+   here, the contacts' nearest-neighbour heuristic) evaluated at a point fixed in the segment
+   (the anchor, below) lets a phalanx hover: moving its anchor 3 mm off costs about half a nat, against V4's
+   16 nats for 2 mm of penetration. The anchor is also a poor stand-in for the skin: the mean
+   of a contact patch that wraps around a phalanx lies inside it (index_pp of the cup_medium
+   prior: 7 mm inside the skin). The gap is measured from the skin the metrics measure, to
+   contact points that lie on the target's surface (warped without extrapolation, 5.5), and
+   ``contact_closing`` = 1 mm weighs it against V4's 0.5 mm. It acts only on the segments that
+   touched the object in every training sequence (``contact_presence`` 1): where the
+   demonstrations disagree (the one-finger sequence among two-finger ones, figure 5.17) the
+   choice stays with V2 and the mixture V3. Closing from the start of the refinement instead
+   (both starts) left the refinement in minima with the index's proximal phalanx 2.1-3.2 mm
+   inside the big handle; as a last stage from the winner it does not (benchmarks/bench_grasp.py,
+   seeds 0-2, before -> after): cup_big -> cup_medium worst touched segment 1.43-2.37 ->
+   0.60-0.73 mm, penetration 0.46-0.63 -> 0.56-0.67 mm; cup_medium -> cup_big 3.21-3.47 ->
+   1.20-1.37 mm, penetration 0.93-1.96 -> 0.86-1.41 mm; violation at most 7.3 degrees; the cure
+   of figure 5.17 stays valid on 3 of 3 seeds (penetration 0.34-0.48 -> 0.74-1.15 mm). The
+   stage costs about 0.3 s of CPU; a cheaper :func:`finger_overlap` (only pairs of points of
+   different fingers, and once per rigid move of the whole hand, which keeps it) wins it back.
 
 Choices the thesis leaves open (with reasons):
 
@@ -122,16 +146,17 @@ Choices the thesis leaves open (with reasons):
 Speed: per round 16 x (samples + hand_samples + 1) potentials and 15
 compatibility matrices of that size, then the refinement; signed distances
 are exact only near the object (a 4 mm distance grid, built once per
-surface, bounds the rest). About 0.8 s of CPU, 0.6-1.8 s wall-clock with
-the defaults on this shared 2-core machine (``benchmarks/bench_grasp.py``).
+surface, bounds the rest). About 1.4 s of CPU with the defaults (1.37-1.42 s
+before the contact-closing stage); the wall-clock time depends on the load of
+this shared 2-core machine (``benchmarks/bench_grasp.py``).
 
 Known limits (measured, see the benchmark and docs/grasp.md):
 
-* Transfers keep penetration under 2 mm and the violation under 10 degrees, but a phalanx that
-  touched the source handle can end 2-3.5 mm from the target's (the index finger's middle
-  phalanx from the medium onto the big handle, while its distal phalanx hooks the bar).
-* On the tiny handle a two-finger prior usually penetrates 6 mm (flagged); one seed of three
-  kept 1.96 mm with 0.3 cm^3 of the hand inside the handle.
+* On the tiny handle a two-finger prior penetrates 6 mm on two seeds of three; on the third it
+  keeps 1.4 mm with two fingers 5 mm inside each other (the thesis's "strong self-intersection
+  of two fingers", figure 5.16): the benchmark's flag rule counts that self-intersection.
+* The contact-closing stage makes contacts tighter at some cost in penetration (the cure's grew
+  from under 0.5 mm to about 1 mm, still valid).
 """
 
 from __future__ import annotations
@@ -190,6 +215,9 @@ class GraspSettings:
     refine_scale : the refinement's first kernel size, relative to the per-segment ranges
     finger_overlap : the closed-hand refinement keeps the fingers from sharing space
         (:func:`finger_overlap`; ours, the thesis has no finger-finger term)
+    contact_closing : metres, the width of the contact-closing term (gap / contact_closing)^2 of
+        the last stage (module docstring, step 5); 0 switches it off
+    closing_rounds : rounds of that stage (0: none)
     seed : the random generator's seed (results are reproducible)
     """
 
@@ -209,6 +237,8 @@ class GraspSettings:
     refine_rounds: int = 6
     refine_scale: float = 0.3
     finger_overlap: bool = True
+    contact_closing: float = 0.001
+    closing_rounds: int = 4
     seed: int = 0
 
     def __post_init__(self):
@@ -220,16 +250,20 @@ class GraspSettings:
                 or self.hand_samples < 0):
             raise InvalidInputError(f"grasp setting hand_samples must be a whole number >= 0, "
                                     f"not {self.hand_samples!r}")
-        if (not isinstance(self.refine_rounds, (int, np.integer)) or isinstance(self.refine_rounds, bool)
-                or self.refine_rounds < 0):
-            raise InvalidInputError(f"grasp setting refine_rounds must be a whole number >= 0, "
-                                    f"not {self.refine_rounds!r}")
+        for name in ("refine_rounds", "closing_rounds"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 0:
+                raise InvalidInputError(f"grasp setting {name} must be a whole number >= 0, not {value!r}")
         if not isinstance(self.levels, (int, np.integer)) or isinstance(self.levels, bool) or self.levels < 0:
             raise InvalidInputError(f"grasp setting levels must be a whole number >= 0, not {self.levels!r}")
         if self.keep > self.samples:
             raise InvalidInputError(f"grasp setting keep ({self.keep}) cannot exceed samples ({self.samples})")
         if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
             raise InvalidInputError(f"grasp setting seed must be a whole number >= 0, not {self.seed!r}")
+        if not (isinstance(self.contact_closing, (int, float, np.floating)) and np.isfinite(self.contact_closing)
+                and self.contact_closing >= 0):
+            raise InvalidInputError(f"grasp setting contact_closing must be a number of metres >= 0 "
+                                    f"(0 switches the contact-closing term off), not {self.contact_closing!r}")
         for name in ("sigma_inter", "sigma_prox", "final_sigma_prox", "sigma_angle", "range_scale",
                      "contact_weight", "refine_scale"):
             value = getattr(self, name)
@@ -501,6 +535,46 @@ def penetration_depths(surface, anatomy: Anatomy, poses_by_segment: dict) -> dic
     return out
 
 
+def closing_segments(prior, settings: "GraspSettings") -> list:
+    """Indices of the segments the contact-closing term acts on: the phalanges of
+    ``settings.contact_segments`` that touched the object in every training sequence
+    (contacts in the prior and ``contact_presence`` 1); empty when ``settings.contact_closing``
+    is 0. See the module docstring."""
+    if settings.contact_closing <= 0:
+        return []
+    presence = getattr(prior, "contact_presence", None)
+    out = []
+    for s in range(1, N_SEGMENTS):
+        if SEGMENT_NAMES[s] not in settings.contact_segments or not has_contacts(prior, s):
+            continue
+        if presence is not None and float(presence[s]) < 1.0 - 1e-9:
+            continue
+        out.append(s)
+    return out
+
+
+def contact_trees(prior, segments) -> dict:
+    """{segment: scipy.spatial.cKDTree} over each segment's (warped) contact points, object frame."""
+    from scipy.spatial import cKDTree
+
+    return {int(s): cKDTree(np.asarray(prior.contacts[s], dtype=float)) for s in segments}
+
+
+def contact_gap(tree, anatomy: Anatomy, segment: int, poses: np.ndarray, cap: float = 0.01) -> np.ndarray:
+    """(N,) metres: the gap between each sample's swept spheres (:func:`hand_volume`) and the
+    nearest of the segment's contact points, max(0, min_k (|c_k - p_k| - r_k)) with c_k the
+    contact point nearest the k-th axis point p_k and r_k its radius; at most ``cap``.
+
+    tree : cKDTree of the segment's contact points (:func:`contact_trees`), object frame
+    poses : (N, 4, 4) segment -> object, metres
+    """
+    points, radii = hand_volume(anatomy)[segment]
+    world = np.einsum("nij,kj->nki", poses[:, :3, :3], points) + poses[:, None, :3, 3]
+    d, _ = tree.query(world.reshape(-1, 3), distance_upper_bound=cap + float(radii.max()))
+    d = np.minimum(d.reshape(len(poses), len(points)), cap + float(radii.max()))
+    return np.clip(np.min(d - radii[None, :], axis=1), 0.0, cap)
+
+
 def intersection_energy(surface, anatomy: Anatomy, segment: int, poses: np.ndarray,
                         sigma_inter: float = SIGMA_INTER) -> np.ndarray:
     """V4 = d_inter^2 / sigma_inter^2 (eq. 5.8, its constant Z dropped): (N,) float, nats.
@@ -692,16 +766,18 @@ def finger_overlap(anatomy: Anatomy, segment_poses: np.ndarray, chain=None) -> n
         rad.append(radii)
         fin.append(np.full(len(radii), finger_of[s]))
     pts, rad, fin = np.concatenate(pts, axis=1), np.concatenate(rad), np.concatenate(fin)
-    rows = np.arange(len(fin)) if chain is None else np.flatnonzero(fin == finger_of[int(list(chain)[0])])
-    other = fin[rows][:, None] != fin[None, :]
-    d = np.linalg.norm(pts[:, rows, None, :] - pts[:, None, :, :], axis=-1)        # (K, R, P)
-    depth = (rad[rows][:, None] + rad[None, :]) - d
-    depth = np.where(other[None], depth, -np.inf)
-    return np.maximum(depth.max(axis=(1, 2)), 0.0)
+    if chain is None:           # every pair of points of two different fingers, once
+        i, j = np.nonzero(np.triu(fin[:, None] != fin[None, :]))
+    else:                       # the chain's points against the other fingers'
+        i, j = np.nonzero((fin[:, None] == finger_of[int(list(chain)[0])]) & (fin[None, :] != fin[:, None]))
+    diff = pts[:, i] - pts[:, j]                                                   # (K, M, 3)
+    d = np.sqrt(np.einsum("kmi,kmi->km", diff, diff))
+    depth = (rad[i] + rad[j])[None, :] - d
+    return np.maximum(depth.max(axis=1), 0.0) if len(i) else np.zeros(len(segment_poses))
 
 
 def closed_hand_energy(prior, surface, anatomy: Anatomy, segment_poses: np.ndarray, angles: np.ndarray,
-                       settings: "GraspSettings", segments=None) -> np.ndarray:
+                       settings: "GraspSettings", segments=None, closing=None, overlap=None) -> np.ndarray:
     """The energy of closed hands: sum over segments of V2 + V3 + V4 plus the angle terms of the
     compatibilities (sum of (excess / sigma_angle)^2 over the joints' DoFs; the proximity term
     of a closed hand is zero), plus (overlap / sigma_inter)^2 with ``finger_overlap``: on the
@@ -710,6 +786,10 @@ def closed_hand_energy(prior, surface, anatomy: Anatomy, segment_poses: np.ndarr
 
     segment_poses : (K, 16, 4, 4) segment -> object; angles : (K, 15, 3) radians
     segments : the segment indices to count (default all 16); the angle terms of their joints
+    closing : {segment: cKDTree of its contact points} (:func:`contact_trees`): adds the
+        contact-closing term (gap / contact_closing)^2 of :func:`contact_gap` for those segments
+    overlap : (K,) metres, the hands' finger_overlap when the caller knows it (the whole hand moved
+        rigidly keeps it), else it is computed
     """
     from .kinematics import limit_excess
 
@@ -723,17 +803,23 @@ def closed_hand_energy(prior, surface, anatomy: Anatomy, segment_poses: np.ndarr
     joints = [s - 1 for s in segments if s > 0]
     excess = limit_excess(angles, anatomy.side)[:, joints]
     total_v += np.sum((excess / settings.sigma_angle) ** 2, axis=(1, 2))
+    if closing and settings.contact_closing > 0:
+        for s in segments:
+            if s in closing:
+                total_v += (contact_gap(closing[s], anatomy, s, segment_poses[:, s]) / settings.contact_closing) ** 2
     if settings.finger_overlap:
         fingers = [s for s in segments if s > 0]
         chain = None if len(segments) == N_SEGMENTS or not fingers else fingers
         if chain is None or any(s in OVERLAP_SEGMENTS for s in chain):
-            total_v += (finger_overlap(anatomy, segment_poses, chain) / settings.sigma_inter) ** 2
+            if overlap is None or chain is not None:
+                overlap = finger_overlap(anatomy, segment_poses, chain)
+            total_v += (np.asarray(overlap, dtype=float) / settings.sigma_inter) ** 2
     total_v[~np.isfinite(total_v)] = np.inf
     return total_v
 
 
 def refine_closed_hand(prior, surface, anatomy: Anatomy, pose: HandPose, settings: "GraspSettings",
-                       ranges, rng: np.random.Generator):
+                       ranges, rng: np.random.Generator, closing=None):
     """Coordinate descent on the closed hand; a generator yielding (HandPose, energy) per round.
 
     Round r (kernel scale ``refine_scale * shrink^r`` of the per-segment ranges): the palm's
@@ -751,7 +837,7 @@ def refine_closed_hand(prior, surface, anatomy: Anatomy, pose: HandPose, setting
     n = max(settings.samples // 2, 2)
     current = HandPose(pose.palm.copy(), pose.angles.copy())
     poses = forward_kinematics(anatomy, current)[None]
-    energy = closed_hand_energy(prior, surface, anatomy, poses, current.angles[None], settings)[0]
+    energy = closed_hand_energy(prior, surface, anatomy, poses, current.angles[None], settings, closing=closing)[0]
     for r in range(settings.refine_rounds):
         scale = settings.refine_scale * settings.shrink ** r
         # the palm (the whole hand rigidly)
@@ -762,7 +848,10 @@ def refine_closed_hand(prior, surface, anatomy: Anatomy, pose: HandPose, setting
         palms[:, :3, 3] = current.palm[:3, 3] + d_t @ current.palm[:3, :3].T
         angles = np.broadcast_to(current.angles, (n,) + current.angles.shape).copy()
         trial = forward_kinematics(anatomy, HandPose(palms, angles))
-        values = closed_hand_energy(prior, surface, anatomy, trial, angles, settings)
+        # a rigid motion of the whole hand keeps the fingers' overlap: computed once
+        same = np.full(n, finger_overlap(anatomy, trial[:1])[0]) if settings.finger_overlap else None
+        values = closed_hand_energy(prior, surface, anatomy, trial, angles, settings, closing=closing,
+                                    overlap=same)
         best = int(np.argmin(values))
         if values[best] < energy:
             current, energy = HandPose(palms[best], current.angles.copy()), float(values[best])
@@ -774,7 +863,8 @@ def refine_closed_hand(prior, surface, anatomy: Anatomy, pose: HandPose, setting
             angles[:, joints] += rng.uniform(-1.0, 1.0, (n, 3, 3)) * half * JOINT_HAS_DOF[joints]
             angles[0] = current.angles                                                # the current one
             trial = forward_kinematics(anatomy, HandPose(np.broadcast_to(current.palm, (n, 4, 4)), angles))
-            values = closed_hand_energy(prior, surface, anatomy, trial, angles, settings, segments=chain)
+            values = closed_hand_energy(prior, surface, anatomy, trial, angles, settings, segments=chain,
+                                        closing=closing)
             best = int(np.argmin(values))
             if best != 0 and values[best] < values[0]:
                 energy += float(values[best] - values[0])
@@ -800,7 +890,7 @@ def iter_synthesize_grasp(prior, anatomy: Anatomy, surface, settings: GraspSetti
     if not isinstance(anatomy, Anatomy):
         raise InvalidInputError(f"anatomy must be a core.anatomy.Anatomy, not {type(anatomy).__name__}")
     began = time.perf_counter()
-    total = settings.levels + settings.refine_rounds + 3
+    total = settings.levels + settings.refine_rounds + settings.closing_rounds + 3
     yield 0, total, "preparing the prior"
     if not _same_anatomy(getattr(prior, "anatomy", None), anatomy):
         prior = prior.retargeted(anatomy)
@@ -872,6 +962,16 @@ def iter_synthesize_grasp(prior, anatomy: Anatomy, surface, settings: GraspSetti
                 f"{len(starts)}), energy {value:.1f}"
         if value < best_value:
             best_value, pose = value, refined
+    # 4. contact closing (ours): the winner refined once more with the contact-closing term
+    closing = contact_trees(prior, closing_segments(prior, settings))
+    if closing and settings.closing_rounds > 0:
+        import dataclasses
+
+        closing_settings = dataclasses.replace(settings, refine_rounds=settings.closing_rounds)
+        for step, (pose, value) in enumerate(refine_closed_hand(prior, surface, anatomy, pose, closing_settings,
+                                                                ranges, rng, closing)):
+            yield 2 + settings.levels + settings.refine_rounds + step, total, \
+                f"contact closing {step + 1} of {settings.closing_rounds}, energy {value:.1f}"
     segment_poses = forward_kinematics(anatomy, pose)
     keypoints = keypoints_from_segments(anatomy, segment_poses)
     from .graspmetrics import grasp_metrics

@@ -141,6 +141,70 @@ def test_bad_arguments_raise_clear_errors(training, box_surface):
         GraspSettings(contact_segments=("index_tip",))
     with pytest.raises(InvalidInputError, match="sigma_inter must be a positive number"):
         GraspSettings(sigma_inter=0.0)
+    with pytest.raises(InvalidInputError, match="contact_closing must be a number of metres >= 0"):
+        GraspSettings(contact_closing=-0.001)
+    with pytest.raises(InvalidInputError, match="closing_rounds must be a whole number >= 0"):
+        GraspSettings(closing_rounds=-1)
+
+
+# -- contact closing (step 5) ---------------------------------------------------------------
+def test_contact_gap_is_the_skin_distance_to_the_nearest_contact_point(box_surface):
+    from scipy.spatial import cKDTree
+
+    from core.anatomy import default_anatomy
+    from core.grasp import contact_gap
+
+    anatomy = default_anatomy()
+    radius = hand_volume(anatomy)[INDEX_DP][1].max()
+    # contact points on the cube's top face (z = 0.05) under the phalanx, 0.5 mm apart
+    xs, ys = np.meshgrid(np.arange(-0.02, 0.03, 0.0005), np.arange(-0.01, 0.0105, 0.0005))
+    contacts = np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, 0.05)], axis=1)
+    heights = np.array([radius + 0.003, radius + 0.0005, radius - 0.001, 0.05])
+    gap = contact_gap(cKDTree(contacts), anatomy, INDEX_DP, _lying_on_top(heights))
+    # analytic: the thickest sphere is `height - radius` above the points below it
+    np.testing.assert_allclose(gap[:3], [0.003, 0.0005, 0.0], atol=5e-5)
+    assert gap[3] == pytest.approx(0.01)                       # capped
+    # contact points elsewhere on the face: the gap is to them, not to the surface
+    far = contacts.copy()
+    far[:, 1] += 0.04                                          # the nearest row is 30 mm aside
+    gap = contact_gap(cKDTree(far), anatomy, INDEX_DP, _lying_on_top(heights[2:3]), cap=0.05)[0]
+    assert gap == pytest.approx(np.hypot(0.03, heights[2]) - radius, abs=5e-5)
+
+
+def test_closing_acts_on_the_segments_that_touched_in_every_sequence(training):
+    import dataclasses
+
+    from core.grasp import closing_segments, has_contacts
+
+    prior = training[2]
+    touched = [s for s in range(1, 16) if has_contacts(prior, s)]
+    assert touched and closing_segments(prior, GraspSettings()) == touched
+    presence = prior.contact_presence.copy()
+    presence[INDEX_DP] = 0.5
+    fewer = closing_segments(dataclasses.replace(prior, contact_presence=presence), GraspSettings())
+    assert INDEX_DP in touched and INDEX_DP not in fewer and len(fewer) == len(touched) - 1
+    assert closing_segments(prior, GraspSettings(contact_closing=0.0)) == []
+    assert closing_segments(prior, GraspSettings(contact_segments=("thumb_dp",))) == [THUMB_DP]
+
+
+def test_the_closing_stage_never_raises_its_energy(training, cup_surface):
+    """The contact-closing stage starts from the refinement's winner (the same random stream up
+    to there), so its energy, contact-closing term included, is at most that winner's."""
+    from core.grasp import closed_hand_energy, closing_segments, compact_prior, contact_trees
+
+    scenario, sequence, prior = training
+    prior = compact_prior(prior)
+    base = dict(samples=16, hand_samples=8, levels=2, refine_rounds=2, seed=3)
+    without = synthesize_grasp(prior, scenario.anatomy, cup_surface, GraspSettings(closing_rounds=0, **base))
+    settings = GraspSettings(closing_rounds=2, **base)
+    closed = synthesize_grasp(prior, scenario.anatomy, cup_surface, settings)
+    trees = contact_trees(prior, closing_segments(prior, settings))
+
+    def energy(result):
+        return closed_hand_energy(prior, cup_surface, scenario.anatomy, result.segment_poses[None],
+                                  result.pose.angles[None], settings, closing=trees)[0]
+
+    assert energy(closed) <= energy(without) + 1e-6
 
 
 # -- synthesis ------------------------------------------------------------------------------
@@ -376,7 +440,8 @@ def test_the_grasp_is_never_worse_than_the_best_observed_hand(training, cup_surf
 
     scenario, _, prior = training
     prior = compact_prior(prior)
-    settings = GraspSettings(samples=16, hand_samples=8, levels=2, refine_rounds=2)
+    # without the contact-closing stage, which minimises another energy (its own test)
+    settings = GraspSettings(samples=16, hand_samples=8, levels=2, refine_rounds=2, closing_rounds=0)
     result = synthesize_grasp(prior, scenario.anatomy, cup_surface, settings)
     observed = inverse_kinematics(scenario.anatomy, prior.samples)
     rows = closed_hand_energy(prior, cup_surface, scenario.anatomy,
