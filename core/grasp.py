@@ -131,7 +131,9 @@ Choices the thesis leaves open (with reasons):
   only, the index's proximal phalanx of a cup_medium prior transferred to
   cup_big hovered 2.0-2.6 mm off the handle (seeds 0-2), with V3 on all
   0.2-0.4 mm, penetration and violation unchanged (benchmarks/bench_grasp.py's
-  cases). A segment without contacts in the prior has V3 = 0; the palm
+  cases). With the contact-closing stage (which acts on the same segments),
+  distal only leaves index_ip 2.6-4.0 mm off the big handle, all 1.2-1.4 mm.
+  A segment without contacts in the prior has V3 = 0; the palm
   collects none.
 * The local sampling's kernels are the hand tracker's defaults
   (``core.handsampling.default_ranges`` for the anatomy) times
@@ -146,9 +148,10 @@ Choices the thesis leaves open (with reasons):
 Speed: per round 16 x (samples + hand_samples + 1) potentials and 15
 compatibility matrices of that size, then the refinement; signed distances
 are exact only near the object (a 4 mm distance grid, built once per
-surface, bounds the rest). About 1.4 s of CPU with the defaults (1.37-1.42 s
-before the contact-closing stage); the wall-clock time depends on the load of
-this shared 2-core machine (``benchmarks/bench_grasp.py``).
+surface, bounds the rest). 1.2-1.5 s of CPU with the defaults on the
+benchmark's transfers (1.4 s before the contact-closing stage and the cheaper
+finger_overlap); the wall-clock time depends on the load of this shared 2-core
+machine (``benchmarks/bench_grasp.py``).
 
 Known limits (measured, see the benchmark and docs/grasp.md):
 
