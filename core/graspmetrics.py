@@ -54,6 +54,12 @@ against the object's closed mesh:
     joints have an abduction range of 0..0, so an abducted hinge counts as
     its abduction (as in the tracker's soft-limit penalty). Gaps between
     segments (root offsets) are not angles and are not counted.
+``finger_overlap_mm``
+    The deepest overlap of two different fingers' swept spheres
+    (``core.grasp.finger_overlap``), millimetres: the thesis's "strong
+    self-intersection of two fingers" (figure 5.16), which the hand-object
+    metrics do not see. Flagged grasps of the benchmark overlap by 4.2-5.0 mm,
+    valid ones by at most 0.4 mm (docs/grasp.md).
 
 Inside and outside (choices the thesis leaves open):
 
@@ -476,9 +482,10 @@ def grasp_metrics(anatomy: Anatomy, segment_poses, surface: ObjectSurface,
     voxel : edge of the voxels of the penetration volume, metres (0.0001-0.02)
 
     Returns {"max_penetration_mm": float, "penetration_volume_cm3": float,
-    "voxel_mm": float, "contact_mm": {segment: float}, "anatomical_violation_deg": float}
-    (definitions in the module docstring).
+    "voxel_mm": float, "contact_mm": {segment: float}, "anatomical_violation_deg": float,
+    "finger_overlap_mm": float} (definitions in the module docstring).
     """
+    from .grasp import finger_overlap
     from .kinematics import inverse_kinematics, limit_excess
 
     if not isinstance(anatomy, Anatomy):
@@ -503,7 +510,8 @@ def grasp_metrics(anatomy: Anatomy, segment_poses, surface: ObjectSurface,
             "penetration_volume_cm3": round(volume * 1e6, 6),
             "voxel_mm": round(voxel * 1000.0, 6),
             "contact_mm": {k: round(v, 6) for k, v in contact_mm.items()},
-            "anatomical_violation_deg": round(violation, 6)}
+            "anatomical_violation_deg": round(violation, 6),
+            "finger_overlap_mm": round(float(finger_overlap(anatomy, poses[None])[0]) * 1000.0, 6)}
 
 
 # =====================================================================================

@@ -18,7 +18,7 @@ from core.objects import make_object
 from core.scenarios import cup_grasp
 
 KEYS = {"max_penetration_mm", "penetration_volume_cm3", "voxel_mm", "contact_mm",
-        "anatomical_violation_deg"}
+        "anatomical_violation_deg", "finger_overlap_mm"}
 
 
 @pytest.fixture(scope="module")
@@ -393,3 +393,25 @@ def test_a_volume_grid_too_fine_for_memory_asks_for_a_larger_voxel(anatomy, rest
     monkeypatch.setattr(graspmetrics, "MAX_CELLS", 2000)
     with pytest.raises(InvalidInputError, match="choose a larger voxel than 1 mm"):
         grasp_metrics(anatomy, rest_poses, surface, contact_segments=None)
+
+
+def test_finger_overlap_small_for_a_flat_hand_and_the_depth_of_two_crossed_fingers(anatomy, rest_poses):
+    """The fingers' self-intersection (thesis figure 5.16): in the flat rest hand the neighbours'
+    spheres only touch (0.5 mm); index and middle abducted into each other overlap by what
+    core.grasp.finger_overlap measures, several millimetres."""
+    from core.grasp import finger_overlap
+
+    far = ObjectSurface(*_box_far())
+    assert grasp_metrics(anatomy, rest_poses, far)["finger_overlap_mm"] < 1.0
+    angles = np.zeros((15, 3))
+    angles[JOINT_NAMES.index("index_mcp"), 1] = np.radians(-25.0)
+    angles[JOINT_NAMES.index("middle_mcp"), 1] = np.radians(25.0)
+    crossed = forward_kinematics(anatomy, HandPose(np.eye(4), angles))
+    overlap = grasp_metrics(anatomy, crossed, far)["finger_overlap_mm"]
+    assert overlap > 3.0
+    assert overlap == pytest.approx(finger_overlap(anatomy, crossed[None])[0] * 1000.0, abs=1e-6)
+
+
+def _box_far():
+    box = trimesh.creation.box(extents=(0.05, 0.05, 0.05))
+    return box.vertices + np.array([0.5, 0.5, 0.5]), box.faces
