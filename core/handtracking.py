@@ -116,6 +116,16 @@ class HandTrackSettings:
     self_occlusion : data this much closer than the model is self-occlusion (thesis 10 mm)
     thickness_scale, broadness_scale : the primitives' size against the anatomy (4.2.2)
     range_scale : scales every segment's proposal ranges (core.handsampling defaults)
+    palm_range_scale : a further factor on the palm's proposal ranges (core.handsampling's
+        PALM_RANGES, 15 mm and 10-15 degrees). The palm has no observation model (4.3.1): its
+        samples are weighed only by the constraints to its children and the dynamic prior, so
+        wide palm proposals let the fingers' likelihoods, which all prefer phalanges slid a few
+        millimetres toward the palm (a capsule's tip is fuller than the skin's tapered one),
+        drag the whole hand along its fingers; the ICP (4.3.4) is the palm's measurement of its
+        motion. Measured on the default fist at 320x240, 160 frames, mean frame error for the
+        sampling seeds 0 / 1 / 2: 1.0: 17.6 / 18.1 / 15.3 mm, 0.3: 11.5 / 11.6 / 12.4 mm; 0.3
+        lets a start 6 mm beside the hand drift (3.9 mm after 6 frames), 0.5 (with the colour
+        segmented first, ``frame_skin``): 8.5 / 6.3 mm (docs/tracking.md has the whole table)
     stride : pixel stride of the patches (2 halves the work at 640x480)
     velocity : share of the last frame's joint motion the prediction carries on (1 = constant velocity)
     prediction : "chain" (every segment's motion relative to its parent; the palm's from the ICP)
@@ -162,6 +172,7 @@ class HandTrackSettings:
     thickness_scale: float = 1.0
     broadness_scale: float | None = None
     range_scale: float = 1.0
+    palm_range_scale: float = 0.5
     stride: int = 1
     velocity: float = 0.75
     prediction: str = "chain"
@@ -187,7 +198,7 @@ class HandTrackSettings:
         if not 0.0 < self.skin_theta < 1.0:
             raise InvalidInputError(f"tracker setting skin_theta must lie between 0 and 1, not {self.skin_theta!r}")
         for name in ("shrink", "sigma_obs", "sigma_prox", "sigma_angle", "self_occlusion",
-                     "thickness_scale", "range_scale", "icp_distance", "region_margin", "prior_weight",
+                     "thickness_scale", "range_scale", "palm_range_scale", "icp_distance", "region_margin", "prior_weight",
                      "prior_gate"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float, np.floating)) and np.isfinite(value) and value > 0):
@@ -346,6 +357,8 @@ class HandTracker:
             raise InvalidInputError(f"initial segment poses must be finite (16, 4, 4), not {poses.shape}")
         self.shapes = tracker_shapes(anatomy, self.settings.thickness_scale, self.settings.broadness_scale)
         self.ranges = [r.scaled(self.settings.range_scale) for r in default_ranges(anatomy)]
+        # the palm has no observation (4.3.1): its proposal stays close to the ICP's prediction
+        self.ranges[0] = self.ranges[0].scaled(self.settings.palm_range_scale)
         self.rng = np.random.default_rng(self.settings.seed)
         self.current = poses.copy()     # the estimate of the last frame
         self.previous = None            # the frame before (for the velocity)
@@ -621,14 +634,29 @@ class HandTracker:
 # ---------------------------------------------------------------------------
 # recordings
 
-def frame_skin(frame, theta: float = 0.15) -> np.ndarray:
+def frame_skin(frame, theta: float = 0.15, color_first: bool = False) -> np.ndarray:
     """(H, W) bool skin pixels of a frame: the skin colour segmentation (thesis 3.2, threshold
-    ``theta``) where the frame has colour, otherwise every pixel with depth (depth only)."""
+    ``theta``) where the frame has colour, otherwise every pixel with depth (depth only); skin
+    only where the depth is valid.
+
+    color_first : (the tracker's choice) segment the colour on its own (the detector's median
+        filter sees the colour image only) and remove the pixels without depth afterwards.
+        Segmenting with the depth (``SkinDetector.segment(color, depth)``, the default here for
+        the other callers) counts pixels without depth as non-skin inside the filter: where
+        structured light fails on a fast finger (thesis figure 3.2; the default sensor model
+        drops 50-77 % of a curling fingertip's pixels) the filter then also removes the finger's
+        pixels that kept their depth, and they become non-skin points, object occluders (4.3.2)
+        or distances to the palm's skin (eq. 4.1), instead of the finger they are. Measured on
+        the default fist, frame 18 at 320x240: of the true distal phalanges' pixels 0 % were
+        skin that way, 18-27 % (all with depth but 0-12 %) with the colour segmented first"""
     depth = np.asarray(frame.depth, dtype=float)
-    valid = np.isfinite(depth) & (depth > 0)
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(depth) & (depth > 0)
     if frame.color is None:
         return valid
     from .scanning import skin_detector
+    if color_first:
+        return np.asarray(skin_detector(theta).segment(frame.color), dtype=bool) & valid
     return np.asarray(skin_detector(theta).segment(frame.color, depth), dtype=bool) & valid
 
 
@@ -705,7 +733,8 @@ def track_recording(path, settings: HandTrackSettings | None = None, init_keypoi
                         f"{source}: frame {frame.index} has no /object/pose; tracking with a prior needs the "
                         f"object's pose in every tracked frame: track it first (hoi track-object {path} "
                         f"--mesh MESH.ply -o OBJECT.mcap) and give --object OBJECT.mcap")
-            poses, occluded = tracker.step(depth, frame_skin(frame, settings.skin_theta), object_pose)
+            poses, occluded = tracker.step(depth, frame_skin(frame, settings.skin_theta, color_first=True),
+                                           object_pose)
             result.frames.append(frame.index)
             result.timestamps_ns.append(frame.timestamp_ns)
             result.segments.append(poses)

@@ -190,6 +190,7 @@ def test_the_sink_keeps_frames_of_a_stopped_job(fist):
 @pytest.mark.parametrize("options, message", [
     ({"samples": 0}, "samples"), ({"keep": 9, "samples": 8}, "keep"), ({"sigma_obs": -1.0}, "sigma_obs"),
     ({"velocity": 2.0}, "velocity"), ({"skin_theta": 1.5}, "skin_theta"), ({"prediction": "joint"}, "prediction"),
+    ({"palm_range_scale": 0.0}, "palm_range_scale"),
 ])
 def test_settings_are_checked(options, message):
     with pytest.raises(InvalidInputError, match=message):
@@ -334,3 +335,49 @@ def test_hoi_track_prior_bad_arguments(fist, tmp_path):
     no_mesh = hoi("track", path, "--prior", tmp_path / "prior.npz", "--correspondences", pairs, "-o", tmp_path / "t.mcap")
     assert no_mesh.returncode == 2 and "carries no object mesh (attachment object.ply)" in no_mesh.stderr
     assert not (tmp_path / "t.mcap").exists()
+
+
+def test_the_palm_proposal_is_narrowed():
+    """palm_range_scale shrinks only the palm's kernel (the palm has no observation, thesis 4.3.1)."""
+    from core.anatomy import default_anatomy
+    from core.handsampling import default_ranges
+    from core.handtracking import HandTracker
+    from core.kinematics import HandPose, forward_kinematics
+
+    anatomy = default_anatomy("right")
+    palm = np.eye(4)
+    palm[2, 3] = 0.7
+    poses = forward_kinematics(anatomy, HandPose(palm, np.zeros((15, 3))))
+    K = np.array([[525.0, 0, 160], [0, 525.0, 120], [0, 0, 1]])
+    base = default_ranges(anatomy)
+    tracker = HandTracker(anatomy, poses, K, (240, 320), HandTrackSettings(palm_range_scale=0.25))
+    assert tracker.ranges[0].translation == pytest.approx(np.array(base[0].translation) * 0.25)
+    assert tracker.ranges[0].rotation == pytest.approx(np.array(base[0].rotation) * 0.25)
+    for s in range(1, 16):
+        assert tracker.ranges[s] == base[s]
+
+
+def test_skin_with_holes_in_the_depth_stays_skin():
+    """frame_skin(color_first=True), the tracker's: a skin-coloured patch whose depth is 60 %
+    missing (structured light on a fast finger) keeps every pixel that has depth as skin; the
+    detector's filter over colour and depth together drops most of them."""
+    from types import SimpleNamespace
+
+    from core.handtracking import frame_skin
+
+    color = np.zeros((40, 40, 3), np.uint8)
+    color[:] = (40, 90, 200)                        # blue: not skin
+    color[10:30, 10:30] = (220, 160, 130)           # skin colour
+    depth = np.full((40, 40), 0.7)
+    holes = np.random.default_rng(0).random((40, 40)) < 0.6
+    depth[holes] = np.nan
+    frame = SimpleNamespace(depth=depth, color=color)
+    inside = np.zeros((40, 40), bool)
+    inside[12:28, 12:28] = True
+    ours = frame_skin(frame, 0.15, color_first=True)
+    joint = frame_skin(frame, 0.15)
+    assert ours[inside & ~holes].all()
+    assert joint[inside & ~holes].mean() < 0.5
+    outside = np.ones((40, 40), bool)
+    outside[10:30, 10:30] = False
+    assert not ours[outside].any() and not ours[holes].any()
