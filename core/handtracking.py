@@ -63,6 +63,12 @@ samples: cup 10.4 -> 7.4 mm, phone 10.6 -> 11.1 mm, camera 7.3 -> 7.8 mm):
   long sequences (fist, 160 frames: 28-31 mm, measured with other choices
   then under test).
 
+* Skin is the colour segmentation alone, pixels without depth removed after it
+  (``frame_skin(color_first=True)``), and the palm's proposal is half its default range
+  (``palm_range_scale``): fist at 320x240, 160 frames, 17.6 -> 8.5 mm, at 640x480 9.8 -> 7.9 mm;
+  the error of 40 frames now falls with N (32 / 64 / 128: 9.4 / 8.1 / 7.7 mm, before 5.9 /
+  10.1 / 11.3); occlusion level 3 7.9 -> 8.3 mm (docs/tracking.md, "Why more samples hurt").
+
 What did not help (the same measurements): a point-to-plane data-to-model ICP
 (it restores a hand slid along its fingers but converges 3-8 mm and 2-7
 degrees off the true pose); excluding model pixels at grazing angles; growing
