@@ -113,7 +113,8 @@ def run():
         "ok": ok,
         "notes": ["The avoidance is most of a sample shot's time (a Gauss-Newton over every penetrating "
                   "frame, 30 iterations); the goal of 1 s is met without it and missed with it.",
-                  f"Median of {REPEATS} runs (the sample shots: 3), one process, the model trained once beforehand (not timed). "
+                  f"Median of {REPEATS} runs (the sample shots: 3), one process, the model trained once beforehand (not timed); "
+                  f"load average {__import__('os').getloadavg()[0]:.1f} at the end. "
                   f"Keys: " + "; ".join(f"frames {k['first']}-{k['last']} {k['how']} {k['seconds']:.3f} s, "
                                         f"pad miss {k['miss_mm'][0]:.2f} mm" for k in keys)
                   + ". Hand transitions: " + "; ".join(f"{p['before']}->{p['after']} frames {p['first']}-{p['last']} "
