@@ -79,7 +79,10 @@ Choices the thesis leaves open (with reasons):
   0.1 mm, state): an unchanged key is reused, a moved one is recomputed. A moved key whose
   segments match a cached key of the same state within ``edit_radius`` 30 mm starts from that
   key and is only polished (a drag of a contact point in the viewport costs milliseconds, not
-  a new belief propagation); ``edit_radius=0`` always runs synthesize_grasp.
+  a new belief propagation); ``edit_radius=0`` always runs synthesize_grasp. When the polished
+  key's pad ends more than ``EDIT_TOLERANCE`` (1 mm) from its point (the key's avoidance pushed
+  it off), the key is synthesized anew and the one with the smaller miss kept (measured on
+  phone_dial: a dialled key 3.0 mm off and 3.3 mm of penetration became 0.2 mm and 0.3 mm).
 * **Retargeting.** The trained priors, mean poses and replays are of the demonstrating hand
   (``TrainedObject.anatomy``); priors go through ``HandPrior.retargeted``, poses and replays
   through core.retarget.retarget_pose (fingertips kept, palm moved). The root offsets retargeting
@@ -423,6 +426,10 @@ def _finger_dofs(segment: int):
 SETTLE = 1e-9
 
 
+#: metres: an edited key whose pad ends farther than this from its point is synthesized anew
+EDIT_TOLERANCE = 0.001
+
+
 def _settled(values: np.ndarray) -> np.ndarray:
     """``values`` rounded to SETTLE: the same result on every run.
 
@@ -621,6 +628,24 @@ class Synthesizer:
             if start is not None:
                 how = "edited"
                 self.edits += 1
+        pose, miss = self._solve_key(start, wishes, targets, segs, state, parts)
+        if how == "edited" and miss.max() > EDIT_TOLERANCE:
+            # polishing the neighbouring key did not reach (a pad more than 1 mm off its point, the
+            # avoidance having pushed it away): a new grasp synthesis, and the better of the two
+            fresh, fresh_miss = self._solve_key(None, wishes, targets, segs, state, parts)
+            if fresh_miss.max() < miss.max():
+                pose, miss, how = fresh, fresh_miss, "grasp after edit"
+        info = {"segments": [n for n, _ in wishes], "points": [p.tolist() for _, p in wishes], "state": int(state),
+                "how": how, "miss_mm": (miss * 1e3).round(3).tolist(),
+                "seconds": round(time.perf_counter() - began, 4), "cached": False}
+        pose = HandPose(pose.palm.copy(), pose.angles.copy())
+        self.cache[key] = (pose, info)
+        return pose, dict(info)
+
+    def _solve_key(self, start, wishes, targets, segs, state: int, parts):
+        """One contact key: from ``start`` (a HandPose; None: a new grasp synthesis with the wishes
+        as the prior's contacts), polished onto the wish points and kept out of the object's
+        ``parts``; returns (HandPose, (W,) metres each pad's miss)."""
         surface = self.surface()
         if start is None:
             prior = self.prior(state)
@@ -650,12 +675,7 @@ class Synthesizer:
                                                   key_settings)
             pose = HandPose(palm1[0], angles1[0])
         miss = np.linalg.norm(_pad_points(self.anatomy, pose, segs) - np.array([p for _, p in targets]), axis=1)
-        info = {"segments": [n for n, _ in wishes], "points": [p.tolist() for _, p in wishes], "state": int(state),
-                "how": how, "miss_mm": (miss * 1e3).round(3).tolist(),
-                "seconds": round(time.perf_counter() - began, 4), "cached": False}
-        pose = HandPose(pose.palm.copy(), pose.angles.copy())
-        self.cache[key] = (pose, info)
-        return pose, dict(info)
+        return pose, miss
 
     # -- the shot ------------------------------------------------------------------------------
     def _lifted(self, angles: np.ndarray, palm: np.ndarray, segments) -> np.ndarray:
