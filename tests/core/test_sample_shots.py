@@ -146,3 +146,17 @@ def shot_anatomy():
     from core.anatomy import default_anatomy
 
     return default_anatomy()
+
+
+def test_phone_dial_core_path_meets_the_contact_and_penetration_goals(synthesized):
+    """The shot as core synthesizes it from shots.object_animation with the default anatomy (not the
+    .blend's keys and the rig's stored anatomy, which tests/blender/test_sample_scenes.py measures):
+    every dialled key's pad within 1 mm of its point (an edited key that misses is synthesized anew),
+    and on every frame the skinned mesh within 2 mm of each active contact and at most 2 mm inside."""
+    from core.shotmetrics import shot_metrics
+
+    shot, animation, model, hand = synthesized["phone_dial"]
+    keys = [k for f, kind, k in hand.keys if kind == "contact"]
+    assert len(keys) == 5 and max(max(k["miss_mm"]) for k in keys) <= 1.0, [k["miss_mm"] for k in keys]
+    summary = shot_metrics(shot_anatomy(), hand.palm_object, hand.angles, animation.parts, animation.contacts).summary()
+    assert summary["max_penetration_mm"] <= 2.0 and summary["max_contact_mm"] <= 2.0, summary
