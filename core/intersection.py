@@ -32,9 +32,10 @@ This module removes it after synthesis, frame by frame, with the least change to
   degrees outside), and the regularisation W: 1 per mm of
   palm translation, 1 per degree of palm rotation, 1 per 20 degrees of joint angle (the scale of
   core.synthesis.polish_contacts). The Jacobian of the penetration residual is the nearest
-  surface normal times the sphere centre's derivative, the derivatives by finite differences of
-  the forward kinematics (all frames and all parameters in one batched call, one signed-distance
-  and closest-point query per part per iteration for all frames at once).
+  surface normal times the sphere centre's derivative, the derivatives analytic (each joint DoF
+  turns its segment's descendants about its world axis; the palm's rotation vector through SO(3)'s
+  left Jacobian: ``_point_jacobian``, tested against central differences), one signed-distance
+  and closest-point query per part per iteration for all frames at once.
 * **No jumps**: a correction that starts or ends suddenly would be a step of a few degrees in
   the animation (issue #6 allows 5 at transition boundaries); around every run of corrected
   frames the correction is eased in and out over ``ramp`` frames (12, a cosine: a 30 degree correction
@@ -78,11 +79,10 @@ class AvoidanceSettings:
     margin: float = 0.0008           # spheres are pushed this far beyond the surface, metres
     max_step: float = 0.001          # trust region per iteration: metres of palm translation
     max_turn: float = 0.035          # ... and radians of palm rotation or joint angle (2 degrees)
-    step: float = 1e-4               # finite-difference step, metres or radians
     converged: float = 1e-6          # stop when no parameter moves more than this, metres or radians
 
     def __post_init__(self):
-        for name in ("tolerance", "reach", "w_smooth", "margin", "max_step", "max_turn", "w_limit", "limit_margin_deg", "w_pen", "w_contact", "w_translation", "w_rotation", "w_angle", "damping", "step", "converged"):
+        for name in ("tolerance", "reach", "w_smooth", "margin", "max_step", "max_turn", "w_limit", "limit_margin_deg", "w_pen", "w_contact", "w_translation", "w_rotation", "w_angle", "damping", "converged"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise InvalidInputError(f"avoidance setting {name} must be a number >= 0, not {v!r}")
@@ -90,8 +90,6 @@ class AvoidanceSettings:
             raise InvalidInputError(f"avoidance setting iterations must be an int >= 1, not {self.iterations!r}")
         if not (isinstance(self.ramp, int) and self.ramp >= 0):
             raise InvalidInputError(f"avoidance setting ramp must be an int >= 0, not {self.ramp!r}")
-        if self.step <= 0:
-            raise InvalidInputError("avoidance setting step must be > 0")
 
 
 @dataclass
