@@ -11,19 +11,29 @@ and spheres" (4.2.1) whose length, thickness (front to back) and broadness
 *elliptic capsule* in its segment frame (shared/spec/hand-model.md: origin
 at the proximal keypoint, +Y along the segment, +Z palmar, +X = Y x Z):
 
-* an elliptic cylinder around the Y axis from y = y0 = 0 to y = y1, with
-  semi-axis ``radius_z`` = thickness_scale * thickness / 2 along Z (the
-  anatomy's front-to-back diameter) and ``radius_x`` = broadness_scale *
-  thickness / 2 along X;
-* closed by two end caps, the ellipsoids (spheroids when radius_x =
-  radius_z) centred on the axis at y0 and y1 with the cylinder's cross
-  section and semi-axis ``cap`` = radius_z along Y, so the capsule is smooth
-  (its cross-section is the same everywhere) and convex;
+* a tapered elliptic cylinder (an elliptic cone) around the Y axis from y = y0
+  to y = y1: at y0 its semi-axes are ``radius_z`` = thickness_scale * r(y0)
+  along Z (front to back) and ``radius_x`` = broadness_scale * r(y0) along X,
+  at y1 both times ``taper`` = r(y1) / r(y0). r(y) is the finger's radius
+  profile (``finger_profile``): half the anatomy's thickness at the proximal
+  joint, falling linearly to half the next segment's thickness at the next
+  joint; a distal phalanx narrows at its parent's rate continued over its own
+  length (the anatomy has no thickness at the tip). These are the "ruled
+  surfaces for the skin" of thesis figure 4.3a; a finger is thinner at its
+  tip than at its knuckle (default index: 9.5, 8.25, 7.25 mm at the three
+  joints, 6.8 mm at the tip's cap);
+* closed by two end caps, the ellipsoids centred on the axis at y0 and y1
+  with the cone's cross-section there and semi-axis ``cap`` (times ``taper``
+  at y1) = the Z semi-axis along Y, so the caps are round and the primitive
+  convex;
 * y1 = L (the segment length) for the proximal and middle phalanges and the
   thumb's metacarpal, whose caps at the joints overlap their neighbours'
   (the joints look round, as in the thesis's figure 4.3a); for the distal
-  phalanges y1 = L - cap, so that the rounded tip ends at the tip keypoint
-  (the anatomy's fingertip is the end of the finger).
+  phalanges y1 + taper * cap = L, so that the rounded tip ends at the tip
+  keypoint (the anatomy's fingertip is the end of the finger).
+  ``tracker_shapes(..., tapered=False)`` gives the capsules of constant
+  cross-section this module had before (fist at 640x480, 160 frames: 7.91 mm
+  mean frame error with them, 6.82 mm tapered).
 
 Default broadness (``BREADTH_TO_DEPTH``): finger breadth is slightly larger
 than finger depth at the same level. Hand anthropometric surveys of adults
@@ -43,12 +53,14 @@ at integer coordinates, the convention of ``core.render`` and
 ``core.recording.CameraCalibration.backproject``. With a direction whose z
 is 1 the ray parameter t *is* the depth z of the hit. Each ray is mapped
 into the sample's segment frame and X, Z are divided by the radii so that
-the cross section becomes the unit circle (a linear map keeps t); the
-capsule is the union of the finite cylinder and the two full ellipsoids
-(every point of the flat cylinder ends lies inside a cap), so for a camera
-outside the capsule its first hit is the smallest positive entry among the
-cylinder's near root (kept where y0 <= y <= y1) and the two ellipsoids'
-near roots. Near roots use the cancellation-free form t = g / (sqrt(D) - b)
+the cross section at y0 becomes the unit circle (a linear map keeps t; along
+Y it then grows or shrinks linearly to ``taper``); the primitive is the union
+of the finite cone and the two full ellipsoids (every point of the cone's flat
+ends lies inside a cap), so for a camera outside it its first hit is the
+smallest positive entry among the cone's near root (kept where y0 <= y <= y1)
+and the two ellipsoids'
+near roots (the cone's, tapered, is a quadratic too, written out in ``_trace``).
+Near roots use the cancellation-free form t = g / (sqrt(D) - b)
 of a t^2 + 2 b t + g = 0, and the discriminant Lagrange's form
 D = b^2 - a g = |d|^2 - |o x d|^2 (unit circle or sphere), which keeps
 float32 accurate: depths agree with a float64 brute-force ray march to
@@ -108,8 +120,11 @@ class TrackerShapes:
     radius_x : (16,) float, metres, side-to-side semi-axis (along the segment's X)
     radius_z : (16,) float, metres, front-to-back semi-axis (along Z)
     cap : (16,) float, metres, semi-axis of the end caps along Y
-    y0, y1 : (16,) float, metres, the cylinder's ends along Y (cap centres)
+    y0, y1 : (16,) float, metres, the cone's ends along Y (cap centres)
     has_model : (16,) bool, False for the palm (renders as nothing)
+    taper : (16,) float, the cross-section at y1 over the one at y0 (radius_x, radius_z and
+        cap above are those at y0; the cap at y1 has all three times ``taper``); 1 is a
+        capsule of constant cross-section. Default: ones
     """
 
     length: np.ndarray
@@ -119,9 +134,12 @@ class TrackerShapes:
     y0: np.ndarray
     y1: np.ndarray
     has_model: np.ndarray
+    taper: np.ndarray | None = None
 
     def __post_init__(self):
-        for name in ("length", "radius_x", "radius_z", "cap", "y0", "y1", "has_model"):
+        if self.taper is None:
+            object.__setattr__(self, "taper", np.ones(N_SEGMENTS))
+        for name in ("length", "radius_x", "radius_z", "cap", "y0", "y1", "has_model", "taper"):
             a = np.array(getattr(self, name), dtype=bool if name == "has_model" else float)
             if a.shape != (N_SEGMENTS,):
                 raise InvalidInputError(f"tracker shapes: {name} must have 16 values, not {a.shape}")
@@ -132,19 +150,23 @@ class TrackerShapes:
         m = self.has_model
         if np.any(self.radius_x[m] <= 0) or np.any(self.radius_z[m] <= 0) or np.any(self.cap[m] <= 0):
             raise InvalidInputError("tracker shapes: radii and caps must be positive")
+        if np.any(self.taper[m] <= 0):
+            raise InvalidInputError("tracker shapes: tapers must be positive")
         if np.any(self.y1[m] < self.y0[m]):
             raise InvalidInputError("tracker shapes: a cylinder ends before it starts (y1 < y0)")
 
     def extent(self) -> tuple[np.ndarray, np.ndarray]:
         """(16, 3) lower and upper corner of each primitive's bounding box in its segment frame, metres."""
-        lo = np.stack([-self.radius_x, self.y0 - self.cap, -self.radius_z], axis=1)
-        hi = np.stack([self.radius_x, self.y1 + self.cap, self.radius_z], axis=1)
+        wide = np.maximum(self.taper, 1.0)          # the larger of the two ends' cross-sections
+        lo = np.stack([-wide * self.radius_x, np.minimum(self.y0 - self.cap, self.y1 - self.taper * self.cap),
+                       -wide * self.radius_z], axis=1)
+        hi = np.stack([wide * self.radius_x, self.y1 + self.taper * self.cap, wide * self.radius_z], axis=1)
         return lo, hi
 
 
 def tracker_shapes(anatomy: Anatomy, thickness_scale: float = 1.0,
                    broadness_scale: float | None = None,
-                   proximal_start: dict | None = None) -> TrackerShapes:
+                   proximal_start: dict | None = None, tapered: bool = True) -> TrackerShapes:
     """The tracker's primitives for ``anatomy`` (thesis 4.2.2: elongation, thickness, broadness).
 
     thickness_scale : factor on the anatomy's front-to-back diameter (radius_z = s * thickness / 2)
@@ -153,6 +175,8 @@ def tracker_shapes(anatomy: Anatomy, thickness_scale: float = 1.0,
     proximal_start : {segment index: fraction of its length} where its primitive starts (y0);
         default PROXIMAL_START. The bases of the proximal phalanges and the thumb's metacarpal
         lie inside the palm's flesh, so their surface there is the palm's, not a capsule's
+    tapered : the phalanges narrow toward the tip (``finger_profile``); False: capsules of
+        constant cross-section (the shapes before the taper, for comparison)
     """
     for name, value in (("thickness_scale", thickness_scale), ("broadness_scale", broadness_scale)):
         if value is not None and not (np.isfinite(value) and value > 0):
@@ -160,22 +184,53 @@ def tracker_shapes(anatomy: Anatomy, thickness_scale: float = 1.0,
     if broadness_scale is None:
         broadness_scale = BREADTH_TO_DEPTH * thickness_scale
     length = np.asarray(anatomy.segment_lengths, dtype=float).copy()
+    # the radius profile along each segment: r(y) = r_joint (1 - slope y / L)
+    slope = finger_profile(anatomy) if tapered else np.zeros(N_SEGMENTS)
     half = 0.5 * np.asarray(anatomy.thickness, dtype=float)
-    radius_z = thickness_scale * half
-    radius_x = broadness_scale * half
-    cap = radius_z.copy()
-    y0 = np.zeros(N_SEGMENTS)
-    y1 = length.copy()
-    # the fingertip's cap ends at the tip keypoint; a (very short) distal phalanx keeps
-    # at least a point-like cylinder
-    y1[DISTAL_SEGMENTS] = np.maximum(length[DISTAL_SEGMENTS] - cap[DISTAL_SEGMENTS], 0.0)
-    for segment, fraction in (PROXIMAL_START if proximal_start is None else proximal_start).items():
+    starts = PROXIMAL_START if proximal_start is None else proximal_start
+    for segment, fraction in starts.items():
         if not 0.0 <= fraction < 1.0:
             raise InvalidInputError(f"proximal_start of segment {segment} must lie in 0..1, not {fraction!r}")
-        y0[segment] = min(fraction * length[segment], y1[segment])
+    y0 = np.zeros(N_SEGMENTS)
+    for segment, fraction in starts.items():
+        y0[segment] = fraction * length[segment]
+    y1 = length.copy()
+    # the fingertip's cap ends at the tip keypoint: y1 + r(y1) = L (a (very short) distal
+    # phalanx keeps at least a point-like cone)
+    d = DISTAL_SEGMENTS
+    r_tip_joint = thickness_scale * half[d]
+    y1[d] = np.maximum((length[d] - r_tip_joint) / (1.0 - r_tip_joint * slope[d] / length[d]), 0.0)
+    y0 = np.minimum(y0, y1)
+    at = 1.0 - slope * y0 / length              # the profile's factor at y0 and at y1
+    taper = (1.0 - slope * y1 / length) / at
+    radius_z = thickness_scale * half * at
+    radius_x = broadness_scale * half * at
+    cap = radius_z.copy()
     has_model = np.ones(N_SEGMENTS, dtype=bool)
     has_model[0] = False
-    return TrackerShapes(length, radius_x, radius_z, cap, y0, y1, has_model)
+    return TrackerShapes(length, radius_x, radius_z, cap, y0, y1, has_model, taper)
+
+
+def finger_profile(anatomy: Anatomy) -> np.ndarray:
+    """(16,) the relative narrowing of every phalanx from its proximal joint to its far end.
+
+    A phalanx's radius falls linearly from half its thickness at its proximal joint, r(y) =
+    r_0 (1 - slope y / L): a proximal or middle phalanx to half its child's thickness at the
+    next joint (the anatomy's thickness is given joint by joint, and a finger is a tapering
+    ruled surface, thesis figure 4.3a), a distal phalanx at the rate of its parent continued
+    over its own length (the fingertip narrows as the finger does; the anatomy has no thickness
+    at the tip). Default right hand: index 0.13 / 0.12 / 0.09. The palm's entry is 0.
+    """
+    th = np.asarray(anatomy.thickness, dtype=float)
+    length = np.asarray(anatomy.segment_lengths, dtype=float)
+    slope = np.zeros(N_SEGMENTS)
+    for chain in FINGER_SEGMENTS:
+        for k in range(2):
+            s, child = chain[k], chain[k + 1]
+            slope[s] = max(0.0, 1.0 - th[child] / th[s])
+        parent, tip = chain[1], chain[2]
+        slope[tip] = min(slope[parent] * length[tip] / length[parent], 0.5)
+    return slope
 
 
 # ----------------------------------------------------------------------------
@@ -257,7 +312,8 @@ def _project_boxes(shapes: TrackerShapes, seg: np.ndarray, T: np.ndarray, K: np.
     if K[0, 1] != 0.0:
         return _project_corners(shapes, seg, T, K)
     R, t = T[:, :3, :3], T[:, :3, 3]
-    r = np.maximum(np.maximum(shapes.radius_x[seg], shapes.radius_z[seg]), shapes.cap[seg])
+    r = np.maximum(np.maximum(shapes.radius_x[seg], shapes.radius_z[seg]), shapes.cap[seg]) \
+        * np.maximum(shapes.taper[seg], 1.0)
     ends = np.stack([t + R[:, :, 1] * shapes.y0[seg][:, None], t + R[:, :, 1] * shapes.y1[seg][:, None]], 1)
     C = ends                                                                 # (M, 2, 3) sphere centres
     rr = r[:, None]
@@ -371,9 +427,21 @@ def _trace(shapes: TrackerShapes, seg, T, K, o, size, stride):
     k = np.stack([np.stack(coef[name], axis=1) for name in names])                # (F, M, 3)
     # field value at patch pixel (i, j) = fp + i fq + j fr
     fp, fq, fr = (np.einsum("fmi,mi->fm", k, V) for V in (P, Q, R))            # (F, M) each
-    g_cyl = O[:, 0] ** 2 + O[:, 2] ** 2 - 1.0
-    g0 = g_cyl + w0 ** 2
-    g1 = g_cyl + w1 ** 2
+    # The tapered side is a cone about Y with radius rho(y) = 1 + kappa (y - y0) in this space
+    # (1 at y0, taper at y1): with e = rho at the origin's y, the quadratic is
+    # (dx^2 + dz^2 - kappa^2 dy^2) t^2 + 2 (b - kappa e dy) t + (Ox^2 + Oz^2 - e^2) = 0, and its
+    # discriminant, in the same Lagrange-like form, e^2 (dx^2 + dz^2) - cy^2
+    # - 2 kappa e dy b + kappa^2 dy^2 (Ox^2 + Oz^2) (kappa = 0: the cylinder's a - cy^2).
+    tau = shapes.taper[seg]
+    span = y1 - y0
+    kappa = np.divide(tau - 1.0, span, out=np.zeros(m), where=span > 0)
+    e = 1.0 + kappa * (O[:, 1] - y0)
+    oxz = O[:, 0] ** 2 + O[:, 2] ** 2
+    g_cone = oxz - e * e
+    g0 = oxz - 1.0 + w0 ** 2
+    # the far cap: the near cap's ellipsoid times tau, i.e. a unit sphere once every axis is
+    # divided by tau; multiplied through by tau^2, its b and cross products keep their fields
+    g1 = oxz + w1 ** 2 - tau * tau
     inv_c2 = 1.0 / (c * c)
 
     # Each primitive covers only a part of its patch: trace, per sample, the part that holds
@@ -419,16 +487,28 @@ def _trace(shapes: TrackerShapes, seg, T, K, o, size, stride):
             # Nearest hit as the largest inverse depth: misses give NaN (fmax skips it),
             # hits behind the camera negative values (below the start, 0), and no masked
             # select is needed (np.where costs ~5 ns a pixel, ten times an arithmetic op).
-            # cylinder: near root, kept where its y lies between the cap centres
-            t = col(g_cyl) / (np.sqrt(a - cy2) - F("b"))
+            # the side: near root, kept where its y lies between the cap centres
+            b = F("b")
+            if np.any(kappa[idx] != 0.0):
+                ke = col(kappa * e)
+                kdy = col(kappa) * dy
+                disc = a * col(e * e)
+                disc -= cy2
+                disc -= f32(2.0) * ke * dy * b
+                disc += kdy * kdy * col(oxz)
+                t = col(g_cone) / (np.sqrt(disc) - (b - ke * dy))
+            else:
+                t = col(g_cone) / (np.sqrt(a - cy2) - b)
             y = col(O[:, 1]) + t * dy
             inv = ((y >= col(y0)) & (y <= col(y1))) / t
-            # the two caps (unit spheres once Y is divided by c): |D_k|^2 = a + Dy^2 / c^2
+            # the two caps (unit spheres once Y is divided by c, the far one also every axis
+            # by tau): |D_k|^2 = a + Dy^2 / c^2
             a += dy * dy * col(inv_c2)
-            a -= cy2
             for k, gk in ((0, g0), (1, g1)):
                 cx, cz = F(f"cx{k}"), F(f"cz{k}")
-                disc = a - cx * cx
+                disc = a * col(tau * tau) if k == 1 else a.copy()
+                disc -= cy2
+                disc -= cx * cx
                 disc -= cz * cz
                 np.fmax(inv, (np.sqrt(disc) - F(f"b{k}")) / col(gk), out=inv)
             np.fmax(inv, f32(0.0), out=inv)
@@ -571,6 +651,6 @@ def render_full(shapes: TrackerShapes, poses, K, image_shape) -> np.ndarray:
     return depth.min(axis=0)
 
 
-__all__ = ["BREADTH_TO_DEPTH", "PHALANX_SEGMENTS", "TrackerShapes", "tracker_shapes", "render_patches",
+__all__ = ["BREADTH_TO_DEPTH", "PHALANX_SEGMENTS", "TrackerShapes", "finger_profile", "tracker_shapes", "render_patches",
            "render_sparse",
            "patch_windows", "render_full"]

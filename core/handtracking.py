@@ -121,6 +121,10 @@ class HandTrackSettings:
     sigma_angle : angle constraints, radians (thesis 10 degrees)
     self_occlusion : data this much closer than the model is self-occlusion (thesis 10 mm)
     thickness_scale, broadness_scale : the primitives' size against the anatomy (4.2.2)
+    tapered : the phalanges' primitives narrow toward the tip (``core.handpatches.finger_profile``;
+        the ruled surfaces of thesis figure 4.3a); False: capsules of constant cross-section.
+        Measured on the default fist at 640x480 (160 frames): mean frame error 7.91 -> 6.82 mm;
+        one frame tracked from the true poses of the two before (every 8th frame): 1.88 -> 1.56 mm
     range_scale : scales every segment's proposal ranges (core.handsampling defaults)
     palm_range_scale : a further factor on the palm's proposal ranges (core.handsampling's
         PALM_RANGES, 15 mm and 10-15 degrees). The palm has no observation model (4.3.1): its
@@ -177,6 +181,7 @@ class HandTrackSettings:
     self_occlusion: float = 0.010
     thickness_scale: float = 1.0
     broadness_scale: float | None = None
+    tapered: bool = True
     range_scale: float = 1.0
     palm_range_scale: float = 0.5
     stride: int = 1
@@ -361,7 +366,8 @@ class HandTracker:
         poses = np.asarray(initial_segments, dtype=float)
         if poses.shape != (N_SEGMENTS, 4, 4) or not np.all(np.isfinite(poses)):
             raise InvalidInputError(f"initial segment poses must be finite (16, 4, 4), not {poses.shape}")
-        self.shapes = tracker_shapes(anatomy, self.settings.thickness_scale, self.settings.broadness_scale)
+        self.shapes = tracker_shapes(anatomy, self.settings.thickness_scale, self.settings.broadness_scale,
+                                     tapered=self.settings.tapered)
         self.ranges = [r.scaled(self.settings.range_scale) for r in default_ranges(anatomy)]
         # the palm has no observation (4.3.1): its proposal stays close to the ICP's prediction
         self.ranges[0] = self.ranges[0].scaled(self.settings.palm_range_scale)

@@ -197,10 +197,13 @@ def _same_anatomy(a: Anatomy, b: Anatomy) -> bool:
 
 
 def _capsules(anatomy: Anatomy):
-    """Per segment (y0, y1, mean radius) of the tracker's primitive, (16,) each, metres."""
+    """Per segment (y0, y1, mean radius) of the tracker's primitive, (16,) each, metres.
+
+    The primitive without its taper (a round capsule of the joint's radius): the contact
+    threshold and the segments' diameters of 5.2-5.5 were measured with it (docs/benchmarks.md)."""
     from .handpatches import tracker_shapes
 
-    shapes = tracker_shapes(anatomy)
+    shapes = tracker_shapes(anatomy, tapered=False)
     return np.array(shapes.y0), np.array(shapes.y1), 0.5 * (np.array(shapes.radius_x) + np.array(shapes.radius_z))
 
 

@@ -8,7 +8,7 @@ from core.anatomy import default_anatomy
 from core.errors import InvalidInputError
 from core.handmodel import FINGER_SEGMENTS, SEGMENT_KEYPOINTS
 from core.handpatches import (
-    BREADTH_TO_DEPTH, TrackerShapes, patch_windows, render_full, render_patches, tracker_shapes,
+    BREADTH_TO_DEPTH, TrackerShapes, finger_profile, patch_windows, render_full, render_patches, tracker_shapes,
 )
 from core.kinematics import HandPose, forward_kinematics, keypoints_from_segments
 from core.synth import kinect_calibration
@@ -41,11 +41,17 @@ def random_samples(rng, n, distance=(0.35, 0.7)):
 
 
 def inside(shapes, s, q):
-    """Points q (..., 3) in segment s's frame inside its capsule (union of cylinder and caps)."""
-    y = np.clip(q[..., 1], shapes.y0[s], shapes.y1[s])
-    r = (q[..., 0] / shapes.radius_x[s]) ** 2 + ((q[..., 1] - y) / shapes.cap[s]) ** 2 \
-        + (q[..., 2] / shapes.radius_z[s]) ** 2
-    return r <= 1.0
+    """Points q (..., 3) in segment s's frame inside its primitive: the union of the tapered
+    side (elliptic cross-section scaled linearly from 1 at y0 to ``taper`` at y1) and the two
+    end ellipsoids (the far one times ``taper``), written down directly."""
+    rx, rz, c, y0, y1, tau = (shapes.radius_x[s], shapes.radius_z[s], shapes.cap[s], shapes.y0[s],
+                              shapes.y1[s], shapes.taper[s])
+    x, y, z = q[..., 0], q[..., 1], q[..., 2]
+    f = 1.0 + (tau - 1.0) * (y - y0) / (y1 - y0) if y1 > y0 else np.ones_like(y)
+    side = (y >= y0) & (y <= y1) & ((x / (f * rx)) ** 2 + (z / (f * rz)) ** 2 <= 1.0)
+    near = (x / rx) ** 2 + ((y - y0) / c) ** 2 + (z / rz) ** 2 <= 1.0
+    far = (x / (tau * rx)) ** 2 + ((y - y1) / (tau * c)) ** 2 + (z / (tau * rz)) ** 2 <= 1.0
+    return side | near | far
 
 
 def reference_depth(shapes, s, pose, K, pixels, step=2e-4, near=0.05, far=2.0):
@@ -84,24 +90,58 @@ def reference_depth(shapes, s, pose, K, pixels, step=2e-4, near=0.05, far=2.0):
 def test_shapes_follow_the_anatomy(shapes):
     anatomy = default_anatomy()
     assert isinstance(shapes, TrackerShapes)
-    np.testing.assert_allclose(shapes.radius_z[1:], 0.5 * anatomy.thickness[1:])
-    np.testing.assert_allclose(shapes.radius_x[1:], BREADTH_TO_DEPTH * 0.5 * anatomy.thickness[1:])
+    th, length = anatomy.thickness, anatomy.segment_lengths
     assert not shapes.has_model[0] and shapes.has_model[1:].all()
-    # proximal and middle phalanges run joint to joint; fingertips end at the tip keypoint
     distal = FINGER_SEGMENTS[:, 2]
     others = np.setdiff1d(np.arange(1, 16), distal)
-    np.testing.assert_allclose(shapes.y1[others], anatomy.segment_lengths[others])
-    np.testing.assert_allclose(shapes.y1[distal] + shapes.cap[distal], anatomy.segment_lengths[distal])
-    thick = tracker_shapes(anatomy, thickness_scale=1.2, broadness_scale=1.5)
-    np.testing.assert_allclose(thick.radius_z, 1.2 * 0.5 * anatomy.thickness)
-    np.testing.assert_allclose(thick.radius_x, 1.5 * 0.5 * anatomy.thickness)
+    # the radius profile: half the thickness at the proximal joint, half the child's at the
+    # next joint, linear between (radius_z is the profile's value where the primitive starts)
+    profile = finger_profile(anatomy)
+    for s in others:
+        child = s + 1
+        r_at = lambda y: 0.5 * th[s] * (1.0 - profile[s] * y / length[s])
+        assert r_at(length[s]) == pytest.approx(0.5 * th[child])
+        assert shapes.radius_z[s] == pytest.approx(r_at(shapes.y0[s]))
+        assert shapes.radius_z[s] * shapes.taper[s] == pytest.approx(r_at(shapes.y1[s]))
+        assert shapes.y1[s] == pytest.approx(length[s])          # joint to joint
+    # fingers narrow toward the tip; every cross-section keeps the breadth-to-depth ratio
+    assert np.all(shapes.taper[1:] < 1.0) and np.all(shapes.taper[1:] > 0.8)
+    np.testing.assert_allclose(shapes.radius_x[1:], BREADTH_TO_DEPTH * shapes.radius_z[1:])
+    # a fingertip starts at its joint and its rounded tip ends exactly at the tip keypoint
+    np.testing.assert_allclose(shapes.y0[distal], 0.0)
+    np.testing.assert_allclose(shapes.radius_z[distal], 0.5 * th[distal])
+    np.testing.assert_allclose(shapes.y1[distal] + shapes.taper[distal] * shapes.cap[distal], length[distal])
+    # without the taper: capsules of constant cross-section, as before
+    flat = tracker_shapes(anatomy, tapered=False)
+    np.testing.assert_allclose(flat.taper, 1.0)
+    np.testing.assert_allclose(flat.radius_z[1:], 0.5 * th[1:])
+    np.testing.assert_allclose(flat.y1[others], length[others])
+    np.testing.assert_allclose(flat.y1[distal] + flat.cap[distal], length[distal])
+    thick = tracker_shapes(anatomy, thickness_scale=1.2, broadness_scale=1.5, tapered=False)
+    np.testing.assert_allclose(thick.radius_z, 1.2 * 0.5 * th)
+    np.testing.assert_allclose(thick.radius_x, 1.5 * 0.5 * th)
     with pytest.raises(InvalidInputError, match="thickness_scale"):
         tracker_shapes(anatomy, thickness_scale=0.0)
     with pytest.raises(InvalidInputError, match="broadness_scale"):
         tracker_shapes(anatomy, broadness_scale=float("nan"))
 
 
-def test_render_matches_a_brute_force_ray_march(shapes, rng):
+def strongly_tapered(shapes, taper):
+    """The same primitives with every phalanx narrowing to ``taper`` (a cone far steeper than
+    a finger's, to test the tapered side's quadratic), the fingertips still ending at L."""
+    from dataclasses import replace
+
+    tau = np.full(16, float(taper))
+    y1 = np.array(shapes.y1)
+    distal = FINGER_SEGMENTS[:, 2]
+    y1[distal] = np.maximum(shapes.length[distal] - tau[distal] * shapes.cap[distal], shapes.y0[distal])
+    return replace(shapes, taper=tau, y1=y1)
+
+
+@pytest.mark.parametrize("taper", [None, 0.5, 1.3])
+def test_render_matches_a_brute_force_ray_march(shapes, rng, taper):
+    if taper is not None:
+        shapes = strongly_tapered(shapes, taper)
     seg, poses = random_samples(rng, 12)
     origins, size = patch_windows(shapes, seg, poses, K320, (240, 320), margin_px=2)
     depth = render_patches(shapes, seg, poses, K320, origins, size)
@@ -135,20 +175,31 @@ def test_side_on_capsule_depth_is_distance_minus_radius(shapes):
     # the ray through (159, 119) passes half a pixel off the axis: the ellipse of semi-axes
     # rx (camera y) and rz (camera z) about (y, z) = (0, D) meets the ray y = yr z where
     # (yr^2 / rx^2 + 1 / rz^2) z^2 - 2 D / rz^2 z + D^2 / rz^2 - 1 = 0
-    yr, r, rx = (119 - K320[1, 2]) / K320[1, 1], shapes.radius_z[s], shapes.radius_x[s]
-    qa, qb, qc = yr ** 2 / rx ** 2 + 1 / r ** 2, -2 * distance / r ** 2, distance ** 2 / r ** 2 - 1
-    exact = (-qb - np.sqrt(qb ** 2 - 4 * qa * qc)) / (2 * qa)
+    # The phalanx tapers: its cross-section at segment y is the start's times
+    # f(y) = 1 + (taper - 1) (y - y0) / (y1 - y0), and the ray meets it at y = L / 2 + x,
+    # x = (159 - cx) / fx * z its camera x at the hit (a fixed point, found by iterating).
+    def f(y):
+        return 1.0 + (shapes.taper[s] - 1.0) * (y - shapes.y0[s]) / (shapes.y1[s] - shapes.y0[s])
+
+    yr = (119 - K320[1, 2]) / K320[1, 1]
+    exact = distance
+    for _ in range(6):
+        scale = f(0.5 * L + (159 - K320[0, 2]) / K320[0, 0] * exact)
+        r, rx = shapes.radius_z[s] * scale, shapes.radius_x[s] * scale
+        qa, qb, qc = yr ** 2 / rx ** 2 + 1 / r ** 2, -2 * distance / r ** 2, distance ** 2 / r ** 2 - 1
+        exact = (-qb - np.sqrt(qb ** 2 - 4 * qa * qc)) / (2 * qa)
     assert abs(depth[v, u] - exact) < 1e-6
-    assert abs(depth[v, u] - (distance - r)) < 5e-5
+    assert abs(depth[v, u] - (distance - shapes.radius_z[s] * f(0.5 * L))) < 5e-5
     # seen from the side (+X toward the camera) the broadness shows instead
     X2, Z2 = np.array([0, 0, -1.0]), np.array([0, -1.0, 0])
     assert np.allclose(np.cross(Y, Z2), X2)
     pose2 = make_transform(np.stack([X2, Y, Z2], axis=1), [-0.5 * L, 0.0, distance])
     depth2 = render_patches(shapes, [s], pose2[None], K320, np.array([[150, 110]]), (20, 20))[0]
-    assert abs(depth2[v, u] - (distance - shapes.radius_x[s])) < 5e-5
-    # the width of the silhouette across the axis: 2 * radius seen at that distance, in pixels
+    assert abs(depth2[v, u] - (distance - shapes.radius_x[s] * f(0.5 * L))) < 5e-5
+    # the width of the silhouette across the axis (camera y is the segment's X): twice the
+    # broadness seen at that distance, in pixels
     rows = np.flatnonzero(np.isfinite(depth[:, u]))
-    width_px = 2 * shapes.radius_z[s] * K320[1, 1] / distance
+    width_px = 2 * shapes.radius_x[s] * f(0.5 * L) * K320[1, 1] / distance
     assert abs(len(rows) - width_px) <= 2
 
 
