@@ -15,27 +15,47 @@ This module removes it after synthesis, frame by frame, with the least change to
   and its pose in the object's frame on every frame (an articulated object: the phone's lid
   moves with its hinge angle); the object's signed distance is the minimum over the parts (the
   union), its outward normal the normal of the nearest part.
-* **Which frames**: those where some sphere penetrates by more than ``tolerance`` (0.3 mm); the
+* **Which frames**: those where some sphere penetrates by more than ``tolerance`` (0.3 mm), and
+  those whose active contact wish's pad is more than ``wish_tolerance`` (1 mm) off its point (a
+  contact key polished from its neighbour that did not reach: the contact term pulls it on; on
+  phone_dial this saves the new grasp synthesis of core.synthesis's edit fallback, 0.3 s); the
   spheres are pushed ``margin`` 0.8 mm beyond the surface (the metric is measured on the skinned
   mesh, whose sampled vertices lie up to 5 mm apart, and its results vary by a few tenths of a
   millimetre between runs: see docs/animation.md).
-* **Per frame, Gauss-Newton** (Levenberg-damped, ``iterations`` 15, each step inside a trust region of
-  1 mm of palm translation and 2 degrees of rotation or joint angle) over x = (palm translation
-  (3), palm rotation vector about the palm's origin (3), the flexion and abduction angles of all
-  15 joints (JOINT_HAS_DOF)), from x = 0, minimising
+* **All frames at once, Levenberg-Marquardt** over x = (palm translation (3), palm rotation
+  vector about the palm's origin (3), the flexion and abduction angles of all 15 joints
+  (JOINT_HAS_DOF)) per frame, from x = 0, minimising
   ``sum_k (w_pen (r_k - d_k))_+^2 + sum_wishes w_contact^2 |pad_s(x) - p|^2 + |W x|^2``
-  with w_pen 10 per mm, w_contact 30 per mm (an active contact wish keeps its segment's pad
-  point, core.synthesis.pad_anchor, on the wish point), w_limit 1 per degree beyond the soft
-  joint ranges of hand-model.md widened by ``limit_margin_deg`` 20 (a guard, not the anatomy: a
-  thumb pushed out of a keypad otherwise abducted its TM joint to -81 degrees, where the
-  flexion/abduction/twist decomposition flips; the demonstrated phone grip itself is up to 28
-  degrees outside), and the regularisation W: 1 per mm of
-  palm translation, 1 per degree of palm rotation, 1 per 20 degrees of joint angle (the scale of
-  core.synthesis.polish_contacts). The Jacobian of the penetration residual is the nearest
-  surface normal times the sphere centre's derivative, the derivatives analytic (each joint DoF
-  turns its segment's descendants about its world axis; the palm's rotation vector through SO(3)'s
-  left Jacobian: ``_point_jacobian``, tested against central differences), one signed-distance
-  and closest-point query per part per iteration for all frames at once.
+  plus the smoothness between consecutive solved frames (``w_smooth`` 30 times W, solved with
+  the chain: a banded Cholesky), with w_pen 10 per mm, w_contact 30 per mm (an active contact
+  wish keeps its segment's pad point, core.synthesis.pad_anchor, on the wish point), w_limit 1
+  per degree beyond the soft joint ranges of hand-model.md widened by ``limit_margin_deg`` 20 (a
+  guard, not the anatomy: a thumb pushed out of a keypad otherwise abducted its TM joint to -81
+  degrees, where the flexion/abduction/twist decomposition flips; the demonstrated phone grip
+  itself is up to 28 degrees outside), and the regularisation W: 1 per mm of palm translation, 1
+  per degree of palm rotation, 1 per 20 degrees of joint angle (the scale of
+  core.synthesis.polish_contacts). Each frame's step stays in a trust region (1 mm of palm
+  translation and 2 degrees of rotation or joint angle, ``max_step`` / ``max_turn``, times a
+  radius from 1/1000 to ``lm_radius`` 4): a step that leaves it is damped until it fits (the
+  damping per frame, ``lm_fits`` 3 more solves at most, then cut short), so that it is the best
+  step inside the region, not the Gauss-Newton step cut short (which moved along the weakly
+  regularised joints only: its cut was 20 to 35 times on the phone, and 30 steps left the thumb
+  in the keypad). Every step is measured: a chain of linked frames whose cost rose is put back
+  and its region quartered; the region grows after good steps. Stops after ``iterations`` (8)
+  or when no chain's cost is predicted to fall by more than ``stall`` (1/1000) of itself.
+  The Jacobian of the penetration residual is the nearest surface normal times the sphere
+  centre's derivative, the derivatives analytic (each joint DoF turns its segment's descendants
+  about its world axis; the palm's rotation vector through SO(3)'s left Jacobian:
+  ``_point_jacobian``, tested against central differences), one signed-distance and
+  closest-point query per part per iteration for all frames at once.
+* **Cost**: the volume's points are skinned by one sparse matrix product (``_skinning``:
+  45 times faster than gathering the influences' poses), directly in each part's frame; only the
+  points that start within ``reach`` (10 mm) of the surface are followed, and of those only the
+  ones that may have come within their radius are queried again (:class:`_TrackedDistance`);
+  the penetration before is measured once (its distances select the followed points) and after
+  only where the hand moved. On phone_dial (275 frames, 99 solved, 2 parts): 0.25 s, was 1.9 s
+  with 30 fixed-step iterations (and 0.07 to 0.03 s per contact key); a pad kept within 0.23 mm
+  of its point; penetration 0.38 mm of the skinned mesh (was 0.41 mm on the same input).
 * **No jumps**: a correction that starts or ends suddenly would be a step of a few degrees in
   the animation (issue #6 allows 5 at transition boundaries); around every run of corrected
   frames the correction is eased in and out over ``ramp`` frames (12, a cosine: a 30 degree correction
@@ -64,7 +84,7 @@ class AvoidanceSettings:
     """Parameters of :func:`avoid_penetration` (module docstring): metres, frames."""
 
     tolerance: float = 0.0003
-    iterations: int = 30
+    iterations: int = 8
     ramp: int = 12
     w_pen: float = 10.0              # per mm of penetration
     w_contact: float = 30.0          # per mm of contact miss
@@ -75,19 +95,29 @@ class AvoidanceSettings:
     limit_margin_deg: float = 20.0   # degrees (the sample phone grip's thumb is 28 beyond its range)
     damping: float = 1e-3
     w_smooth: float = 30.0            # per unit of the regularisation, between consecutive frames
-    reach: float = 0.015             # spheres farther than this from the surface are not queried, metres
+    reach: float = 0.010             # spheres farther than this from the surface are not queried, metres
     margin: float = 0.0008           # spheres are pushed this far beyond the surface, metres
     max_step: float = 0.001          # trust region per iteration: metres of palm translation
     max_turn: float = 0.035          # ... and radians of palm rotation or joint angle (2 degrees)
     converged: float = 1e-6          # stop when no parameter moves more than this, metres or radians
+    lm_initial: float = 1.0          # Levenberg-Marquardt: initial damping, cost per trust region squared
+    lm_fits: int = 3                 # ... at most this many more solves a step to fit its trust region
+    lm_radius: float = 4.0           # ... the trust region grows up to this many max_step / max_turn
+    stall: float = 1e-3              # stop when no chain's cost is predicted to fall by more than this share
+    wish_tolerance: float = 0.001    # frames whose active wish's pad is farther off are solved too, metres
 
     def __post_init__(self):
-        for name in ("tolerance", "reach", "w_smooth", "margin", "max_step", "max_turn", "w_limit", "limit_margin_deg", "w_pen", "w_contact", "w_translation", "w_rotation", "w_angle", "damping", "converged"):
+        for name in ("tolerance", "reach", "w_smooth", "margin", "max_step", "max_turn", "w_limit", "limit_margin_deg", "w_pen", "w_contact", "w_translation", "w_rotation", "w_angle", "damping", "converged", "lm_initial", "lm_radius", "stall"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise InvalidInputError(f"avoidance setting {name} must be a number >= 0, not {v!r}")
         if not (isinstance(self.iterations, int) and self.iterations >= 1):
             raise InvalidInputError(f"avoidance setting iterations must be an int >= 1, not {self.iterations!r}")
+        if not (isinstance(self.lm_fits, int) and self.lm_fits >= 0):
+            raise InvalidInputError(f"avoidance setting lm_fits must be an int >= 0, not {self.lm_fits!r}")
+        if not (isinstance(self.wish_tolerance, (int, float)) and self.wish_tolerance >= 0):
+            raise InvalidInputError(f"avoidance setting wish_tolerance must be a number >= 0 (inf: off), "
+                                    f"not {self.wish_tolerance!r}")
         if not (isinstance(self.ramp, int) and self.ramp >= 0):
             raise InvalidInputError(f"avoidance setting ramp must be an int >= 0, not {self.ramp!r}")
 
@@ -171,6 +201,83 @@ def _volume(anatomy: Anatomy):
     if len(_VOLUME_CACHE) >= 8:
         _VOLUME_CACHE.pop(next(iter(_VOLUME_CACHE)))
     _VOLUME_CACHE[key] = out
+    return out
+
+
+_SKIN_CACHE: dict = {}
+
+
+def _skinning(volume):
+    """The volume's linear blend skinning as one sparse matrix (3K, 16 * 12), CSR: row 3k + a is
+    coordinate a of point k, column 12 s + 3 a + b the entry R[a, b] of segment s's rotation and
+    12 s + 9 + a its translation t[a] (the layout of :func:`_pose_rows`). Cached per volume."""
+    import scipy.sparse
+
+    key = id(volume[0])
+    hit = _SKIN_CACHE.get(key)
+    if hit is not None and hit[0] is volume[0]:
+        return hit[1]
+    seg, local, weight, rad = volume
+    rows, cols, vals = [], [], []
+    for i in range(seg.shape[1]):
+        k = np.flatnonzero(weight[:, i])
+        s = seg[k, i]
+        for a in range(3):
+            for b in range(3):
+                rows.append(3 * k + a), cols.append(12 * s + 3 * a + b), vals.append(weight[k, i] * local[k, i, b])
+            rows.append(3 * k + a), cols.append(12 * s + 9 + a), vals.append(weight[k, i])
+    out = scipy.sparse.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                                  shape=(3 * len(rad), 12 * N_SEGMENTS))
+    if len(_SKIN_CACHE) >= 8:
+        _SKIN_CACHE.pop(next(iter(_SKIN_CACHE)))
+    _SKIN_CACHE[key] = (volume[0], out)
+    return out
+
+
+def _pose_rows(poses: np.ndarray) -> np.ndarray:
+    """(..., 16, 4, 4) segment poses -> (B, 192): per segment its rotation's 9 entries (row-major)
+    and its translation's 3, one row per pose of the leading axes."""
+    lead = poses.shape[:-3]
+    b = int(np.prod(lead)) if lead else 1
+    p = poses.reshape(b, N_SEGMENTS, 4, 4)
+    out = np.empty((b, N_SEGMENTS, 12))
+    out[..., :9] = p[..., :3, :3].reshape(b, N_SEGMENTS, 9)
+    out[..., 9:] = p[..., :3, 3]
+    return out.reshape(b, 12 * N_SEGMENTS)
+
+
+def _skinned(poses: np.ndarray, volume) -> np.ndarray:
+    """The volume points (..., K, 3) skinned by segment poses (..., 16, 4, 4): one sparse
+    matrix product (:func:`_skinning`; measured 45 times faster than gathering each point's four
+    influence poses, 1.7 ms for 166 hand poses of 1573 points)."""
+    k = len(volume[3])
+    flat = _skinning(volume) @ _pose_rows(poses).T                     # (3K, B)
+    return np.ascontiguousarray(flat.T).reshape(poses.shape[:-3] + (k, 3))
+
+
+def _pair_skinning(volume, rows: np.ndarray, cols: np.ndarray, n: int):
+    """The skinning of point cols[m] by pose rows[m] for M pairs as one sparse matrix (3M, 192 n):
+    times _pose_rows(poses).ravel() of n poses it gives the (M, 3) points (M, 3) without skinning
+    the points no pair asks for."""
+    import scipy.sparse
+
+    skin = _skinning(volume)
+    pick = (3 * cols[:, None] + np.arange(3)[None]).ravel()             # (3M,) rows of the skinning
+    sub = skin[pick]
+    offset = np.repeat(np.repeat(rows, 3) * (12 * N_SEGMENTS), np.diff(sub.indptr))
+    return scipy.sparse.csr_matrix((sub.data, sub.indices + offset, sub.indptr), shape=(len(pick), 12 * N_SEGMENTS * n))
+
+
+def _in_parts(parts, frames: np.ndarray, poses: np.ndarray):
+    """Per part, the segment poses (N, 16, 4, 4) (frame frames[i] for pose i) in the part's frame:
+    None for a part in the object's frame."""
+    out = []
+    for part in parts:
+        if part.poses is None:
+            out.append(None)
+            continue
+        inv = np.linalg.inv(np.asarray(part.poses, float)[frames])        # (N, 4, 4) object -> part
+        out.append(inv[:, None] @ poses)
     return out
 
 
@@ -286,23 +393,34 @@ def _point_jacobian(poses, axes, pivots, spin, seg, local, weight, rows) -> np.n
     out = np.zeros((m, 6 + len(_DOFS), 3))
     out[:, 0], out[:, 1], out[:, 2] = np.eye(3)                                 # translation
     blended = np.zeros((m, 3))
+    # sum_i w_i moves_i axis x (q_i - pivot) = axis x (sum_i w_i moves_i q_i - (sum_i w_i moves_i) pivot)
+    moved = np.zeros((m, len(_DOFS), 3))
+    share = np.zeros((m, len(_DOFS)))
     for i in range(seg.shape[1]):
         t = poses[rows, seg[:, i]]                                             # (M, 4, 4)
         q = np.einsum("mab,mb->ma", t[:, :3, :3], local[:, i]) + t[:, :3, 3]    # (M, 3)
         blended += weight[:, i, None] * q
-        moves = _MOVES[_DOF_SEGMENT[None, :], seg[:, i, None]]                  # (M, D)
-        arm = q[:, None, :] - pivots[rows]                                     # (M, D, 3)
-        out[:, 6:] += (weight[:, i, None] * moves)[..., None] * np.cross(axes[rows], arm)
+        w = weight[:, i, None] * _MOVES[_DOF_SEGMENT[None, :], seg[:, i, None]]   # (M, D)
+        moved += w[..., None] * q[:, None, :]
+        share += w
+    out[:, 6:] = _cross(axes[rows], moved - share[..., None] * pivots[rows])
     arm = blended - poses[rows, 0, :3, 3]
-    out[:, 3:6] = np.cross(np.swapaxes(spin[rows], 1, 2), arm[:, None, :])
+    out[:, 3:6] = _cross(np.swapaxes(spin[rows], 1, 2), arm[:, None, :])
     return out
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (3), broadcast (numpy's cross costs more in its axis handling
+    than in the arithmetic for these sizes)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def _points(anatomy, palm, angles, volume, extra=()):
     """Volume points (..., K, 3) and extra points [(segment, (3,) local)] (..., E, 3), object frame."""
-    seg, local, weight, _ = volume
     poses = forward_kinematics(anatomy, HandPose(palm, angles))         # (..., 16, 4, 4)
-    centres = _blend(poses, seg, local, weight)
+    centres = _skinned(poses, volume)
     if not extra:
         return centres, None
     es = np.array([s for s, _ in extra])
@@ -346,8 +464,12 @@ class _TrackedDistance:
         # R^T (p - t) as the row vector (p - t) R: one batched matmul (einsum was slower)
         return np.matmul((points - pose[:, :3, 3])[:, None, :], pose[:, :3, :3])[:, 0]
 
-    def __call__(self, points: np.ndarray):
+    def __call__(self, points: np.ndarray, local=None):
+        """Signed distances (M,) and normals (M, 3) of ``points`` (M, 3) in the object's frame;
+        ``local``: per part the same points in the part's frame (M, 3), or None (computed here)."""
         n_parts, m = len(self.parts), len(points)
+        if local is None:
+            local = [None] * n_parts
         first = self.previous is None
         if first:
             self.inside = np.zeros((n_parts, m), bool)
@@ -368,20 +490,21 @@ class _TrackedDistance:
                 # part): a point whose bound exceeds its reach is outside and out of reach, and is
                 # not queried; its distance stays that bound, its inside test due once it has
                 # moved by it
-                bound = signed_distance_lower_bound(part.surface, self._local(part, np.arange(m), points))
+                here = self._local(part, np.arange(m), points) if local[i] is None else local[i]
+                bound = signed_distance_lower_bound(part.surface, here)
                 sure = np.zeros(m, bool) if bound is None else bound > self.reach
                 self.last[i] = np.where(sure, bound, -np.inf) if bound is not None else -np.inf   # -inf: query
                 self.moved[i] = 0.0
                 self.slack[i] = np.where(sure, bound, -1.0) if bound is not None else -1.0
             query = np.flatnonzero(self.inside[i] | (self.last[i] - self.moved[i] <= self.reach))
             if len(query):
-                local = self._local(part, query, points[query])
+                at = self._local(part, query, points[query]) if local[i] is None else local[i][query]
                 rot = None if part.poses is None else part.poses[self.frames[query], :3, :3]
-                diff = local - part.surface.closest_points(local)
+                diff = at - part.surface.closest_points(at)
                 unsigned = np.linalg.norm(diff, axis=1)
                 check = self.slack[i, query] <= 0.0
                 if check.any():
-                    self.inside[i, query[check]] = part.surface.contains(local[check])
+                    self.inside[i, query[check]] = part.surface.contains(at[check])
                     self.slack[i, query[check]] = unsigned[check]
                 nrm = np.where(unsigned[:, None] > 1e-12, diff / np.maximum(unsigned, 1e-12)[:, None], 0.0)
                 nrm = np.where(self.inside[i, query][:, None], -nrm, nrm)
@@ -401,6 +524,13 @@ def sphere_penetration(anatomy: Anatomy, palm, angles, parts, frames=None) -> np
     palm : (F, 4, 4) palm -> object; angles : (F, 15, 3) radians; parts : [Part]
     frames : (F,) the frames of the parts' poses these are (default 0..F-1)
     """
+    return _sphere_distances(anatomy, palm, angles, parts, frames)[0]
+
+
+def _sphere_distances(anatomy: Anatomy, palm, angles, parts, frames=None):
+    """:func:`sphere_penetration` (F,) and what it measured: the signed distances (U, K) of the
+    volume's points on the U distinct frames (exact where below the point's radius, else a lower
+    bound above it) and each frame's distinct frame (F,)."""
     volume = _volume(anatomy)
     rad = volume[3]
     palm, angles = np.asarray(palm, float), np.asarray(angles, float)
@@ -409,11 +539,27 @@ def sphere_penetration(anatomy: Anatomy, palm, angles, parts, frames=None) -> np
     columns = [palm.reshape(len(palm), -1), angles.reshape(len(palm), -1)]
     columns += [np.asarray(pt.poses)[frames].reshape(len(palm), -1) for pt in parts if pt.poses is not None]
     _, first, back = np.unique(_signature(columns), axis=0, return_index=True, return_inverse=True)
-    centres, _ = _points(anatomy, palm[first], angles[first], volume)     # (U, K, 3)
-    d, _ = _distance(parts, np.repeat(frames[first], len(rad)), centres.reshape(-1, 3),
-                     np.tile(rad, len(first)))
-    worst = np.maximum(rad[None] - d.reshape(len(first), len(rad)), 0.0).max(axis=1)
-    return worst[back.reshape(-1)]
+    poses = forward_kinematics(anatomy, HandPose(palm[first], angles[first]))   # (U, 16, 4, 4)
+    centres = _skinned(poses, volume).reshape(-1, 3)
+    local = [centres if q is None else _skinned(q, volume).reshape(-1, 3) for q in _in_parts(parts, frames[first], poses)]
+    radius = np.tile(rad, len(first))
+    d = np.min([_part_signed(part, at, radius) for part, at in zip(parts, local)], axis=0).reshape(len(first), len(rad))
+    worst = np.maximum(rad[None] - d, 0.0).max(axis=1)
+    return worst[back.reshape(-1)], d, back.reshape(-1)
+
+
+def _part_signed(part: Part, points: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """(M,) signed distances of points (M, 3) in the part's frame, metres: exact where they may be
+    below ``radius`` (M,), elsewhere a lower bound above it (core.grasp.signed_distance_lower_bound).
+    As :class:`_TrackedDistance`: the unsigned distance to the part's mesh, negative inside."""
+    bound = signed_distance_lower_bound(part.surface, points)
+    out = np.full(len(points), -np.inf) if bound is None else bound
+    query = np.flatnonzero(out <= radius)
+    if len(query):
+        at = points[query]
+        unsigned = part.surface.unsigned_distance(at)
+        out[query] = np.where(part.surface.contains(at), -unsigned, unsigned)
+    return out
 
 
 def _signature(columns) -> np.ndarray:
@@ -427,9 +573,11 @@ def _weights(settings: AvoidanceSettings) -> np.ndarray:
     return w
 
 
-def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None):
+def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None, start_distance=None):
     """Gauss-Newton over the frames ``frames`` (sorted) at once: x (N, 6 + D); ``linked`` (N - 1,)
-    bool: frames i and i + 1 are neighbours in the smoothness term (default: consecutive)."""
+    bool: frames i and i + 1 are neighbours in the smoothness term (default: consecutive);
+    ``start_distance`` (N, K): the volume points' signed distances at x = 0 where below their radius
+    and a lower bound elsewhere (:func:`_sphere_distances`; None: measured here)."""
     from .synthesis import pad_anchor
 
     volume = _volume(anatomy)
@@ -451,12 +599,16 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None):
     lim_lo, lim_hi = limits[:, 0][None] - widen, limits[:, 1][None] + widen
     limit = np.concatenate([np.full(3, settings.max_step), np.full(3 + len(_DOFS), settings.max_turn)])
     # only spheres that start within ``reach`` of the surface are queried
-    p0, a0 = _apply(base_p, base_a, x)
-    c0, _ = _points(anatomy, p0, a0, volume)
     reach = settings.reach
-    d0, _ = _distance(parts, np.repeat(frames, len(rad)), c0.reshape(-1, 3), np.tile(rad + reach, n))
-    near = (d0.reshape(n, len(rad)) - rad[None]) < reach
+    if start_distance is None:
+        poses = forward_kinematics(anatomy, HandPose(base_p, base_a))
+        start_distance, _ = _TrackedDistance(parts, np.repeat(frames, len(rad)), np.tile(rad + reach, n))(
+            _skinned(poses, volume).reshape(-1, 3),
+            [None if q is None else _skinned(q, volume).reshape(-1, 3) for q in _in_parts(parts, frames, poses)])
+    # (a lower bound of the distance is enough: the set is then larger)
+    near = (np.reshape(start_distance, (n, len(rad))) - rad[None]) < reach
     rows, cols = np.nonzero(near)
+    pairs = _pair_skinning(volume, rows, cols, n)
     # neighbours in time among the solved frames (the smoothness term)
     linked = np.diff(frames) == 1 if linked is None else np.asarray(linked, bool)
     prev = np.r_[False, linked]
@@ -465,15 +617,22 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None):
     smooth = (settings.w_smooth * reg) ** 2
     tracked = _TrackedDistance(parts, frames[rows], rad[cols] + settings.margin)
     wished = active.any(axis=1)
-    for _ in range(settings.iterations):
+    w_lim = settings.w_limit * np.degrees(1.0)
+
+    def evaluate(x):
+        """The data terms' Gauss-Newton model at x: J^T J (N, dim, dim), J^T r (N, dim) and the
+        cost sum r^2 (N,) per frame (penetration, contacts, joint ranges, regularisation)."""
         p0, a0 = _apply(base_p, base_a, x)
         poses0 = forward_kinematics(anatomy, HandPose(p0, a0))           # (N, 16, 4, 4)
-        centre = _gathered(poses0, seg[cols], local[cols], weight[cols], rows)            # (M, 3)
-        dn, normal = tracked(centre)
+        centre = (pairs @ _pose_rows(poses0).ravel()).reshape(-1, 3)          # (M, 3)
+        in_parts = [None if q is None else (pairs @ _pose_rows(q).ravel()).reshape(-1, 3)
+                    for q in _in_parts(parts, frames, poses0)]
+        dn, normal = tracked(centre, in_parts)
         depth = rad[cols] + settings.margin - dn                         # (M,) metres
         on = np.flatnonzero(depth > 0)
         jtj = np.zeros((n, dim, dim))
         jtr = np.zeros((n, dim))
+        cost = np.zeros(n)
         if len(on) or wished.any():
             axes, pivots = _dof_axes(anatomy, poses0, a0)
             spin = _left_jacobian(x[:, 3:6])
@@ -493,6 +652,7 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None):
             block[group, np.arange(len(r_on)) - starts[group]] = j_m
             jtj[r_on[starts]] = np.swapaxes(block, 1, 2) @ block
             jtr[r_on[starts]] = np.add.reduceat(j_m * r_m[:, None], starts, axis=0)
+            cost[r_on[starts]] = np.add.reduceat(r_m * r_m, starts)
         if extra and wished.any():
             w = np.flatnonzero(wished)
             base_pads = np.einsum("neab,eb->nea", poses0[w][:, extra_seg, :3, :3], extra_pts) \
@@ -511,33 +671,91 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None):
             dp = np.where(active[w][:, None, :, None], dp, 0.0)
             jtj[w] += np.einsum("njec,niec->nji", dp, dp)
             jtr[w] += np.einsum("njec,nec->nj", dp, miss)
+            cost[w] += np.einsum("nec,nec->n", miss, miss)
         # the soft joint ranges (hand-model.md): residual w_limit * excess (degrees), slope +-1
         angle_now = base_a[:, dof_j, dof_d] + x[:, 6:]                      # (N, D) radians
         over = np.maximum(angle_now - lim_hi, 0.0) - np.maximum(lim_lo - angle_now, 0.0)
-        w_lim = settings.w_limit * np.degrees(1.0)
-        active_lim = over != 0.0
-        jtj[:, 6:, 6:] += np.einsum("nd,de->nde", active_lim * w_lim ** 2, np.eye(len(_DOFS)))
+        jtj[:, 6:, 6:] += np.einsum("nd,de->nde", (over != 0.0) * w_lim ** 2, np.eye(len(_DOFS)))
         jtr[:, 6:] += w_lim ** 2 * over
-        jtj += np.diag(reg ** 2)[None] + settings.damping * eye[None]
+        cost += w_lim ** 2 * np.einsum("nd,nd->n", over, over)
+        jtj += np.diag(reg ** 2)[None]
         jtr += (reg ** 2)[None] * x
+        cost += np.einsum("nd,d->n", x * x, reg ** 2)
+        return jtj, jtr, cost
+
+    def half_smooth(x):
+        """(N,) each frame's half of the smoothness cost (its links to its neighbours)."""
+        return 0.5 * np.einsum("nd,d->n", _edge_sq(x, prev, nxt), smooth)
+
+    # Levenberg-Marquardt with a damping per frame (``lam``, in units of cost per trust region
+    # squared): a frame whose cost rose is put back where it was and damped harder
+    chain = np.cumsum(np.r_[True, ~linked]) - 1          # the linked chain of each frame
+    length = np.bincount(chain)[chain]                    # its number of frames
+    lam = np.full(n, settings.lm_initial)
+    radius = np.ones(n)                     # each frame's trust region, in units of ``limit``
+    metric = np.diag(1.0 / limit ** 2)[None]
+    jtj, jtr, cost = evaluate(x)
+    for _ in range(settings.iterations):
         # smoothness between linked frames: its gradient, and the step of the whole chain at once
         # (the system is block-tridiagonal; a per-frame (Jacobi) step oscillated, the thumb's IP
         # joint flipping by 60 degrees between frames)
-        jtj += count[:, :, None] * np.diag(smooth)[None]
         pull = np.zeros_like(x)
         pull[prev] += x[prev] - x[np.flatnonzero(prev) - 1]
         pull[nxt] += x[nxt] - x[np.flatnonzero(nxt) + 1]
-        jtr += smooth[None] * pull
-        dx = -_block_tridiagonal_solve(jtj, smooth, linked, jtr)
-        # a trust region: the linear model holds for small motions only (a thumb turned by 15
-        # degrees to clear 1 mm swings into the object elsewhere)
-        scale = np.maximum(np.abs(dx) / limit[None], 1.0).max(axis=1, keepdims=True)
-        step = dx / scale
-        x = x + step
-        # converged: every frame's step below a micrometre and a microradian (most shots stop early)
-        if np.abs(step).max() < settings.converged:
+        gh = jtr + smooth[None] * pull
+        full = jtj + settings.damping * eye[None] + count[:, :, None] * np.diag(smooth)[None]
+        lam = np.maximum(lam / 4.0, 1e-6)
+        dx = -_block_tridiagonal_solve(full + lam[:, None, None] * metric, smooth, linked, gh)
+        # the trust region: the linear model holds for small motions only (a thumb turned by 15
+        # degrees to clear 1 mm swings into the object elsewhere); a frame whose step leaves it is
+        # damped until it fits (the steepest descent within it, not the Gauss-Newton step cut short)
+        for _ in range(settings.lm_fits):
+            over_f = (np.abs(dx) / limit[None]).max(axis=1) / radius
+            if over_f.max() <= 1.0:
+                break
+            lam = lam * np.where(over_f > 1.0, 1.5 * over_f, 1.0)
+            dx = -_block_tridiagonal_solve(full + lam[:, None, None] * metric, smooth, linked, gh)
+        size = (np.abs(dx) / limit[None]).max(axis=1)
+        step = dx / np.maximum(size / radius, 1.0)[:, None]
+        x_new = x + step
+        # predicted decrease of each frame's cost: its data terms' quadratic model plus the exact
+        # change of its half of the smoothness terms
+        pred = -(2.0 * np.einsum("nd,nd->n", jtr, step) + np.einsum("nd,nde,ne->n", step, jtj, step)) \
+            + half_smooth(x) - half_smooth(x_new)
+        jtj_new, jtr_new, cost_new = evaluate(x_new)
+        # a chain of linked frames is taken or refused as a whole (a frame refused alone broke the
+        # chain: its neighbours pulled it on while it was put back, and the chain stalled), by its
+        # gain ratio: the actual decrease of its cost over the predicted one
+        actual = np.bincount(chain, cost + half_smooth(x) - cost_new - half_smooth(x_new))[chain]
+        pred = np.bincount(chain, pred)[chain]
+        rho = actual / np.maximum(pred, 1e-12)
+        keep = actual >= 0.0
+        # the trust region: quartered after a refused step, halved after a poor one, doubled (up to
+        # lm_radius) after a good one that used it
+        radius = np.where(~keep, radius / 4.0, np.where(rho < 0.25, radius / 2.0, np.where(
+            (rho > 0.75) & (size >= 0.7 * radius), np.minimum(2.0 * radius, settings.lm_radius), radius)))
+        radius = np.maximum(radius, 1e-3)
+        x = np.where(keep[:, None], x_new, x)
+        jtj = np.where(keep[:, None, None], jtj_new, jtj)
+        jtr = np.where(keep[:, None], jtr_new, jtr)
+        cost = np.where(keep, cost_new, cost)
+        # converged: every step below a micrometre and a microradian, or no chain's cost predicted
+        # to fall by more than ``stall`` of itself (plus a hundredth per frame: 0.003 mm of contact
+        # miss, 0.01 mm of penetration)
+        total = np.bincount(chain, cost + half_smooth(x))[chain]
+        if np.abs(step).max() < settings.converged or np.all(pred <= settings.stall * total + 0.01 * length):
             break
     return x
+
+
+def _edge_sq(x: np.ndarray, prev: np.ndarray, nxt: np.ndarray) -> np.ndarray:
+    """(N, dim): per frame the sum over its linked neighbours of (x_f - x_g)^2 per parameter."""
+    out = np.zeros_like(x)
+    i = np.flatnonzero(prev)
+    out[i] += (x[i] - x[i - 1]) ** 2
+    i = np.flatnonzero(nxt)
+    out[i] += (x[i] - x[i + 1]) ** 2
+    return out
 
 
 def _block_tridiagonal_solve(diagonal: np.ndarray, coupling: np.ndarray, linked: np.ndarray,
@@ -550,20 +768,32 @@ def _block_tridiagonal_solve(diagonal: np.ndarray, coupling: np.ndarray, linked:
     one LAPACK banded solve (scipy.linalg.solve_banded) does it: measured 40 times faster than a
     block Thomas sweep in Python (1.5 ms a block) on the phone's 220 frames of 28 unknowns.
     """
-    from scipy.linalg import solve_banded
+    from scipy.linalg import solve_banded, solveh_banded
 
     n, d = rhs.shape
     size = n * d
-    ab = np.zeros((2 * d + 1, size))
+    # the matrix is symmetric positive definite (Gauss-Newton normal equations plus a graph
+    # Laplacian of the links plus damping): a banded Cholesky (LAPACK pbsv, upper band only), half
+    # the banded LU's time; the LU where the factorisation fails (not positive definite)
+    ab = np.zeros((d + 1, size))
     blocks = np.arange(n)[:, None, None] * d
     rows = (blocks + np.arange(d)[None, :, None]).repeat(d, axis=2)
     cols = (blocks + np.arange(d)[None, None, :]).repeat(d, axis=1)
-    ab[d + rows - cols, cols] = diagonal
+    upper_tri = rows <= cols
+    ab[(d + rows - cols)[upper_tri], cols[upper_tri]] = diagonal[np.broadcast_to(upper_tri, diagonal.shape)]
     edges = np.flatnonzero(np.asarray(linked, bool))
+    values = np.tile(-np.asarray(coupling, float), len(edges))
+    upper = (edges[:, None] * d + np.arange(d)[None]).ravel()          # row of frame i, its column in i + 1
     if len(edges):
-        upper = (edges[:, None] * d + np.arange(d)[None]).ravel()      # row of frame i, its column in i + 1
-        values = np.tile(-np.asarray(coupling, float), len(edges))
         ab[0, upper + d] = values                                      # (row, row + d): above the diagonal
+    try:
+        return solveh_banded(ab, rhs.reshape(size), check_finite=False).reshape(n, d)
+    except np.linalg.LinAlgError:
+        pass
+    ab = np.zeros((2 * d + 1, size))
+    ab[d + rows - cols, cols] = diagonal
+    if len(edges):
+        ab[0, upper + d] = values
         ab[2 * d, upper] = values                                      # (row + d, row): below
     return solve_banded((d, d), ab, rhs.reshape(size)).reshape(n, d)
 
@@ -610,8 +840,17 @@ def avoid_penetration(anatomy: Anatomy, palm, angles, parts, wishes=(), settings
             raise InvalidInputError(f"avoid_penetration: part {i} has poses {np.shape(part.poses)}, expected "
                                     f"({frames}, 4, 4) part -> object")
     wishes = [(int(s), np.asarray(a, bool), np.asarray(p, float)) for s, a, p in wishes]
-    before = sphere_penetration(anatomy, palm, angles, parts)
+    before, measured, distinct = _sphere_distances(anatomy, palm, angles, parts)
     bad = before > settings.tolerance
+    if wishes and np.isfinite(settings.wish_tolerance):
+        # a frame whose active wish's pad is off its point is solved too (its contact term pulls the
+        # pad on; a contact key polished from its neighbour that could not reach)
+        from .synthesis import pad_anchor
+
+        poses = forward_kinematics(anatomy, HandPose(palm, angles))
+        for s, act, point in wishes:
+            pad = np.einsum("fab,b->fa", poses[:, s, :3, :3], pad_anchor(anatomy, s)) + poses[:, s, :3, 3]
+            bad |= act & (np.linalg.norm(pad - point, axis=1) > settings.wish_tolerance)
     if bad.any() and wishes:
         # frames with an active wish near a corrected frame are solved too (their wish kept), not
         # eased: an eased neighbour's correction would lift the pad off its point
@@ -637,11 +876,15 @@ def avoid_penetration(anatomy: Anatomy, palm, angles, parts, wishes=(), settings
     bad_idx = np.flatnonzero(bad)
     ends = bad_idx[np.r_[np.flatnonzero(np.diff(run_of[bad_idx])), len(bad_idx) - 1]]   # each run's last frame
     linked = starts[1:] == ends[:-1] + 1
-    solved = _solve(anatomy, palm, angles, starts, parts, wishes, settings, linked)
+    solved = _solve(anatomy, palm, angles, starts, parts, wishes, settings, linked, measured[distinct[starts]])
     corrections[bad] = solved[run_of[bad]]
     corrections = _ease(corrections, bad, settings.ramp)
     new_palm, new_angles = _apply(palm, angles, corrections)
-    after = sphere_penetration(anatomy, new_palm, new_angles, parts)
+    # measured again where the hand moved
+    after = before.copy()
+    moved = np.flatnonzero(np.any(corrections != 0.0, axis=1))
+    if len(moved):
+        after[moved] = sphere_penetration(anatomy, new_palm[moved], new_angles[moved], parts, frames=moved)
     info.update(after_mm=round(float(after.max()) * 1e3, 3), worst_frame=int(np.argmax(after)))
     return new_palm, new_angles, info
 
