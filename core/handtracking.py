@@ -27,7 +27,9 @@ pose samples, are tied by a tree-shaped Markov random field:
 * **Dynamics** (4.3.4): between frames a constant-velocity prediction of the
   segments, then ICP for the large global motion: the skin points of the
   last frame against this frame's (data to data), then this frame's skin
-  points against the hand's visible model points (data to model).
+  points against the hand's visible model points (data to model): the
+  phalanges' primitives and the palm's surface as the first frame showed it
+  (``palm_template``).
 * **Initialisation** (4.2.2): the 21 keypoints of the first frame (the
   recording's /hand/keypoints, or a JSON file) fit the anatomy (``core.fitting``,
   Hamilton & Dunsmuir rectification) and the first pose.
@@ -142,6 +144,12 @@ class HandTrackSettings:
         or "segment" (every segment's own camera-frame motion at ``velocity``, then the ICP)
     icp : predict the global motion by ICP (4.3.4): data to data, then data to model
     icp_data : include the data-to-data step
+    palm_template : the data-to-model step's palm is the skin seen on the palm at the first
+        frame (at the initial pose), not the plate of ``palm_plate`` (see ``palm_template``).
+        The plate, flat at half the palm's thickness, is not the palm a camera sees (thenar,
+        hypothenar, the palm's curve): at the true poses of the default fist at 640x480 the ICP
+        moved the palm 2.99 mm and 2.0 degrees off them on average (every 8th frame), with the
+        template 0.93 mm and 0.65 degrees
     data_icp_margin : metres; the data-to-data step uses the skin points of the palm only, from
         the wrist to this far beyond the knuckles (None: every hand point). Measured (clean
         640x480 fist, 40 frames): 6.7 -> 3.6 mm; the cup sample, 80 frames: 7.8 -> 6.6 mm
@@ -189,6 +197,7 @@ class HandTrackSettings:
     prediction: str = "chain"
     icp: bool = True
     icp_data: bool = True
+    palm_template: bool = True
     data_icp_margin: float | None = 0.01
     icp_distance: float = 0.02
     region_margin: float = 0.04
@@ -341,6 +350,54 @@ def palm_plate(anatomy: Anatomy, spacing: float = 0.004) -> tuple[np.ndarray, np
     return points, normals
 
 
+def palm_template(plate: tuple[np.ndarray, np.ndarray], skin_points: np.ndarray, palm_pose: np.ndarray,
+                  thickness: float, least: int = 100, tolerance: float = 0.1
+                  ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The palm's surface for the global ICP, taken from the data at a known pose.
+
+    The camera-facing side of the plate (``palm_plate``) is replaced by the skin points seen
+    over the plate's outline (within one palm thickness of its mid-plane), expressed in the palm
+    frame: the palm as this camera saw it at the first frame, whose pose the initial keypoints
+    give (thesis 4.2.2), the way an in-hand scan (thesis 3.4) models an object. The far side
+    keeps the plate, for a hand that turns over, and so do the parts of the near side where no
+    skin was seen (hidden by an object).
+
+    The template keeps the initial pose's error along the palm's normal (the skin is where the
+    data is, the frame where the keypoints put it): a start 4 mm off in depth stayed 4.9 mm off.
+    So the template is refused when the skin over the palm lies, in the median, more than
+    ``tolerance`` * thickness off the plate's face (the default fist at its true pose: 1.0 mm
+    of a 30 mm palm; the same start 4 mm deeper: 5.0 mm) and the plate is kept.
+
+    plate : (points (P, 3), outward normals (P, 3)) in the palm frame (``palm_plate``)
+    skin_points : (Q, 3) camera-frame skin points of the frame; palm_pose : (4, 4) palm -> camera
+    thickness : metres, the palm's thickness; least : fewer points over the palm than this
+        (a palm hidden by an object, turned away) and there is no template
+    Returns (points, normals) like ``plate``, or None.
+    """
+    from scipy.spatial import Delaunay, cKDTree
+
+    points, normals = plate
+    P = (np.asarray(skin_points, dtype=float) - palm_pose[:3, 3]) @ palm_pose[:3, :3]
+    outline = Delaunay(points[:, :2])
+    over = (outline.find_simplex(P[:, :2]) >= 0) & (np.abs(P[:, 2]) <= thickness)
+    camera = -palm_pose[:3, :3].T @ palm_pose[:3, 3]           # the camera centre, palm frame
+    side = 1.0 if camera[2] >= 0 else -1.0
+    seen = P[over & (P[:, 2] * side > 0)]
+    if len(seen) < least:
+        return None
+    face = np.abs(points[points[:, 2] * side > 0, 2]).mean()
+    if abs(np.median(np.abs(seen[:, 2])) - face) > tolerance * thickness:
+        return None
+    # the plate stays where the palm was not seen (the far side; holes in the near one, e.g.
+    # behind an object): the nearest seen point more than a plate spacing away in the plane
+    spacing = float(np.min(np.diff(np.unique(np.round(points[:, 0], 9))))) if len(points) > 1 else 0.0
+    gap, _ = cKDTree(seen[:, :2]).query(points[:, :2])
+    keep = (points[:, 2] * side < 0) | (gap > spacing)
+    seen_normals = np.zeros_like(seen)
+    seen_normals[:, 2] = side
+    return np.concatenate([seen, points[keep]]), np.concatenate([seen_normals, normals[keep]])
+
+
 # ---------------------------------------------------------------------------
 # the tracker
 
@@ -400,6 +457,10 @@ class HandTracker:
         data = self._hand_data(observation, self.current[0])
         last, self.last_data = self.last_data, data
         if self.first:
+            if s.icp and s.palm_template:
+                template = palm_template(self.palm_plate, data, self.current[0], float(self.anatomy.thickness[0]))
+                if template is not None:
+                    self.palm_plate = template
             return self.current.copy()
         if self.previous is None:
             predicted = self.current.copy()

@@ -17,7 +17,7 @@ import pytest
 from core.errors import InvalidInputError
 from core.handmetrics import keypoint_endpoints, segment_endpoints, segment_errors
 from core.handtracking import (
-    HandTrackResult, HandTrackSettings, evaluate_track, read_init_keypoints, track_recording,
+    HandTrackResult, HandTrackSettings, evaluate_track, frame_skin, read_init_keypoints, track_recording,
 )
 from core.jobs import run
 from core.recording import RecordingWriter, open_recording
@@ -381,3 +381,86 @@ def test_skin_with_holes_in_the_depth_stays_skin():
     outside = np.ones((40, 40), bool)
     outside[10:30, 10:30] = False
     assert not ours[outside].any() and not ours[holes].any()
+
+
+def _palm_motion(tracker, frame, segments):
+    """(mm, degrees) the global ICP moves the palm from ``segments`` on ``frame``."""
+    from core.handsampling import apply_global_motion
+
+    depth = np.asarray(frame.depth, dtype=float)
+    observation = tracker.observe(depth, tracker._region(depth, frame_skin(frame, 0.15, color_first=True), segments))
+    moved = apply_global_motion(tracker._global_motion(segments, observation), segments)
+    rotation = segments[0, :3, :3].T @ moved[0, :3, :3]
+    angle = np.degrees(np.arccos(np.clip((np.trace(rotation) - 1.0) / 2.0, -1.0, 1.0)))
+    return 1e3 * np.linalg.norm(moved[0, :3, 3] - segments[0, :3, 3]), angle
+
+
+def test_the_palm_template_keeps_the_icp_at_the_true_pose(fist):
+    """The global ICP's palm learnt from the first frame's skin (``palm_template``) moves a hand
+    at its true pose (the capture's ground truth, frames 3-7) less than the flat plate does."""
+    from core.handtracking import HandTracker, initial_state
+
+    with open_recording(fist) as rec:
+        first = rec.frame(0)
+        anatomy, initial = initial_state(first.hand_keypoints, rec.hand_side)
+        trackers = {}
+        for use in (False, True):
+            tracker = HandTracker(anatomy, initial, rec.calibration.K, rec.calibration.shape,
+                                  HandTrackSettings(palm_template=use))
+            plate = tracker.palm_plate
+            depth = np.asarray(first.depth, dtype=float)
+            tracker.step(depth, frame_skin(first, 0.15, color_first=True))
+            assert (tracker.palm_plate is plate) != use      # replaced only with the template
+            trackers[use] = tracker
+        moves = {use: np.array([_palm_motion(t, rec.frame(i), np.asarray(rec.frame(i).hand_segments))
+                                for i in range(3, 8)]) for use, t in trackers.items()}
+    plate_mm, template_mm = moves[False][:, 0].mean(), moves[True][:, 0].mean()
+    plate_deg, template_deg = moves[False][:, 1].mean(), moves[True][:, 1].mean()
+    # measured: the plate 2.0 mm and 1.25 degrees
+    assert template_mm < 0.5 * plate_mm and template_deg < 0.5 * plate_deg, moves
+    assert template_mm < 1.0 and template_deg < 0.6, moves      # measured 0.49 mm, 0.25 deg
+
+
+def test_a_palm_template_off_in_depth_is_refused():
+    """Skin lying well off the plate's face (a start off in depth) gives no template."""
+    from core.anatomy import default_anatomy
+    from core.handtracking import palm_plate, palm_template
+
+    anatomy = default_anatomy("right")
+    plate = palm_plate(anatomy)
+    palm = np.eye(4)
+    palm[:3, :3] = np.diag([1.0, -1.0, -1.0])       # +Z (palmar) toward the camera at the origin
+    palm[2, 3] = 0.6
+    half = 0.5 * anatomy.thickness[0]
+    face = plate[0][plate[0][:, 2] > 0]
+    for offset, accepted in ((0.001, True), (-0.0015, True), (0.005, False), (-0.005, False)):
+        seen = face + [0.0, 0.0, offset]
+        camera_points = seen @ palm[:3, :3].T + palm[:3, 3]
+        template = palm_template(plate, camera_points, palm, float(anatomy.thickness[0]))
+        assert (template is not None) == accepted, offset
+        if accepted:
+            points, normals = template
+            # the seen side is the data, the far side the plate's
+            assert np.isclose(np.median(points[normals[:, 2] > 0, 2]), half + offset)
+            np.testing.assert_allclose(points[normals[:, 2] < 0, 2], -half)
+    assert palm_template(plate, (face[:50] @ palm[:3, :3].T) + palm[:3, 3], palm, 0.03) is None
+
+
+def test_the_palm_template_keeps_the_plate_where_no_skin_was_seen():
+    from core.anatomy import default_anatomy
+    from core.handtracking import palm_plate, palm_template
+
+    anatomy = default_anatomy("right")
+    plate = palm_plate(anatomy)
+    palm = np.eye(4)
+    palm[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    palm[2, 3] = 0.6
+    face = plate[0][plate[0][:, 2] > 0]
+    # only the palm's half on the thumb's side (+x) seen, 1 mm fuller than the plate
+    seen = face[face[:, 0] > np.median(face[:, 0])] + [0.0, 0.0, 0.001]
+    points, normals = palm_template(plate, seen @ palm[:3, :3].T + palm[:3, 3], palm, 0.03)
+    near = points[normals[:, 2] > 0]
+    half = 0.5 * anatomy.thickness[0]
+    unseen = near[near[:, 0] < np.median(face[:, 0]) - 0.004]
+    assert len(unseen) > 20 and np.allclose(unseen[:, 2], half)       # the plate, where unseen
+    assert np.allclose(near[near[:, 0] > np.median(face[:, 0]) + 0.001, 2], half + 0.001)
