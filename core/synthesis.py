@@ -426,6 +426,12 @@ def _finger_dofs(segment: int):
 SETTLE = 1e-9
 
 
+#: the polish's least-squares tolerance (ftol, xtol, gtol) when the key's intersection avoidance
+#: follows it: that keeps the wish (its contact term) and pulls a pad more than 1 mm off back on, so
+#: the polish need not converge to 1e-8 (phone_dial: 0.15 s less, the keys' pads 0.21-0.23 mm off
+#: their points either way)
+POLISH_TOLERANCE = 1e-2
+
 #: metres: an edited key whose pad ends farther than this from its point is synthesized anew
 EDIT_TOLERANCE = 0.001
 
@@ -443,10 +449,12 @@ def _settled(values: np.ndarray) -> np.ndarray:
     return np.round(np.asarray(values, float) / SETTLE) * SETTLE
 
 
-def polish_contacts(anatomy, surface, pose: HandPose, wishes) -> HandPose:
+def polish_contacts(anatomy, surface, pose: HandPose, wishes, tolerance: float = 1e-8) -> HandPose:
     """The key pose with each wished segment's pad point on its wish point (module docstring).
 
     pose : HandPose (palm -> object, (15, 3) radians); wishes : [(segment index, (3,) point, metres)]
+    tolerance : the least squares' ftol / xtol / gtol (scipy's 1e-8 by default; the contact key's
+    intersection avoidance, which keeps the wish, polishes further after a looser one)
     """
     from scipy.optimize import least_squares
 
@@ -471,8 +479,8 @@ def polish_contacts(anatomy, surface, pose: HandPose, wishes) -> HandPose:
                 limits = limit_excess(a, anatomy.side)[idx] * 1e3 * 0.05
                 return np.concatenate([miss, [depth], limits, (x - x0) * (1.0 / np.radians(20.0))])
 
-            angles[idx] = least_squares(residual, x0, x_scale=0.1,
-                                        max_nfev=60).x
+            angles[idx] = least_squares(residual, x0, x_scale=0.1, max_nfev=60,
+                                        ftol=tolerance, xtol=tolerance, gtol=tolerance).x
         miss = _pad_points(anatomy, HandPose(palm, angles), segs) - targets
         if attempt == 1 or np.max(np.linalg.norm(miss, axis=1)) < 2e-4:
             break
@@ -663,8 +671,10 @@ class Synthesizer:
             result = synthesize_grasp(wished, self.anatomy, surface, gs)
             start = HandPose(_settled(result.pose.palm), _settled(result.pose.angles))
             self.misses += 1
-        pose = polish_contacts(self.anatomy, surface, start, targets) if self.settings.polish else start
-        if self.settings.avoid_penetration and parts:
+        avoid = self.settings.avoid_penetration and parts
+        pose = polish_contacts(self.anatomy, surface, start, targets, POLISH_TOLERANCE if avoid else 1e-8) \
+            if self.settings.polish else start
+        if avoid:
             # the key itself out of the object as the artist animated it (the grasp and the polish
             # see the model's rest mesh, and the polish only the wished segment): a longer solve with
             # a wider trust region than the shot's, the wishes kept
