@@ -505,6 +505,14 @@ def _culled_signed_distance(surface, points: np.ndarray, radii: np.ndarray) -> n
     if bound is None:   # no culling
         return np.asarray(surface.signed_distance(points), dtype=float)
     near = np.flatnonzero(bound < radii)
+    if len(near) and hasattr(surface, "unsigned_distance"):
+        # a positive bound proves the point outside, where the signed distance is the unsigned
+        # one: no inside test (ray parity over each of the object's shells, most of the query's
+        # time: the phone has 14)
+        outside = bound[near] > 0.0
+        if outside.any():
+            bound[near[outside]] = np.asarray(surface.unsigned_distance(points[near[outside]]), dtype=float)
+        near = near[~outside]
     if len(near):
         bound[near] = np.asarray(surface.signed_distance(points[near]), dtype=float)
     return bound

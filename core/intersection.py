@@ -495,7 +495,9 @@ class _TrackedDistance:
                 sure = np.zeros(m, bool) if bound is None else bound > self.reach
                 self.last[i] = np.where(sure, bound, -np.inf) if bound is not None else -np.inf   # -inf: query
                 self.moved[i] = 0.0
-                self.slack[i] = np.where(sure, bound, -1.0) if bound is not None else -1.0
+                # (a positive bound proves the point outside by that much: no inside test until it
+                # has moved by it)
+                self.slack[i] = np.where(bound > 0.0, bound, -1.0) if bound is not None else -1.0
             query = np.flatnonzero(self.inside[i] | (self.last[i] - self.moved[i] <= self.reach))
             if len(query):
                 at = self._local(part, query, points[query]) if local[i] is None else local[i][query]
@@ -558,7 +560,11 @@ def _part_signed(part: Part, points: np.ndarray, radius: np.ndarray) -> np.ndarr
     if len(query):
         at = points[query]
         unsigned = part.surface.unsigned_distance(at)
-        out[query] = np.where(part.surface.contains(at), -unsigned, unsigned)
+        # (a positive bound proves the point outside: no inside test)
+        test = np.flatnonzero(out[query] <= 0.0)
+        if len(test):
+            unsigned[test] = np.where(part.surface.contains(at[test]), -unsigned[test], unsigned[test])
+        out[query] = unsigned
     return out
 
 
