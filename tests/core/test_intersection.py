@@ -61,11 +61,14 @@ def test_a_sunk_hand_is_lifted_out_by_about_the_depth(anatomy, rest_vertices):
     lift = palm[:, 2, 3] - new_palm[:, 2, 3]
     assert np.all((lift > 0.001) & (lift < 0.008))
     # the least change, once converged: a pure lift of the palm by about the depth the spheres
-    # enter (3.3 mm; the default 30 iterations stop on the way there, the fingers still bent by
-    # up to 18 degrees of the trust region's path, penetration already gone)
-    palm2, angles2, _ = avoid_penetration(anatomy, palm, angles, [Part(surface)], settings=AvoidanceSettings(iterations=80))
+    # enter (3.3 mm; the fixed-step Gauss-Newton before needed 80 iterations, its 30 left the
+    # fingers bent by up to 18 degrees; Levenberg-Marquardt stalls there within 15)
+    palm2, angles2, _ = avoid_penetration(anatomy, palm, angles, [Part(surface)], settings=AvoidanceSettings(iterations=15))
     assert np.allclose(palm[:, 2, 3] - palm2[:, 2, 3], 0.0033, atol=0.0004)
     assert np.degrees(np.abs(angles2 - angles).max()) < 1.0
+    # the same inputs, the same result to the bit
+    palm3, angles3, _ = avoid_penetration(anatomy, palm, angles, [Part(surface)], settings=AvoidanceSettings(iterations=15))
+    assert np.array_equal(palm2, palm3) and np.array_equal(angles2, angles3)
 
 
 def test_untouched_frames_stay_and_the_correction_is_eased(anatomy, rest_vertices):
@@ -106,6 +109,47 @@ def test_an_active_contact_wish_is_kept(anatomy, rest_vertices):
     assert info["after_mm"] < 0.7
 
 
+def test_a_wish_off_its_point_is_pulled_on_where_nothing_penetrates(anatomy):
+    """A frame whose active wish's pad is 3 mm off its point, the hand clear of the object: solved
+    (``wish_tolerance`` 1 mm), its pad brought within a few tenths of a millimetre; not solved
+    with the tolerance off."""
+    seg = forward_kinematics(anatomy, HandPose.rest())
+    pad = seg[INDEX_DP, :3, :3] @ pad_anchor(anatomy, INDEX_DP) + seg[INDEX_DP, :3, 3]
+    surface = box(pad + (-0.01, -0.01, 0.02), pad + (0.01, 0.01, 0.05))      # 2 cm above the pad
+    frames = 3
+    palm = np.broadcast_to(np.eye(4), (frames, 4, 4)).copy()
+    angles = np.zeros((frames, 15, 3))
+    target = pad + (0.0, 0.003, 0.0)
+    wish = (INDEX_DP, np.array([False, True, False]), np.broadcast_to(target, (frames, 3)))
+    new_palm, new_angles, info = avoid_penetration(anatomy, palm, angles, [Part(surface)], [wish])
+    assert info["frames"] == 1 and info["before_mm"] == 0.0
+    seg = forward_kinematics(anatomy, HandPose(new_palm[1], new_angles[1]))
+    moved = seg[INDEX_DP, :3, :3] @ pad_anchor(anatomy, INDEX_DP) + seg[INDEX_DP, :3, 3]
+    assert np.linalg.norm(moved - target) < 0.0005
+    off = AvoidanceSettings(wish_tolerance=float("inf"))
+    same_palm, same_angles, info = avoid_penetration(anatomy, palm, angles, [Part(surface)], [wish], off)
+    assert info["frames"] == 0 and np.array_equal(same_palm, palm) and np.array_equal(same_angles, angles)
+
+
+def test_the_coarse_distance_bound_is_below_the_distance():
+    """core.grasp's grid bound (nearest node less half its diagonal), which decides which points
+    the avoidance queries, is at most the exact signed distance, inside, outside and beyond the grid."""
+    from core.grasp import signed_distance_lower_bound
+
+    phone = make_object("phone")
+    surface = object_parts(phone, None, 1)[0].surface
+    rng = np.random.default_rng(3)
+    lo, hi = surface.bounds
+    points = rng.uniform(lo - 0.04, hi + 0.04, size=(4000, 3))
+    bound = signed_distance_lower_bound(surface, points)
+    exact = surface.signed_distance(points)
+    assert np.all(bound <= exact + 1e-6)
+    assert (exact < 0).any() and (bound > 0.01).any()          # both sides, and a bound that culls
+    # and within the grid at most a node's diagonal below it (4 mm spacing: 6.9 mm)
+    inside_grid = np.all((points > lo - 0.03) & (points < hi + 0.03), axis=1)
+    assert inside_grid.sum() > 1000 and (exact - bound)[inside_grid].max() <= 0.004 * np.sqrt(3.0) + 1e-6
+
+
 def test_articulated_parts_follow_the_hinge():
     phone = make_object("phone")
     lid = np.linspace(0.0, 2.8, 5)
@@ -127,6 +171,10 @@ def test_bad_arguments(anatomy):
         avoid_penetration(anatomy, np.eye(4), np.zeros((1, 15, 3)), [Part(None)])
     with pytest.raises(InvalidInputError, match="iterations"):
         AvoidanceSettings(iterations=0)
+    with pytest.raises(InvalidInputError, match="lm_fits"):
+        AvoidanceSettings(lm_fits=-1)
+    with pytest.raises(InvalidInputError, match="wish_tolerance"):
+        AvoidanceSettings(wish_tolerance=float("nan"))
 
 
 # -- shot metrics ------------------------------------------------------------------------------
