@@ -15,7 +15,7 @@ That shot has no object geometry as the scene animates it (an articulated camera
 so the intersection avoidance (core.intersection, ours) is not run there; it is timed on the
 sample shots cup_pour (195 frames, a rigid cup) and phone_dial (275 frames, the lid a moving part,
 five thumb contact keys), from sample_scenes/shots.py with their committed models, with and
-without the avoidance.
+without the avoidance; their goal is the shot's 1 s scaled to 250 frames (phone_dial: 1.1 s).
 """
 
 import sys
@@ -95,24 +95,34 @@ def run():
     ]
     from sample_scenes import shots as sample_shots
 
+    sample_ok, avoidance_notes = True, []
     for name in ("cup_pour", "phone_dial"):
         sample = sample_shots.shot(name)
         sample_animation = sample_shots.object_animation(sample)
         sample_model = TrainedObject.load(sample.model_path)
         anatomy = default_anatomy()
+        medians = {}
         for avoid in (False, True):
             settings = SynthesisSettings(avoid_penetration=avoid)
             times = timed(3, lambda: Synthesizer(sample_model, anatomy, settings).synthesize(sample_animation))
+            medians[avoid] = statistics.median(times)
             rows.append((f"sample shot {name} ({sample.frame_count} frames), "
                          f"{'with' if avoid else 'without'} the intersection avoidance",
                          f"<= {GOAL_SHOT_S:.0f} s for 250 frames" if avoid else "-", summary(times, "s", 3)))
-    ok = statistics.median(fresh) <= GOAL_SHOT_S and statistics.median(edit) <= GOAL_EDIT_S
+        per_250 = medians[True] * FRAMES / sample.frame_count
+        sample_ok = sample_ok and per_250 <= GOAL_SHOT_S
+        avoided = next(k for k in Synthesizer(sample_model, anatomy).synthesize(sample_animation).keys
+                       if k[1] == "intersection avoidance")[2]
+        avoidance_notes.append(f"{name} {per_250:.2f} s per 250 frames, the avoidance "
+                               f"{medians[True] - medians[False]:.2f} s ({avoided.get('frames', 0)} frames solved, "
+                               f"sphere penetration {avoided.get('before_mm', 0):.1f} -> {avoided.get('after_mm', 0):.2f} mm)")
+    ok = statistics.median(fresh) <= GOAL_SHOT_S and statistics.median(edit) <= GOAL_EDIT_S and sample_ok
     return {
         "title": "Hand animation synthesis (thesis 6.3.3)",
         "rows": rows,
         "ok": ok,
-        "notes": ["The avoidance is most of a sample shot's time (a Gauss-Newton over every penetrating "
-                  "frame, 30 iterations); the goal of 1 s is met without it and missed with it.",
+        "notes": ["Sample shots with the intersection avoidance (core.intersection: Levenberg-Marquardt over "
+                  "the penetrating frames, contact keys included): " + "; ".join(avoidance_notes) + ".",
                   f"Median of {REPEATS} runs (the sample shots: 3), one process, the model trained once beforehand (not timed); "
                   f"load average {__import__('os').getloadavg()[0]:.1f} at the end. "
                   f"Keys: " + "; ".join(f"frames {k['first']}-{k['last']} {k['how']} {k['seconds']:.3f} s, "
