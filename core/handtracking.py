@@ -145,11 +145,14 @@ class HandTrackSettings:
     icp : predict the global motion by ICP (4.3.4): data to data, then data to model
     icp_data : include the data-to-data step
     palm_template : the data-to-model step's palm is the skin seen on the palm at the first
-        frame (at the initial pose), not the plate of ``palm_plate`` (see ``palm_template``).
+        frame (at the initial pose, leaving out what the phalanges cover: a thumb over the
+        palm), not the plate of ``palm_plate`` (see ``palm_template``).
         The plate, flat at half the palm's thickness, is not the palm a camera sees (thenar,
         hypothenar, the palm's curve): at the true poses of the default fist at 640x480 the ICP
         moved the palm 2.99 mm and 2.0 degrees off them on average (every 8th frame), with the
-        template 0.93 mm and 0.65 degrees
+        template 0.93 mm and 0.65 degrees. Tracking, mean frame error: fist 640x480 6.82 -> 4.70
+        mm, occlusion levels 3 / 4 (320x240) 8.3 / 14.6 -> 6.1 / 8.2 mm, camera sample (seeds
+        0-2) 7.33 -> 6.86 mm
     data_icp_margin : metres; the data-to-data step uses the skin points of the palm only, from
         the wrist to this far beyond the knuckles (None: every hand point). Measured (clean
         640x480 fist, 40 frames): 6.7 -> 3.6 mm; the cup sample, 80 frames: 7.8 -> 6.6 mm
@@ -458,7 +461,8 @@ class HandTracker:
         last, self.last_data = self.last_data, data
         if self.first:
             if s.icp and s.palm_template:
-                template = palm_template(self.palm_plate, data, self.current[0], float(self.anatomy.thickness[0]))
+                template = palm_template(self.palm_plate, self._off_the_fingers(data, self.current),
+                                         self.current[0], float(self.anatomy.thickness[0]))
                 if template is not None:
                     self.palm_plate = template
             return self.current.copy()
@@ -575,6 +579,27 @@ class HandTracker:
         if np.max(np.linalg.norm(moved - model, axis=1)) > 2 * self.settings.icp_distance:
             return None
         return total
+
+    def _off_the_fingers(self, points: np.ndarray, segments: np.ndarray, margin_px: int = 1) -> np.ndarray:
+        """The camera-frame points (P, 3) that no phalanx of the hand at ``segments`` covers in
+        the image (grown by ``margin_px``): a finger or thumb curled over the palm is not the
+        palm's surface."""
+        from scipy.ndimage import binary_dilation
+
+        from .handpatches import render_full
+
+        covered = np.isfinite(render_full(self.shapes, segments, self.K, self.image_shape))
+        if margin_px > 0:
+            covered = binary_dilation(covered, iterations=margin_px)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.round(self.K[0, 0] * points[:, 0] / points[:, 2] + self.K[0, 1] * points[:, 1] / points[:, 2]
+                         + self.K[0, 2]).astype(np.int64)
+            v = np.round(self.K[1, 1] * points[:, 1] / points[:, 2] + self.K[1, 2]).astype(np.int64)
+        H, W = self.image_shape
+        inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        free = inside.copy()
+        free[inside] = ~covered[v[inside], u[inside]]
+        return points[free]
 
     def _visible_model_points(self, segments: np.ndarray) -> np.ndarray:
         """(P, 3) camera-frame points of the phalanges' primitives seen from the camera."""

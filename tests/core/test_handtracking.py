@@ -464,3 +464,22 @@ def test_the_palm_template_keeps_the_plate_where_no_skin_was_seen():
     unseen = near[near[:, 0] < np.median(face[:, 0]) - 0.004]
     assert len(unseen) > 20 and np.allclose(unseen[:, 2], half)       # the plate, where unseen
     assert np.allclose(near[near[:, 0] > np.median(face[:, 0]) + 0.001, 2], half + 0.001)
+
+
+def test_the_palm_template_leaves_out_fingers_over_the_palm():
+    """Skin a phalanx covers in the image (a thumb curled over the palm) is not the palm's."""
+    from core.anatomy import default_anatomy
+    from core.handtracking import HandTracker
+    from core.kinematics import HandPose, forward_kinematics
+
+    anatomy = default_anatomy("right")
+    palm = np.eye(4)
+    palm[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    palm[2, 3] = 0.6
+    poses = forward_kinematics(anatomy, HandPose(palm, np.zeros((15, 3))))
+    K = np.array([[525.0, 0, 160], [0, 525.0, 120], [0, 0, 1]])
+    tracker = HandTracker(anatomy, poses, K, (240, 320))
+    on_fingers = poses[[3, 6, 9], :3, 3] + 0.005 * poses[[3, 6, 9], :3, 1]   # inside distal phalanges
+    on_palm = palm[:3, 3] + palm[:3, :3] @ np.array([0.0, 0.03, 0.016])     # the palm's middle
+    kept = tracker._off_the_fingers(np.vstack([on_fingers, on_palm]), poses)
+    np.testing.assert_allclose(kept, on_palm[None])
