@@ -677,9 +677,11 @@ class Synthesizer:
         if avoid:
             # the key itself out of the object as the artist animated it (the grasp and the polish
             # see the model's rest mesh, and the polish only the wished segment): a longer solve with
-            # a wider trust region than the shot's, the wishes kept
+            # a wider trust region than the shot's, the wishes kept; it stops once a step is predicted
+            # to gain less than 1 % (phone_dial: 5 iterations fewer a key, pads 0.21-0.23 mm off their
+            # points as with 1/1000)
             key_settings = dataclasses.replace(self.settings.avoidance, iterations=40, max_turn=0.1,
-                                               max_step=0.003, ramp=0)
+                                               max_step=0.003, ramp=0, stall=0.01)
             palm1, angles1, _ = avoid_penetration(self.anatomy, pose.palm[None], pose.angles[None], parts,
                                                   [(sg, np.ones(1, bool), p[None]) for sg, p in targets],
                                                   key_settings)
