@@ -693,25 +693,30 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None, 
         """(N,) each frame's half of the smoothness cost (its links to its neighbours)."""
         return 0.5 * np.einsum("nd,d->n", _edge_sq(x, prev, nxt), smooth)
 
+    solve = _chain_solver(n, dim, smooth, linked)
+    prev_idx, nxt_idx = np.flatnonzero(prev), np.flatnonzero(nxt)
+
     # Levenberg-Marquardt with a damping per frame (``lam``, in units of cost per trust region
-    # squared): a frame whose cost rose is put back where it was and damped harder
+    # squared) and a trust region per frame (``radius``): a chain whose cost rose is put back where
+    # it was and its region shrunk
     chain = np.cumsum(np.r_[True, ~linked]) - 1          # the linked chain of each frame
     length = np.bincount(chain)[chain]                    # its number of frames
     lam = np.full(n, settings.lm_initial)
     radius = np.ones(n)                     # each frame's trust region, in units of ``limit``
     metric = np.diag(1.0 / limit ** 2)[None]
     jtj, jtr, cost = evaluate(x)
+    smooth_x = half_smooth(x)
     for _ in range(settings.iterations):
         # smoothness between linked frames: its gradient, and the step of the whole chain at once
         # (the system is block-tridiagonal; a per-frame (Jacobi) step oscillated, the thumb's IP
         # joint flipping by 60 degrees between frames)
         pull = np.zeros_like(x)
-        pull[prev] += x[prev] - x[np.flatnonzero(prev) - 1]
-        pull[nxt] += x[nxt] - x[np.flatnonzero(nxt) + 1]
+        pull[prev_idx] += x[prev_idx] - x[prev_idx - 1]
+        pull[nxt_idx] += x[nxt_idx] - x[nxt_idx + 1]
         gh = jtr + smooth[None] * pull
         full = jtj + settings.damping * eye[None] + count[:, :, None] * np.diag(smooth)[None]
         lam = np.maximum(lam / 4.0, 1e-6)
-        dx = -_block_tridiagonal_solve(full + lam[:, None, None] * metric, smooth, linked, gh)
+        dx = -solve(full + lam[:, None, None] * metric, gh)
         # the trust region: the linear model holds for small motions only (a thumb turned by 15
         # degrees to clear 1 mm swings into the object elsewhere); a frame whose step leaves it is
         # damped until it fits (the steepest descent within it, not the Gauss-Newton step cut short)
@@ -720,19 +725,20 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None, 
             if over_f.max() <= 1.0:
                 break
             lam = lam * np.where(over_f > 1.0, 1.5 * over_f, 1.0)
-            dx = -_block_tridiagonal_solve(full + lam[:, None, None] * metric, smooth, linked, gh)
+            dx = -solve(full + lam[:, None, None] * metric, gh)
         size = (np.abs(dx) / limit[None]).max(axis=1)
         step = dx / np.maximum(size / radius, 1.0)[:, None]
         x_new = x + step
+        smooth_new = half_smooth(x_new)
         # predicted decrease of each frame's cost: its data terms' quadratic model plus the exact
         # change of its half of the smoothness terms
         pred = -(2.0 * np.einsum("nd,nd->n", jtr, step) + np.einsum("nd,nde,ne->n", step, jtj, step)) \
-            + half_smooth(x) - half_smooth(x_new)
+            + smooth_x - smooth_new
         jtj_new, jtr_new, cost_new = evaluate(x_new)
         # a chain of linked frames is taken or refused as a whole (a frame refused alone broke the
         # chain: its neighbours pulled it on while it was put back, and the chain stalled), by its
         # gain ratio: the actual decrease of its cost over the predicted one
-        actual = np.bincount(chain, cost + half_smooth(x) - cost_new - half_smooth(x_new))[chain]
+        actual = np.bincount(chain, cost + smooth_x - cost_new - smooth_new)[chain]
         pred = np.bincount(chain, pred)[chain]
         rho = actual / np.maximum(pred, 1e-12)
         keep = actual >= 0.0
@@ -745,10 +751,12 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None, 
         jtj = np.where(keep[:, None, None], jtj_new, jtj)
         jtr = np.where(keep[:, None], jtr_new, jtr)
         cost = np.where(keep, cost_new, cost)
+        # (a frame's half of the smoothness involves its own chain only: kept or put back with it)
+        smooth_x = np.where(keep, smooth_new, smooth_x)
         # converged: every step below a micrometre and a microradian, or no chain's cost predicted
         # to fall by more than ``stall`` of itself (plus a hundredth per frame: 0.003 mm of contact
         # miss, 0.01 mm of penetration)
-        total = np.bincount(chain, cost + half_smooth(x))[chain]
+        total = np.bincount(chain, cost + smooth_x)[chain]
         if np.abs(step).max() < settings.converged or np.all(pred <= settings.stall * total + 0.01 * length):
             break
     return x
@@ -768,40 +776,50 @@ def _block_tridiagonal_solve(diagonal: np.ndarray, coupling: np.ndarray, linked:
                              rhs: np.ndarray) -> np.ndarray:
     """Solve the block-tridiagonal system: blocks ``diagonal`` (N, d, d) on the diagonal,
     -diag(``coupling``) (d,) between frames i and i + 1 where ``linked[i]`` (N - 1,), right-hand
-    side (N, d). Returns (N, d).
+    side (N, d). Returns (N, d). (:func:`_chain_solver` once for many systems of one shape.)"""
+    return _chain_solver(len(rhs), rhs.shape[1], coupling, linked)(diagonal, rhs)
+
+
+def _chain_solver(n: int, d: int, coupling: np.ndarray, linked: np.ndarray):
+    """A solver ``(diagonal (n, d, d), rhs (n, d)) -> (n, d)`` of :func:`_block_tridiagonal_solve`'s
+    systems with this coupling and these links, its band's index arithmetic done once.
 
     The matrix is banded with d sub- and super-diagonals (the couplings are diagonal blocks), so
-    one LAPACK banded solve (scipy.linalg.solve_banded) does it: measured 40 times faster than a
-    block Thomas sweep in Python (1.5 ms a block) on the phone's 220 frames of 28 unknowns.
+    one LAPACK banded solve does it: measured 40 times faster than a block Thomas sweep in Python
+    (1.5 ms a block) on the phone's 220 frames of 28 unknowns. It is symmetric positive definite
+    (Gauss-Newton normal equations plus a graph Laplacian of the links plus damping): a banded
+    Cholesky (scipy.linalg.solveh_banded, LAPACK pbsv, the upper band only), half the banded LU's
+    time; the LU (solve_banded) where the factorisation fails.
     """
     from scipy.linalg import solve_banded, solveh_banded
 
-    n, d = rhs.shape
     size = n * d
-    # the matrix is symmetric positive definite (Gauss-Newton normal equations plus a graph
-    # Laplacian of the links plus damping): a banded Cholesky (LAPACK pbsv, upper band only), half
-    # the banded LU's time; the LU where the factorisation fails (not positive definite)
-    ab = np.zeros((d + 1, size))
     blocks = np.arange(n)[:, None, None] * d
     rows = (blocks + np.arange(d)[None, :, None]).repeat(d, axis=2)
     cols = (blocks + np.arange(d)[None, None, :]).repeat(d, axis=1)
-    upper_tri = rows <= cols
-    ab[(d + rows - cols)[upper_tri], cols[upper_tri]] = diagonal[np.broadcast_to(upper_tri, diagonal.shape)]
+    upper_tri = np.broadcast_to(rows <= cols, (n, d, d))
+    band_u = ((d + rows - cols)[upper_tri], cols[upper_tri])          # upper band of the Cholesky
     edges = np.flatnonzero(np.asarray(linked, bool))
     values = np.tile(-np.asarray(coupling, float), len(edges))
     upper = (edges[:, None] * d + np.arange(d)[None]).ravel()          # row of frame i, its column in i + 1
-    if len(edges):
-        ab[0, upper + d] = values                                      # (row, row + d): above the diagonal
-    try:
-        return solveh_banded(ab, rhs.reshape(size), check_finite=False).reshape(n, d)
-    except np.linalg.LinAlgError:
-        pass
-    ab = np.zeros((2 * d + 1, size))
-    ab[d + rows - cols, cols] = diagonal
-    if len(edges):
-        ab[0, upper + d] = values
-        ab[2 * d, upper] = values                                      # (row + d, row): below
-    return solve_banded((d, d), ab, rhs.reshape(size)).reshape(n, d)
+
+    def solve(diagonal: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+        ab = np.zeros((d + 1, size))
+        ab[band_u] = diagonal[upper_tri]
+        if len(edges):
+            ab[0, upper + d] = values                                  # (row, row + d): above the diagonal
+        try:
+            return solveh_banded(ab, rhs.reshape(size), check_finite=False).reshape(n, d)
+        except np.linalg.LinAlgError:
+            pass
+        ab = np.zeros((2 * d + 1, size))
+        ab[d + rows - cols, cols] = diagonal
+        if len(edges):
+            ab[0, upper + d] = values
+            ab[2 * d, upper] = values                                  # (row + d, row): below
+        return solve_banded((d, d), ab, rhs.reshape(size)).reshape(n, d)
+
+    return solve
 
 
 def _ease(corrections: np.ndarray, fixed: np.ndarray, ramp: int) -> np.ndarray:
