@@ -51,7 +51,8 @@ This module removes it after synthesis, frame by frame, with the least change to
 * **Cost**: the volume's points are skinned by one sparse matrix product (``_skinning``:
   45 times faster than gathering the influences' poses), directly in each part's frame; only the
   points that start within ``reach`` (10 mm) of the surface are followed, and of those only the
-  ones that may have come within their radius are queried again (:class:`_TrackedDistance`);
+  ones that may have come within their radius are queried again (:class:`_TrackedDistance`),
+  with no ray-parity inside test where core.grasp's grid bound proves a point outside;
   the penetration before is measured once (its distances select the followed points) and after
   only where the hand moved. On phone_dial (275 frames, 99 solved, 2 parts): 0.25 s, was 1.9 s
   with 30 fixed-step iterations (and 0.07 to 0.03 s per contact key); a pad kept within 0.23 mm

@@ -74,7 +74,10 @@ Choices the thesis leaves open (with reasons):
   angles (scipy.optimize.least_squares; residuals: the miss in mm, the segment's penetration
   depth in mm, the soft joint limits, and 1 mm per 20 degrees of change), the palm translated
   by the remaining miss first where the finger cannot reach (``polish``). The same pad point
-  is the contact anchor of the grasp's V3 for that segment.
+  is the contact anchor of the grasp's V3 for that segment. With the intersection avoidance on,
+  the key's avoidance follows (its wish kept by a contact term, a pad more than 1 mm off pulled
+  on) and the polish's least squares stop at a tolerance of ``POLISH_TOLERANCE`` (1e-2) instead
+  of scipy's 1e-8 (phone_dial: 0.15 s less; the keys' pads 0.21-0.23 mm off either way).
 * **Key cache and edits.** Keys are cached by (sorted segments with their points rounded to
   0.1 mm, state): an unchanged key is reused, a moved one is recomputed. A moved key whose
   segments match a cached key of the same state within ``edit_radius`` 30 mm starts from that
