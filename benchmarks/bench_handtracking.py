@@ -92,6 +92,17 @@ def run():
             if name == "320x240":
                 ok &= gap <= 1.0 and seconds <= 0.5
 
+        # single runs spread widely (whether a finger survives the fast closures decides it): the
+        # same 320x240 capture with the tracker's sampling seeds 1 and 2
+        capture = tmp / "fist_320x240.mcap"
+        means = [1e3 * fist["320x240"][1].errors.mean()]
+        for seed in (1, 2):
+            variant = HandTrackSettings(seed=seed)
+            _, evaluation, _ = _track(capture, variant, out=tmp / "seed.mcap")
+            means.append(1e3 * evaluation.errors.mean())
+        rows.append((f"`fist` {fist_frames} frames at 320x240, sampling seeds 0 / 1 / 2: mean frame error",
+                     "(the spread of single runs)", " / ".join(f"{m:.2f}" for m in means) + " mm"))
+
         # occlusion levels 0-6 (figures 4.11, 4.12)
         levels = {}
         for level in range(7):
