@@ -30,6 +30,20 @@ The correction is spread evenly over the transition; the end misses Theta_1 by
 Theta_1 exactly (correction r / T). Every DoF is independent, so the formula holds for any
 trailing shape (joint angles (T, 15, 3), flattened features (T, D), ...).
 
+Bounds (ours): ``blended_transition(..., lower, upper, max_step)`` minimises the same cost with
+the path's frames kept within [lower, upper] (a joint's soft range, never narrower than theta0,
+theta1 and the replay's own extent: the blend may go where the demonstration or the keys went,
+not further) and every step within max_step (radians per frame). The constant correction of
+the closed form is what carries a replay that starts far from theta0 past a joint's range: a
+thumb observed pressing with its IP joint flexed 98 degrees, replayed from a key pose that holds
+it at -15, extends by the replay's 39 degrees to -46 at first. Per DoF this is a convex quadratic
+programme in x_1 .. x_T with a tridiagonal Hessian: where the closed form keeps the bounds it is
+the answer; otherwise an active-set iteration (the frames beyond a range and the increments
+beyond the step get a penalty of ``BOUND_WEIGHT`` 1e4 times a squared deviation, solved by a
+banded solve, until neither set changes; within 3e-5 of SLSQP's constrained optimum in the
+tests). The path then waits at the bound while the replay moves outward and follows it again
+after, its step capped where the replay is faster than max_step.
+
 Choices the thesis leaves open (and why):
 
 * **Endpoints of eq. 6.2.** ``n`` frames cover both key frames: ``t_i = i / (n - 1)``,
@@ -183,7 +197,69 @@ def blend(dtheta_tilde, theta0, theta1, alpha: float = DEFAULT_ALPHA) -> np.ndar
     return d + gain * r
 
 
-def blended_transition(replay, theta0, theta1_next, n: int, alpha: float = DEFAULT_ALPHA) -> np.ndarray:
+def _bounded_blend(a: np.ndarray, d: np.ndarray, b: np.ndarray, alpha: float, lo: np.ndarray,
+                   hi: np.ndarray, max_step: float) -> np.ndarray:
+    """The blend's path x_1 .. x_T (T, D), x_1 .. x_{T-1} within [lo, hi] (D,) and every increment
+    x_t - x_{t-1} within +-max_step (radians per frame; inf: none).
+
+    a, b : (D,) theta0 and theta1; d : (T, D) the replay's increments. Minimises the blend's cost
+    ``sum_t (x_t - x_{t-1} - d_t)^2 + alpha (x_T - b)^2`` (x_0 = a) plus ``BOUND_WEIGHT`` times the
+    squared excess over the bounds, per DoF: the unbounded closed form where it keeps them, else
+    an active-set iteration of tridiagonal solves (the frames beyond a range and the increments
+    beyond the step, until neither set changes).
+    """
+    from scipy.linalg import solve_banded
+
+    t = len(d)
+    gain = 1.0 / t if np.isinf(alpha) else alpha / (1.0 + alpha * t)
+    x = a + np.cumsum(d + gain * (b - a - d.sum(axis=0)), axis=0)
+    steps = np.diff(np.concatenate([a[None], x]), axis=0)
+    inner = x[:-1]
+    bad = np.flatnonzero(np.any((inner < lo - BOUND_SLACK) | (inner > hi + BOUND_SLACK), axis=0)
+                         | np.any(np.abs(steps) > max_step + BOUND_SLACK, axis=0))
+    w = BOUND_WEIGHT
+    for k in bad:
+        below, above = inner[:, k] < lo[k], inner[:, k] > hi[k]
+        fast, slow = steps[:, k] > max_step, steps[:, k] < -max_step
+        for _ in range(4 * t + 4):
+            # increment t's term c_t (x_t - x_{t-1} - e_t)^2: the replay's, plus w (x_t - x_{t-1} -+
+            # max_step)^2 where it is beyond the step
+            c = 1.0 + w * (fast | slow)
+            e = (d[:, k] + w * max_step * (fast.astype(float) - slow)) / c if np.isfinite(max_step) else d[:, k]
+            # the normal equations (halved), tridiagonal in x_1 .. x_T; alpha = inf pins x_T = b
+            ab = np.zeros((3, t))
+            ab[1] = c
+            ab[1, :-1] += c[1:] + w * (below | above)
+            ab[0, 1:] = -c[1:]
+            ab[2, :-1] = -c[1:]
+            rhs = c * e
+            rhs[:-1] -= c[1:] * e[1:]
+            rhs[:-1] += w * (below * lo[k] + above * hi[k])
+            rhs[0] += c[0] * a[k]
+            if np.isinf(alpha):
+                ab[1, -1], ab[2, -2], rhs[-1] = 1.0, 0.0, b[k]
+            else:
+                ab[1, -1] += alpha
+                rhs[-1] += alpha * b[k]
+            xk = solve_banded((1, 1), ab, rhs)
+            sk = np.diff(np.r_[a[k], xk])
+            new = (xk[:-1] < lo[k], xk[:-1] > hi[k], sk > max_step, sk < -max_step)
+            if all(np.array_equal(n_, o_) for n_, o_ in zip(new, (below, above, fast, slow))):
+                break
+            below, above, fast, slow = new
+        x[:, k] = xk
+    return x
+
+
+#: radians: the blend's path may leave its bounds by this much before the bounded solve runs
+BOUND_SLACK = 1e-9
+#: the squared excess over a bound costs this many times a squared deviation from the replay's
+#: increments (a bound is then kept to about 1e-4 of the pull against it)
+BOUND_WEIGHT = 1e4
+
+
+def blended_transition(replay, theta0, theta1_next, n: int, alpha: float = DEFAULT_ALPHA,
+                       lower=None, upper=None, max_step: float | None = None) -> np.ndarray:
     """An observed transition replayed at the artist's timing and blended: (n, ...) radians.
 
     replay : (M, ...) the observed joint angles of the transition, from its start to the
@@ -192,6 +268,10 @@ def blended_transition(replay, theta0, theta1_next, n: int, alpha: float = DEFAU
     theta1_next : (...) the next transition's first frame, which follows the curve's last frame
     n : frames of this transition at the artist's timing
     alpha : the blend's weight (thesis: 10)
+    lower, upper : optional (...) radians, the joints' soft range (None: unbounded, the thesis's
+        blend). Where the blend would take a DoF beyond its range, and farther than theta0,
+        theta1_next and the replay itself go, the path stops at that bound (module docstring)
+    max_step : optional radians per frame: no DoF's step along the path larger (None: unbounded)
 
     Frame i is theta0 + sum of the first i blended increments of ``stretch(replay, n + 1)``;
     the n-th increment leads from the last frame into theta1_next (module docstring).
@@ -203,11 +283,32 @@ def blended_transition(replay, theta0, theta1_next, n: int, alpha: float = DEFAU
         raise InvalidInputError(f"replay must be (M, {', '.join(map(str, a.shape))}) frames of theta0's shape "
                                 f"{a.shape}, not {replay.shape}")
     increments = np.diff(stretch(replay, n + 1), axis=0)          # (n, ...)
-    d = blend(increments, a, b, alpha)
     out = np.empty((n,) + a.shape)
     out[0] = a
+    if lower is None and upper is None and max_step is None:
+        d = blend(increments, a, b, alpha)
+        if n > 1:
+            out[1:] = a + np.cumsum(d[:-1], axis=0)
+        return out
+    blend(increments, a, b, alpha)                                 # validates alpha and the shapes
+    alpha = float(alpha)
+    lo = np.full(a.shape, -np.inf) if lower is None else np.broadcast_to(_array(lower, "lower"), a.shape)
+    hi = np.full(a.shape, np.inf) if upper is None else np.broadcast_to(_array(upper, "upper"), a.shape)
+    # never narrower than where the transition starts and ends and where the observation went
+    lo = np.minimum.reduce([lo, a, b, replay.min(axis=0)]).reshape(-1)
+    hi = np.maximum.reduce([hi, a, b, replay.max(axis=0)]).reshape(-1)
+    if max_step is None:
+        max_step = np.inf
+    else:
+        try:
+            max_step = float(max_step)
+        except (TypeError, ValueError):
+            raise InvalidInputError(f"max_step must be a number > 0 (radians per frame), not {max_step!r}") from None
+        if not max_step > 0.0:
+            raise InvalidInputError(f"max_step must be a number > 0 (radians per frame), not {max_step!r}")
+    x = _bounded_blend(a.reshape(-1), increments.reshape(n, -1), b.reshape(-1), alpha, lo, hi, max_step)
     if n > 1:
-        out[1:] = a + np.cumsum(d[:-1], axis=0)
+        out[1:] = x[:-1].reshape((n - 1,) + a.shape)
     return out
 
 

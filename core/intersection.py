@@ -59,9 +59,16 @@ This module removes it after synthesis, frame by frame, with the least change to
   of its point; penetration 0.38 mm of the skinned mesh (was 0.41 mm on the same input).
 * **No jumps**: a correction that starts or ends suddenly would be a step of a few degrees in
   the animation (issue #6 allows 5 at transition boundaries); around every run of corrected
-  frames the correction is eased in and out over ``ramp`` frames (12, a cosine: a 30 degree correction
-  then changes by at most 3.9 degrees a frame), taking, on a
-  frame near several runs, the larger of the eased corrections per parameter by magnitude.
+  frames the correction is eased in and out over ``ramp`` frames (12, a cosine: a 30 degree
+  correction then changes by at most 3.9 degrees a frame); a frame between two runs mixes their
+  eased corrections linearly in time (:func:`_ease`; the larger one by magnitude, which this
+  replaced, flipped sign between two runs and stepped the phone's thumb 8.8 degrees in a frame).
+* **Soft ranges** (``w_range``, 0 by default, 1 per degree for core.synthesis's contact keys):
+  a joint pushed beyond its soft range itself, or beyond the frame's own excess over it, pays
+  w_range per degree, so that the solve clears the object with the other joints and the palm
+  (phone_dial's keys without it: the thumb's IP straightened to -16..-28 degrees). Not on the
+  shot: the replays' poses are out of range by themselves and need pushing further (with it on
+  the shot, 1.6 mm of sphere penetration remained on the phone's opening replay).
 
 Units: metres, radians in; millimetres and degrees in the report.
 """
@@ -94,6 +101,7 @@ class AvoidanceSettings:
     w_angle: float = 1.0 / 20.0      # per degree of joint angle
     w_limit: float = 1.0             # per degree outside the soft joint range widened by:
     limit_margin_deg: float = 20.0   # degrees (the sample phone grip's thumb is 28 beyond its range)
+    w_range: float = 0.0             # per degree beyond the soft range itself (or the input's own excess)
     damping: float = 1e-3
     w_smooth: float = 30.0            # per unit of the regularisation, between consecutive frames
     reach: float = 0.010             # spheres farther than this from the surface are not queried, metres
@@ -108,7 +116,7 @@ class AvoidanceSettings:
     wish_tolerance: float = 0.001    # frames whose active wish's pad is farther off are solved too, metres
 
     def __post_init__(self):
-        for name in ("tolerance", "reach", "w_smooth", "margin", "max_step", "max_turn", "w_limit", "limit_margin_deg", "w_pen", "w_contact", "w_translation", "w_rotation", "w_angle", "damping", "converged", "lm_initial", "lm_radius", "stall"):
+        for name in ("tolerance", "reach", "w_smooth", "margin", "max_step", "max_turn", "w_limit", "limit_margin_deg", "w_range", "w_pen", "w_contact", "w_translation", "w_rotation", "w_angle", "damping", "converged", "lm_initial", "lm_radius", "stall"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise InvalidInputError(f"avoidance setting {name} must be a number >= 0, not {v!r}")
@@ -604,6 +612,9 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None, 
     limits = np.radians(joint_limits_deg(anatomy.side))[dof_j, dof_d]          # (D, 2)
     widen = np.radians(settings.limit_margin_deg)
     lim_lo, lim_hi = limits[:, 0][None] - widen, limits[:, 1][None] + widen
+    # the soft ranges themselves, never narrower than the frame's input (its own excess is kept)
+    start_a = base_a[:, dof_j, dof_d]
+    soft_lo, soft_hi = np.minimum(limits[:, 0][None], start_a), np.maximum(limits[:, 1][None], start_a)
     limit = np.concatenate([np.full(3, settings.max_step), np.full(3 + len(_DOFS), settings.max_turn)])
     # only spheres that start within ``reach`` of the surface are queried
     reach = settings.reach
@@ -625,6 +636,7 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None, 
     tracked = _TrackedDistance(parts, frames[rows], rad[cols] + settings.margin)
     wished = active.any(axis=1)
     w_lim = settings.w_limit * np.degrees(1.0)
+    w_range = settings.w_range * np.degrees(1.0)
 
     def evaluate(x):
         """The data terms' Gauss-Newton model at x: J^T J (N, dim, dim), J^T r (N, dim) and the
@@ -685,6 +697,11 @@ def _solve(anatomy, palm, angles, frames, parts, wishes, settings, linked=None, 
         jtj[:, 6:, 6:] += np.einsum("nd,de->nde", (over != 0.0) * w_lim ** 2, np.eye(len(_DOFS)))
         jtr[:, 6:] += w_lim ** 2 * over
         cost += w_lim ** 2 * np.einsum("nd,nd->n", over, over)
+        if w_range > 0:
+            over = np.maximum(angle_now - soft_hi, 0.0) - np.maximum(soft_lo - angle_now, 0.0)
+            jtj[:, 6:, 6:] += np.einsum("nd,de->nde", (over != 0.0) * w_range ** 2, np.eye(len(_DOFS)))
+            jtr[:, 6:] += w_range ** 2 * over
+            cost += w_range ** 2 * np.einsum("nd,nd->n", over, over)
         jtj += np.diag(reg ** 2)[None]
         jtr += (reg ** 2)[None] * x
         cost += np.einsum("nd,d->n", x * x, reg ** 2)
@@ -824,21 +841,32 @@ def _chain_solver(n: int, d: int, coupling: np.ndarray, linked: np.ndarray):
 
 
 def _ease(corrections: np.ndarray, fixed: np.ndarray, ramp: int) -> np.ndarray:
-    """Corrections (F, dim) non-zero on ``fixed`` frames, eased in and out over ``ramp`` frames."""
+    """Corrections (F, dim) non-zero on ``fixed`` frames, eased in and out over ``ramp`` frames.
+
+    An unfixed frame f takes the corrections c_L, c_R of the nearest fixed frames L before it and
+    R after it, each eased by a cosine of its distance (w = 1 beside it, 0 from ramp + 1 on) and
+    the two mixed linearly in time: (1 - h) w_L c_L + h w_R c_R with h = (f - L) / (R - L) (h = 0
+    or 1 where there is only one). From one fixed frame to the next the correction thus changes
+    continuously, and it fades to 0 away from them. (The larger correction per parameter, which
+    this replaced, switched sign where two runs' corrections had opposite signs: the thumb's TM
+    flexion stepped 8.8 degrees in one frame on phone_dial.)
+    """
     out = corrections.copy()
     if ramp <= 0 or not fixed.any():
         return out
     idx = np.flatnonzero(fixed)
-    for f in np.flatnonzero(~fixed):
-        near = idx[np.abs(idx - f) <= ramp]
-        if not len(near):
-            continue
-        best = np.zeros(corrections.shape[1])
-        for g in near:
-            w = 0.5 + 0.5 * np.cos(np.pi * abs(f - g) / (ramp + 1))
-            c = w * corrections[g]
-            best = np.where(np.abs(c) > np.abs(best), c, best)
-        out[f] = best
+    free = np.flatnonzero(~fixed)
+    pos = np.searchsorted(idx, free)
+    has_l, has_r = pos > 0, pos < len(idx)
+    left, right = idx[np.maximum(pos - 1, 0)], idx[np.minimum(pos, len(idx) - 1)]
+
+    def eased(g, ok):
+        dist = np.abs(free - g)
+        return np.where(ok & (dist <= ramp), 0.5 + 0.5 * np.cos(np.pi * dist / (ramp + 1)), 0.0)
+
+    h = np.where(has_l & has_r, (free - left) / np.maximum(right - left, 1), np.where(has_r, 1.0, 0.0))
+    w_l, w_r = (1.0 - h) * eased(left, has_l), h * eased(right, has_r)
+    out[free] = w_l[:, None] * corrections[left] + w_r[:, None] * corrections[right]
     return out
 
 

@@ -53,6 +53,20 @@ Choices the thesis leaves open (with reasons):
   (6.3.2's state pose). ``blended_transition`` makes the replay end near it. (Blending into
   the mean pose and then interpolating to a key by eq. 6.2 put a 5.1 degree step after the
   replay: eq. 6.2's first step is the largest.)
+* **Blend start, ranges and speed.** The blend starts from the pose the hand has on the frame
+  before the replay (a contact key's, avoided), as 6.3.3's equation does: the replay's offset
+  from it is spread evenly over the whole transition with the miss at its end. Two bounds of
+  ours on that path (core.interpolation.blended_transition): the soft joint ranges of
+  hand-model.md (never narrower than where the transition starts, ends and the replay itself
+  goes) and ``blend_max_step_deg`` (4.5 degrees a frame: issue #6 allows 5 at transition
+  boundaries, the avoidance's eased corrections come on top). Why, measured on phone_dial: the
+  closing replay starts from the demonstration's pressing thumb (IP flexed 98 degrees), the
+  last key's thumb is extended (-15 degrees; -23 before the keys' range term); the offset faded
+  out over 0.4 s (what this replaced) swept the IP joint 88 degrees in 13 frames, up to 14.1 a
+  frame, and the thesis's even spread alone carries the replay's first motion (the IP extending
+  39 degrees as the thumb leaves the key) on from the key to -46 (6.7 degrees a frame). Bounded,
+  the joint waits at its range while the replay's lift-off passes; the demonstration's own thumb
+  swing (TM abduction 5.9 degrees a frame at the shot's timing) is held to 4.5 over 5 frames.
 * **The palm during a replay** (the thesis blends joint angles only): the replay's palm in
   object coordinates (``replay_palm``), stretched like the angles, is corrected by a rigid
   motion interpolated (linear translation, slerp) from C0 = P_start R_0^-1 to
@@ -77,7 +91,12 @@ Choices the thesis leaves open (with reasons):
   is the contact anchor of the grasp's V3 for that segment. With the intersection avoidance on,
   the key's avoidance follows (its wish kept by a contact term, a pad more than 1 mm off pulled
   on) and the polish's least squares stop at a tolerance of ``POLISH_TOLERANCE`` (1e-2) instead
-  of scipy's 1e-8 (phone_dial: 0.15 s less; the keys' pads 0.21-0.23 mm off either way).
+  of scipy's 1e-8 (phone_dial: 0.15 s less). The key's avoidance keeps the joints in their soft
+  ranges (``KEY_RANGE_WEIGHT``: 1 per degree beyond the range or the key's own excess), so it
+  clears an object with the other joints and the palm instead of hyperextending the touching
+  finger's tip joint, and pushes 1.6 mm beyond the surface (``KEY_MARGIN``); phone_dial's keys:
+  thumb IP -13..-17 degrees and MCP 60-68 (were -16..-28 and 81), pads 0.59-0.62 mm off their
+  points (were 0.21-0.23).
 * **Key cache and edits.** Keys are cached by (sorted segments with their points rounded to
   0.1 mm, state): an unchanged key is reused, a moved one is recomputed. A moved key whose
   segments match a cached key of the same state within ``edit_radius`` 30 mm starts from that
@@ -109,7 +128,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from .errors import InvalidInputError
 from .grasp import GraspSettings, hand_volume, penetration_depth, penetration_depths, synthesize_grasp
-from .handmodel import FINGER_SEGMENTS, JOINT_HAS_DOF, N_JOINTS, SEGMENT_NAMES
+from .handmodel import FINGER_SEGMENTS, JOINT_HAS_DOF, N_JOINTS, SEGMENT_NAMES, joint_limits_deg
 from .intersection import AvoidanceSettings, Part, avoid_penetration
 from .interpolation import blended_transition, sqrt_interpolation, sqrt_pose_interpolation
 from .jobs import run_with
@@ -117,7 +136,7 @@ from .kinematics import HandPose, forward_kinematics, limit_excess
 from .objectstates import StateSettings, Transition, motion
 
 POINT_ROUND = 1e-4          # metres: cache keys round the wish points to 0.1 mm
-START_FADE_S = 0.4          # seconds: a replay's offset from the pose it starts at fades over this
+LIFT_LEAD_S = 0.4           # seconds: a replay leaving a contact key lifts the wished fingers over twice this
 
 
 # =====================================================================================
@@ -240,6 +259,10 @@ class SynthesisSettings:
     min_time_scale, max_time_scale : the clamp of that ratio
     articulation_band : a frame is in a state within this share of the articulation's range
     speed_threshold, angular_threshold : m/s, rad/s: a rigid object moves (core.objectstates)
+    avoid_penetration, avoidance : the intersection avoidance (core.intersection) and its settings
+    lift : metres, how far a wished pad lifts off between contact keys (0: eq. 6.2's path alone)
+    blend_max_step_deg : degrees per frame: no joint's step along a blended replay larger (0: no
+        bound; module docstring)
     """
 
     alpha: float = 10.0
@@ -262,6 +285,7 @@ class SynthesisSettings:
     avoid_penetration: bool = True
     avoidance: AvoidanceSettings = AvoidanceSettings()
     lift: float = 0.008
+    blend_max_step_deg: float = 4.5
 
     def __post_init__(self):
         if not isinstance(self.grasp, GraspSettings):
@@ -269,7 +293,7 @@ class SynthesisSettings:
         if self.time_scale not in ("duration", "none"):
             raise InvalidInputError(f"synthesis setting time_scale={self.time_scale!r}: choose 'duration' or 'none'")
         for name in ("alpha", "contact_sigma", "split_distance", "edit_radius", "lift", "min_time_scale",
-                     "max_time_scale", "speed_threshold", "angular_threshold"):
+                     "max_time_scale", "speed_threshold", "angular_threshold", "blend_max_step_deg"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float, np.floating)) and value >= 0 and
                     (np.isfinite(value) or name == "alpha")):
@@ -431,12 +455,25 @@ SETTLE = 1e-9
 
 #: the polish's least-squares tolerance (ftol, xtol, gtol) when the key's intersection avoidance
 #: follows it: that keeps the wish (its contact term) and pulls a pad more than 1 mm off back on, so
-#: the polish need not converge to 1e-8 (phone_dial: 0.15 s less, the keys' pads 0.21-0.23 mm off
-#: their points either way)
+#: the polish need not converge to 1e-8 (phone_dial: 0.15 s less, the keys' pads as far off their
+#: points either way: 0.21-0.23 mm when measured, 0.59-0.62 mm since KEY_MARGIN)
 POLISH_TOLERANCE = 1e-2
 
 #: metres: an edited key whose pad ends farther than this from its point is synthesized anew
 EDIT_TOLERANCE = 0.001
+
+#: the contact key's avoidance: per degree a joint is pushed beyond its soft range (hand-model.md)
+#: or beyond the key's own excess (core.intersection.AvoidanceSettings.w_range). Without it the
+#: phone's keys straightened the thumb's IP joint to -16..-28 degrees (range -15..80) and bent its
+#: MCP to 81 (range -10..60) to clear the keypad, each key by a different amount, and eq. 6.2
+#: between two of them stepped 5.5 degrees in its first frame (the lift off: more with it); with
+#: it the keys' thumb IP is -13..-17 and MCP 60-68, and eq. 6.2's first steps 1.9-3.1 degrees
+KEY_RANGE_WEIGHT = 1.0
+#: metres: the contact key's spheres are pushed this far beyond the surface (the shot's margin is
+#: 0.8 mm): with the thumb kept in its range the phone's edge reached 1.2 mm into the thumb's
+#: proximal phalanx between the volume's skin points (0.4 mm for the points themselves); at 1.6 mm
+#: 0.2 mm, the pads 0.59-0.62 mm off their points (0.21-0.23 mm at 0.8 mm without the range term)
+KEY_MARGIN = 0.0016
 
 
 def _settled(values: np.ndarray) -> np.ndarray:
@@ -549,6 +586,8 @@ class Synthesizer:
         self._priors: dict = {}
         self._rest: dict = {}
         self._replays: dict = {}
+        limits = np.radians(joint_limits_deg(anatomy.side))
+        self._limits = (limits[..., 0], limits[..., 1])        # (15, 3) radians, the soft joint ranges
 
     # -- retargeted model parts ------------------------------------------------------------
     @property
@@ -681,10 +720,11 @@ class Synthesizer:
             # the key itself out of the object as the artist animated it (the grasp and the polish
             # see the model's rest mesh, and the polish only the wished segment): a longer solve with
             # a wider trust region than the shot's, the wishes kept; it stops once a step is predicted
-            # to gain less than 1 % (phone_dial: 5 iterations fewer a key, pads 0.21-0.23 mm off their
-            # points as with 1/1000)
+            # to gain less than 1 % (phone_dial: 5 iterations fewer a key); the joints kept within
+            # their soft ranges (KEY_RANGE_WEIGHT) and the spheres KEY_MARGIN beyond the surface
             key_settings = dataclasses.replace(self.settings.avoidance, iterations=40, max_turn=0.1,
-                                               max_step=0.003, ramp=0, stall=0.01)
+                                               max_step=0.003, ramp=0, stall=0.01, w_range=KEY_RANGE_WEIGHT,
+                                               margin=KEY_MARGIN)
             palm1, angles1, _ = avoid_penetration(self.anatomy, pose.palm[None], pose.angles[None], parts,
                                                   [(sg, np.ones(1, bool), p[None]) for sg, p in targets],
                                                   key_settings)
@@ -696,15 +736,18 @@ class Synthesizer:
     def _lifted(self, angles: np.ndarray, palm: np.ndarray, segments) -> np.ndarray:
         """Eq. 6.2's path from one contact key to the next with the wished fingers lifted off the
         surface on the way (ours): their two distal joints extend (in the ratio 1 : 2, as a thumb
-        lifts off a key) along sin^2(pi sqrt(t)): up at once (highest at a quarter of the path), down
-        softly, arriving at rest as eq. 6.2's profile does, by as much as moves the pad ``lift``
-        (8 mm) at its highest.
+        lifts off a key) along sin^2(pi (1 - (1 - t)^1.5)): up quickly (highest at 37 % of the
+        path), down softly (arriving at rest as eq. 6.2's profile does), by as much as moves the
+        pad ``lift`` (8 mm) at its highest. (sin^2(pi sqrt(t)), what this replaced, put 70 % of the
+        lift into the first frame of a 10-frame gap: the phone's thumb IP stepped 7-9.5 degrees
+        off every key; over those 10 frames its largest step is now 0.41 of the lift's angle, the first
+        0.2.)
 
         angles : (n, 15, 3) the interpolated path, keys included; palm : (n, 4, 4)
         """
         n = len(angles)
         t = np.linspace(0.0, 1.0, n)
-        bump = np.sin(np.pi * np.sqrt(t)) ** 2
+        bump = np.sin(np.pi * (1.0 - (1.0 - t) ** 1.5)) ** 2
         out = angles.copy()
         mid = int(np.argmax(bump))
         for s in sorted(set(int(x) for x in segments)):
@@ -887,20 +930,21 @@ class Synthesizer:
                     target = HandPose(part_p[-1], part_a[-1])
                 n = b - a + 1
                 start_a = angles[a - 1] if a > 0 else cur_a
-                # the replay starts where the hand is: its offset from the replay's first pose fades
-                # out over START_FADE_S (at most a third of the piece) with a smoothstep, so that the
-                # first frames do not jump (eq. 6.2's sqrt profile put 40 % of a 45 degree offset
-                # into the first frame)
-                lead = min(max(2, int(round(START_FADE_S * fps))), max(n // 3, 1))
-                u = np.clip(np.arange(n + 1) / lead, 0.0, 1.0)
-                fade = 1.0 - u * u * (3.0 - 2.0 * u)
-                part_a = part_a + fade[:, None, None] * (start_a - part_a[0])[None]
                 if n_item > 0 and items[n_item - 1][2] == "contact" and settings.lift > 0 and n > 4:
-                    # leaving a contact key: the wished fingers lift off first (as between keys)
+                    # leaving a contact key: the wished fingers lift off first (as between keys) over
+                    # the replay's first 2 LIFT_LEAD_S (at most two thirds of it), sized on the
+                    # replay as it would start from the key
+                    lead = min(max(2, int(round(LIFT_LEAD_S * fps))), max(n // 3, 1))
                     m = min(2 * lead + 1, n + 1)
+                    offset = (start_a - part_a[0])[None]
                     part_a = part_a.copy()
-                    part_a[:m] = self._lifted(part_a[:m], part_p[:m], runs_by_end.get(items[n_item - 1][1], []))
-                angles[a:b + 1] = blended_transition(part_a, start_a, target.angles, n, settings.alpha)
+                    part_a[:m] = self._lifted(part_a[:m] + offset, part_p[:m],
+                                              runs_by_end.get(items[n_item - 1][1], [])) - offset
+                # the thesis's blend from the pose the hand has (the replay's offset from it spread
+                # over the whole transition), kept within the soft joint ranges
+                cap = np.radians(settings.blend_max_step_deg) if settings.blend_max_step_deg > 0 else None
+                angles[a:b + 1] = blended_transition(part_a, start_a, target.angles, n, settings.alpha,
+                                                     self._limits[0], self._limits[1], cap)
                 # the palm: the replay's motion, corrected from the current palm to the next one
                 start_p = palm[a - 1] if a > 0 else cur_p
                 c0 = start_p @ np.linalg.inv(part_p[0])

@@ -154,6 +154,63 @@ def test_chained_transitions_have_no_jump():
     assert np.degrees(np.abs(np.diff(replayed, axis=0))).max() > 10.0
 
 
+def _constrained_reference(replay, theta0, theta1, n, alpha, lower, upper, max_step):
+    """The bounded blend of one DoF by a general solver: x_1 .. x_n of the blend's cost with the
+    frames 1 .. n-1 within [lower, upper] and every increment within max_step (SLSQP)."""
+    d = np.diff(stretch(replay, n + 1), axis=0)
+
+    def cost(y):
+        x = np.r_[theta0, y]
+        return np.sum((np.diff(x) - d) ** 2) + alpha * (y[-1] - theta1) ** 2
+
+    cons = [{"type": "ineq", "fun": lambda y: y[:-1] - lower}, {"type": "ineq", "fun": lambda y: upper - y[:-1]},
+            {"type": "ineq", "fun": lambda y: max_step - np.diff(np.r_[theta0, y])},
+            {"type": "ineq", "fun": lambda y: max_step + np.diff(np.r_[theta0, y])}]
+    start = np.clip(np.linspace(theta0, theta1, n + 1)[1:], lower, upper)
+    res = minimize(cost, start, constraints=cons, method="SLSQP", options={"ftol": 1e-14, "maxiter": 1000})
+    return np.r_[theta0, res.x[:-1]]
+
+
+def test_bounded_blend_is_the_constrained_optimum():
+    """Within the bounds the thesis's closed form; where it would leave a range or step faster than
+    max_step, the minimum of the same cost under those constraints (checked against SLSQP)."""
+    rng = np.random.default_rng(7)
+    n = 14
+    replay = np.cumsum(rng.normal(size=(10, 4)) * 0.15, axis=0)
+    theta0, theta1 = np.array([0.0, 0.3, -0.2, 0.1]), np.array([0.9, 0.2, 0.4, 0.1])
+    lower, upper = np.full(4, -0.6), np.full(4, 0.6)
+    wide = blended_transition(replay, theta0, theta1, n, 10.0, lower - 10, upper + 10, 10.0)
+    assert np.allclose(wide, blended_transition(replay, theta0, theta1, n, 10.0), atol=1e-12)
+    out = blended_transition(replay, theta0, theta1, n, 10.0, lower, upper, 0.12)
+    # the bounds, widened to where the transition starts and ends and the replay goes
+    lo = np.minimum.reduce([lower, theta0, theta1, replay.min(axis=0)])
+    hi = np.maximum.reduce([upper, theta0, theta1, replay.max(axis=0)])
+    assert np.array_equal(out[0], theta0)
+    assert np.all(out >= lo - 1e-3) and np.all(out <= hi + 1e-3)
+    assert np.abs(np.diff(out, axis=0)).max() <= 0.12 + 1e-3
+    free = blended_transition(replay, theta0, theta1, n, 10.0)
+    assert np.abs(out - free).max() > 0.05                     # the constraints did act
+    for k in range(4):
+        ref = _constrained_reference(replay[:, k], theta0[k], theta1[k], n, 10.0, lo[k], hi[k], 0.12)
+        assert np.allclose(out[:, k], ref, atol=1e-3), (k, np.abs(out[:, k] - ref).max())
+
+
+def test_bounded_blend_holds_a_joint_at_its_range_instead_of_overshooting():
+    """A key pose at the end of a joint's range and a replay that first moves further out (a thumb
+    leaving a key, observed flexed, synthesized extended): the blend waits at the range instead of
+    carrying the replay's motion past it, and no step exceeds the bound."""
+    replay = np.r_[np.linspace(98.0, 59.0, 8), np.full(10, 59.0), np.linspace(59.0, 82.0, 9), np.full(20, 82.0)]
+    replay = np.radians(replay)[:, None]
+    start, end, n = np.radians([-16.0]), np.radians([82.0]), 60
+    free = np.degrees(blended_transition(replay, start, end, n))
+    assert free.min() < -35.0                                 # the thesis's blend alone: 21 degrees further out
+    out = np.degrees(blended_transition(replay, start, end, n, lower=np.radians([-15.0]),
+                                        upper=np.radians([80.0]), max_step=np.radians(4.5)))
+    assert out.min() >= -16.0 - 1e-2                          # never beyond where it started
+    assert np.abs(np.diff(np.r_[out[:, 0], np.degrees(end)])).max() <= 4.5 + 1e-2
+    assert abs(out[-1, 0] - 82.0) < 5.0
+
+
 def test_bad_input():
     with pytest.raises(InvalidInputError, match="n must be a whole number of frames >= 1"):
         freeze(np.zeros(3), 0)
@@ -167,4 +224,6 @@ def test_bad_input():
         blend(np.zeros((3, 4)), np.zeros(2), np.ones(2))
     with pytest.raises(InvalidInputError, match="replay must be"):
         blended_transition(np.zeros((5, 3)), np.zeros((15, 3)), np.zeros((15, 3)), 4)
+    with pytest.raises(InvalidInputError, match="max_step must be a number > 0"):
+        blended_transition(np.zeros((5, 3)), np.zeros(3), np.zeros(3), 4, max_step=0.0)
     assert sqrt_weights(2).tolist() == [0.0, 1.0]

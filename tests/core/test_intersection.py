@@ -90,6 +90,28 @@ def test_untouched_frames_stay_and_the_correction_is_eased(anatomy, rest_vertice
     assert np.abs(np.diff(new_palm[:, :3, 3], axis=0)).max() < 0.001    # no jump of the palm either
 
 
+def test_the_ease_between_two_runs_is_continuous():
+    """Two corrected runs 8 frames apart with opposite corrections: the frames between go from one
+    to the other without a jump (taking the larger correction by magnitude flipped its sign in one
+    frame), those beside a run take nearly its correction, those beyond the ramp none."""
+    from core.intersection import _ease
+
+    frames, ramp = 50, 12
+    fixed = np.zeros(frames, bool)
+    fixed[10:13] = fixed[21:24] = True
+    corrections = np.zeros((frames, 2))
+    corrections[10:13] = (1.0, 0.5)
+    corrections[21:24] = (-1.0, 0.5)
+    out = _ease(corrections, fixed, ramp)
+    assert np.array_equal(out[fixed], corrections[fixed])
+    steps = np.abs(np.diff(out, axis=0))
+    assert steps.max() < 0.3, steps.max(axis=1).round(3)     # the larger one by magnitude: 1.6
+    assert np.all(np.diff(out[12:22, 0]) < 0)                 # from +1 down to -1, monotone
+    assert np.all(out[13:21, 1] > 0.35)                       # the same correction on both sides: eased, kept
+    assert np.allclose(out[9], corrections[10], atol=0.02) and np.allclose(out[24], corrections[23], atol=0.02)
+    assert np.all(out[23 + ramp + 1:] == 0) and np.all(out[23 + ramp] != 0)
+
+
 def test_an_active_contact_wish_is_kept(anatomy, rest_vertices):
     """Index pad wished on a block the finger is pressed into: out of it, the pad on the point."""
     seg = forward_kinematics(anatomy, HandPose.rest())

@@ -74,12 +74,12 @@ def test_phone_dial_presses_each_key_through_a_thumb_contact():
 # -- the synthesized sample shots (issue #6 "What it must show") ----------------------------------------------
 @pytest.fixture(scope="module")
 def synthesized():
-    """{shot name: (shot, animation, model, HandAnimation)} of the shots with timing or contact goals."""
+    """{shot name: (shot, animation, model, HandAnimation)} of the four sample shots."""
     from core.anatomy import default_anatomy
     from core.synthesis import synthesize_hand
 
     out = {}
-    for name in ("camera_zoom", "phone_dial", "cup_pour"):
+    for name in ("camera_zoom", "phone_dial", "cup_pour", "mortar_pestle"):
         shot = S.shot(name)
         animation = S.object_animation(shot)
         model = TrainedObject.load(shot.model_path)
@@ -127,19 +127,48 @@ def test_phone_dial_sqrt_profile_between_contact_keys(synthesized):
 
 
 def test_no_jump_at_the_transition_boundaries(synthesized):
-    """Blending: at most 5 degrees between the frame before a hand transition and its first frame,
-    and between its last frame and the next. Not phone_dial: where its closing replay leaves the
-    last dialled key the step is 3-9 degrees, depending on input differences far below what anyone
-    sees (the synthesis's sensitivity, a known miss in docs/animation.md)."""
-    for name in ("camera_zoom", "cup_pour"):
+    """Blending: at most 5 degrees between the frame before a hand transition or contact key and
+    its first frame, and between its last frame and the next, on every sample shot. (phone_dial
+    stepped 3-9 degrees where its closing replay left the last dialled key, and 14 inside it,
+    before the replay was blended from the key pose within the joints' soft ranges.)"""
+    checked = 0
+    for name in S.SHOT_NAMES:
         shot, animation, model, hand = synthesized[name]
         steps = np.degrees(np.abs(np.diff(hand.angles, axis=0))).reshape(len(hand.angles) - 1, -1).max(axis=1)
         for f, kind, k in hand.keys:
-            if kind != "transition" or "first" not in k:
+            if kind not in ("transition", "contact") or "first" not in k:
                 continue
             for boundary in (k["first"] - 1, k["last"]):
                 if 0 <= boundary < len(steps):
+                    checked += 1
                     assert steps[boundary] <= 5.0, f"{name}: {steps[boundary]:.1f} deg at frame {boundary}"
+    assert checked >= 20                 # phone_dial alone: 2 replays and 5 keys
+
+
+def test_no_joint_steps_above_5_degrees_anywhere(synthesized):
+    """No pop on any frame of any sample shot: each joint angle changes by at most 5 degrees
+    between consecutive frames (eq. 6.2 between keys, the lifts, the blended replays whose step
+    is bounded, the avoidance's eased corrections). phone_dial had 15 steps above 5 degrees, up
+    to 14.1 (its thumb's IP joint in the closing replay)."""
+    for name in S.SHOT_NAMES:
+        shot, animation, model, hand = synthesized[name]
+        steps = np.degrees(np.abs(np.diff(hand.angles, axis=0))).reshape(len(hand.angles) - 1, -1).max(axis=1)
+        assert steps.max() <= 5.0, f"{name}: {steps.max():.2f} degrees between frames {steps.argmax()} and " \
+                                   f"{steps.argmax() + 1}"
+
+
+def test_phone_dial_keys_keep_the_thumb_tip_in_its_range(synthesized):
+    """The dialled keys' avoidance clears the keypad without hyperextending the thumb's IP joint
+    (soft range -15..80 degrees): it straightened it to -16..-28 before the range term, which is
+    what the closing replay then swept back by 88 degrees."""
+    from core.handmodel import JOINT_NAMES
+
+    shot, animation, model, hand = synthesized["phone_dial"]
+    ip = JOINT_NAMES.index("thumb_ip")
+    keys = [k for f, kind, k in hand.keys if kind == "contact"]
+    assert len(keys) == 5
+    flex = [np.degrees(hand.angles[k["first"]:k["last"] + 1, ip, 0]).min() for k in keys]
+    assert min(flex) >= -18.0, np.round(flex, 1)
 
 
 def shot_anatomy():
