@@ -90,6 +90,24 @@ def test_no_jump_at_transition_boundaries(camera):
     assert steps.max() < 5.0
 
 
+def test_a_blended_replay_keeps_its_step_bound(camera):
+    """``blend_max_step_deg``: no joint moves more than that between two frames of a replay (here
+    0.6 degrees, below the observed finger's own 1.1), the replay still ends near where it did."""
+    scenario, model = camera
+    free = synthesize_hand(model, animation_of(scenario), scenario.anatomy, SynthesisSettings(blend_max_step_deg=0))
+    capped = synthesize_hand(model, animation_of(scenario), scenario.anatomy, SynthesisSettings(blend_max_step_deg=0.6))
+    for hand, bound in ((free, None), (capped, 0.6)):
+        pieces = [k[2] for k in hand.keys if k[1] == "transition"]
+        assert len(pieces) == 2
+        steps = [np.degrees(np.abs(np.diff(hand.angles[p["first"]:p["last"] + 1], axis=0))).max() for p in pieces]
+        if bound is None:
+            assert max(steps) > 1.0
+        else:
+            assert max(steps) <= bound + 0.01, steps
+    for p in [k[2] for k in capped.keys if k[1] == "transition"]:
+        assert np.degrees(np.abs(capped.angles[p["last"]] - free.angles[p["last"]])).max() < 2.0
+
+
 @pytest.fixture(scope="module")
 def contact_shot(camera):
     """Two thumb wishes on observed contact points of the lens-out state, 6 mm apart, while the
@@ -221,6 +239,8 @@ def test_bad_input(camera):
                         [ContactWish("thumb_dp", np.ones(4, bool), np.zeros(3))])
     with pytest.raises(InvalidInputError, match="time_scale"):
         SynthesisSettings(time_scale="fast")
+    with pytest.raises(InvalidInputError, match="blend_max_step_deg must be a number >= 0"):
+        SynthesisSettings(blend_max_step_deg=-1.0)
 
 
 def test_rigid_cup_held_while_it_moves():
