@@ -263,6 +263,10 @@ class SynthesisSettings:
     lift : metres, how far a wished pad lifts off between contact keys (0: eq. 6.2's path alone)
     blend_max_step_deg : degrees per frame: no joint's step along a blended replay larger (0: no
         bound; module docstring)
+    blas_threads : OpenBLAS threads while the synthesis runs (``core.threads``; None: as the
+        process has them). The synthesis is many small solves, where a second thread only costs:
+        phone_dial with the avoidance, wall time on this 2-core machine, 1.17 s with 2 threads,
+        0.73 s with 1
     """
 
     alpha: float = 10.0
@@ -286,8 +290,14 @@ class SynthesisSettings:
     avoidance: AvoidanceSettings = AvoidanceSettings()
     lift: float = 0.008
     blend_max_step_deg: float = 4.5
+    blas_threads: int | None = 1
 
     def __post_init__(self):
+        if self.blas_threads is not None and (isinstance(self.blas_threads, bool) or
+                                              not isinstance(self.blas_threads, (int, np.integer))
+                                              or self.blas_threads < 1):
+            raise InvalidInputError(f"synthesis setting blas_threads must be a whole number >= 1 or None, "
+                                    f"not {self.blas_threads!r}")
         if not isinstance(self.grasp, GraspSettings):
             raise InvalidInputError(f"synthesis setting grasp must be a GraspSettings, not {type(self.grasp).__name__}")
         if self.time_scale not in ("duration", "none"):
@@ -802,7 +812,13 @@ class Synthesizer:
         return runs
 
     def iter_synthesize(self, animation: ObjectAnimation):
-        """The job: yields (step, total, label), returns a HandAnimation (module docstring)."""
+        """The job: yields (step, total, label), returns a HandAnimation (module docstring).
+        Every step runs with ``settings.blas_threads`` BLAS threads (``core.threads.limited``)."""
+        from .threads import limited
+
+        return (yield from limited(self._iter_synthesize(animation), self.settings.blas_threads))
+
+    def _iter_synthesize(self, animation: ObjectAnimation):
         if not isinstance(animation, ObjectAnimation):
             raise InvalidInputError(f"synthesis needs an ObjectAnimation, not {type(animation).__name__}")
         settings = self.settings

@@ -5,7 +5,7 @@
   the thesis's settings (hand tracking, thesis 4.3.4: 10 levels of sampling and inference);
   DRAFT tracks about twice as fast (measured in docs/workflow.md) for a first look.
 - **Threads** (0 = automatic): applied when a job starts (:func:`apply_threads`) to the OpenBLAS
-  libraries loaded in Blender's process (numpy's and scipy's; through their own
+  libraries loaded in Blender's process (numpy's and scipy's; ``core.threads``: their own
   ``*_set_num_threads`` calls, as threadpoolctl does, which Blender does not ship) and, through
   OMP_NUM_THREADS / OPENBLAS_NUM_THREADS / MKL_NUM_THREADS, to the child processes the add-on
   starts. open3d's ray casting (the tracker's renderer) is not limited by it.
@@ -20,7 +20,6 @@ script) every function here falls back to FINAL, automatic threads and no chosen
 
 from __future__ import annotations
 
-import ctypes
 import os
 from pathlib import Path
 
@@ -28,6 +27,7 @@ import bpy
 from bpy.props import EnumProperty, IntProperty, StringProperty
 
 from ..core.errors import ExportError
+from ..core.threads import set_blas_threads
 
 #: the extension's root package: ``bl_ext.<repo>.hoi_animator`` inside Blender,
 #: ``hoi_animator`` in the tests (this module lives in ``<root>.hoi_addon``)
@@ -133,23 +133,7 @@ def fill_from_preset(operator, settings: dict, context=None) -> dict:
 
 # -- threads -------------------------------------------------------------------------------------
 
-#: (library file, set function, get function) of OpenBLAS builds: the reference names, the 64-bit
-#: integer builds numpy bundles, scipy's own prefixed build
-_BLAS_CALLS = (("openblas_set_num_threads", "openblas_get_num_threads"),
-               ("openblas_set_num_threads64_", "openblas_get_num_threads64_"),
-               ("scipy_openblas_set_num_threads", "scipy_openblas_get_num_threads"),
-               ("scipy_openblas_set_num_threads64_", "scipy_openblas_get_num_threads64_"))
 _ORIGINAL_ENV: dict = {}
-
-
-def _loaded_blas_libraries() -> list:
-    """Paths of the OpenBLAS shared libraries loaded in this process (from /proc/self/maps)."""
-    try:
-        with open("/proc/self/maps", encoding="utf-8", errors="replace") as fh:
-            paths = {line.split(None, 5)[-1].strip() for line in fh if "openblas" in line.lower()}
-    except OSError:           # not Linux: nothing found, the environment variables still apply
-        return []
-    return sorted(p for p in paths if p.startswith("/") and os.path.isfile(p))
 
 
 def apply_threads(count: int) -> dict:
@@ -175,19 +159,7 @@ def apply_threads(count: int) -> dict:
     original = _ORIGINAL_ENV.get("OPENBLAS_NUM_THREADS")
     wanted = count if count > 0 else (int(original) if original and original.isdigit() and int(original) > 0
                                       else os.cpu_count() or 1)
-    blas = {}
-    for path in _loaded_blas_libraries():
-        try:
-            library = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for set_name, get_name in _BLAS_CALLS:
-            setter, getter = getattr(library, set_name, None), getattr(library, get_name, None)
-            if setter is None:
-                continue
-            setter(ctypes.c_int(wanted))
-            blas[path] = int(getter()) if getter is not None else wanted
-            break
+    blas = set_blas_threads(int(wanted))
     return {"blas": blas, "env": {name: os.environ.get(name) for name in THREAD_VARIABLES}}
 
 

@@ -241,6 +241,9 @@ def test_bad_input(camera):
         SynthesisSettings(time_scale="fast")
     with pytest.raises(InvalidInputError, match="blend_max_step_deg must be a number >= 0"):
         SynthesisSettings(blend_max_step_deg=-1.0)
+    for threads in (0, 1.5, True):
+        with pytest.raises(InvalidInputError, match="blas_threads must be a whole number"):
+            SynthesisSettings(blas_threads=threads)
 
 
 def test_rigid_cup_held_while_it_moves():
@@ -262,3 +265,21 @@ def test_rigid_cup_held_while_it_moves():
     assert moved > 0.03
     truth = invert_transform(scenario.object_pose[held]) @ scenario.hand.palm[held]
     assert np.linalg.norm(rel[:, :3, 3] - truth[:, :3, 3], axis=1).max() < 0.003
+
+
+def test_the_synthesis_runs_with_its_blas_threads_and_gives_them_back(camera, monkeypatch):
+    """Every step of the job runs with ``blas_threads`` (core.threads); the caller's count is
+    restored between steps and after; the result does not depend on it."""
+    import core.threads as threads
+
+    calls = []
+    monkeypatch.setattr(threads, "set_blas_threads", lambda n: calls.append(n) or {})
+    monkeypatch.setattr(threads, "get_blas_threads", lambda: {"lib": 2})
+    scenario, model = camera
+    animation = animation_of(scenario)
+    one = synthesize_hand(model, animation, scenario.anatomy, SynthesisSettings(blas_threads=1))
+    assert calls and set(calls) == {1}            # set for every step ...
+    calls.clear()
+    untouched = synthesize_hand(model, animation, scenario.anatomy, SynthesisSettings(blas_threads=None))
+    assert calls == []                            # ... and never with None
+    np.testing.assert_array_equal(one.angles, untouched.angles)
