@@ -187,12 +187,10 @@ def tracker_shapes(anatomy: Anatomy, thickness_scale: float = 1.0,
     # the radius profile along each segment: r(y) = r_joint (1 - slope y / L)
     slope = finger_profile(anatomy) if tapered else np.zeros(N_SEGMENTS)
     half = 0.5 * np.asarray(anatomy.thickness, dtype=float)
-    starts = PROXIMAL_START if proximal_start is None else proximal_start
-    for segment, fraction in starts.items():
+    y0 = np.zeros(N_SEGMENTS)
+    for segment, fraction in (PROXIMAL_START if proximal_start is None else proximal_start).items():
         if not 0.0 <= fraction < 1.0:
             raise InvalidInputError(f"proximal_start of segment {segment} must lie in 0..1, not {fraction!r}")
-    y0 = np.zeros(N_SEGMENTS)
-    for segment, fraction in starts.items():
         y0[segment] = fraction * length[segment]
     y1 = length.copy()
     # the fingertip's cap ends at the tip keypoint: y1 + r(y1) = L (a (very short) distal
@@ -489,16 +487,13 @@ def _trace(shapes: TrackerShapes, seg, T, K, o, size, stride):
             # select is needed (np.where costs ~5 ns a pixel, ten times an arithmetic op).
             # the side: near root, kept where its y lies between the cap centres
             b = F("b")
-            if np.any(kappa[idx] != 0.0):
-                ke = col(kappa * e)
-                kdy = col(kappa) * dy
-                disc = a * col(e * e)
-                disc -= cy2
-                disc -= f32(2.0) * ke * dy * b
-                disc += kdy * kdy * col(oxz)
-                t = col(g_cone) / (np.sqrt(disc) - (b - ke * dy))
-            else:
-                t = col(g_cone) / (np.sqrt(a - cy2) - b)
+            ke = col(kappa * e)
+            kdy = col(kappa) * dy
+            disc = a * col(e * e)
+            disc -= cy2
+            disc -= f32(2.0) * ke * dy * b
+            disc += kdy * kdy * col(oxz)
+            t = col(g_cone) / (np.sqrt(disc) - (b - ke * dy))
             y = col(O[:, 1]) + t * dy
             inv = ((y >= col(y0)) & (y <= col(y1))) / t
             # the two caps (unit spheres once Y is divided by c, the far one also every axis

@@ -587,15 +587,15 @@ class HandTracker:
         from scipy.ndimage import binary_dilation
 
         from .handpatches import render_full
+        from .recording import CameraCalibration
 
         covered = np.isfinite(render_full(self.shapes, segments, self.K, self.image_shape))
         if margin_px > 0:
             covered = binary_dilation(covered, iterations=margin_px)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = np.round(self.K[0, 0] * points[:, 0] / points[:, 2] + self.K[0, 1] * points[:, 1] / points[:, 2]
-                         + self.K[0, 2]).astype(np.int64)
-            v = np.round(self.K[1, 1] * points[:, 1] / points[:, 2] + self.K[1, 2]).astype(np.int64)
         H, W = self.image_shape
+        uv = CameraCalibration(self.K, W, H).project(points)
+        with np.errstate(invalid="ignore"):
+            u, v = np.round(uv).astype(np.int64).T
         inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
         free = inside.copy()
         free[inside] = ~covered[v[inside], u[inside]]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import sys
 from contextlib import contextmanager
 
 from .errors import InvalidInputError
@@ -48,8 +49,6 @@ def _calls() -> list:
 
     /proc/self/maps is read again only after a module was imported (a new library, e.g.
     scipy's, comes with an import); reading it costs milliseconds, a job step may be shorter."""
-    import sys
-
     if _SCANNED["modules"] != len(sys.modules):
         _SCANNED["paths"], _SCANNED["modules"] = blas_libraries(), len(sys.modules)
     found = []
