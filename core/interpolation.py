@@ -197,12 +197,13 @@ def blend(dtheta_tilde, theta0, theta1, alpha: float = DEFAULT_ALPHA) -> np.ndar
     return d + gain * r
 
 
-def _bounded_blend(a: np.ndarray, d: np.ndarray, b: np.ndarray, alpha: float, lo: np.ndarray,
-                   hi: np.ndarray, max_step: float) -> np.ndarray:
+def _bounded_blend(a: np.ndarray, d: np.ndarray, blended: np.ndarray, b: np.ndarray, alpha: float,
+                   lo: np.ndarray, hi: np.ndarray, max_step: float) -> np.ndarray:
     """The blend's path x_1 .. x_T (T, D), x_1 .. x_{T-1} within [lo, hi] (D,) and every increment
     x_t - x_{t-1} within +-max_step (radians per frame; inf: none).
 
-    a, b : (D,) theta0 and theta1; d : (T, D) the replay's increments. Minimises the blend's cost
+    a, b : (D,) theta0 and theta1; d : (T, D) the replay's increments; blended : (T, D) their
+    unbounded closed-form blend (``blend``). Minimises the blend's cost
     ``sum_t (x_t - x_{t-1} - d_t)^2 + alpha (x_T - b)^2`` (x_0 = a) plus ``BOUND_WEIGHT`` times the
     squared excess over the bounds, per DoF: the unbounded closed form where it keeps them, else
     an active-set iteration of tridiagonal solves (the frames beyond a range and the increments
@@ -211,8 +212,7 @@ def _bounded_blend(a: np.ndarray, d: np.ndarray, b: np.ndarray, alpha: float, lo
     from scipy.linalg import solve_banded
 
     t = len(d)
-    gain = 1.0 / t if np.isinf(alpha) else alpha / (1.0 + alpha * t)
-    x = a + np.cumsum(d + gain * (b - a - d.sum(axis=0)), axis=0)
+    x = a + np.cumsum(blended, axis=0)
     steps = np.diff(np.concatenate([a[None], x]), axis=0)
     inner = x[:-1]
     bad = np.flatnonzero(np.any((inner < lo - BOUND_SLACK) | (inner > hi + BOUND_SLACK), axis=0)
@@ -285,12 +285,11 @@ def blended_transition(replay, theta0, theta1_next, n: int, alpha: float = DEFAU
     increments = np.diff(stretch(replay, n + 1), axis=0)          # (n, ...)
     out = np.empty((n,) + a.shape)
     out[0] = a
+    d = blend(increments, a, b, alpha)                              # also validates alpha and the shapes
     if lower is None and upper is None and max_step is None:
-        d = blend(increments, a, b, alpha)
         if n > 1:
             out[1:] = a + np.cumsum(d[:-1], axis=0)
         return out
-    blend(increments, a, b, alpha)                                 # validates alpha and the shapes
     alpha = float(alpha)
     lo = np.full(a.shape, -np.inf) if lower is None else np.broadcast_to(_array(lower, "lower"), a.shape)
     hi = np.full(a.shape, np.inf) if upper is None else np.broadcast_to(_array(upper, "upper"), a.shape)
@@ -306,7 +305,8 @@ def blended_transition(replay, theta0, theta1_next, n: int, alpha: float = DEFAU
             raise InvalidInputError(f"max_step must be a number > 0 (radians per frame), not {max_step!r}") from None
         if not max_step > 0.0:
             raise InvalidInputError(f"max_step must be a number > 0 (radians per frame), not {max_step!r}")
-    x = _bounded_blend(a.reshape(-1), increments.reshape(n, -1), b.reshape(-1), alpha, lo, hi, max_step)
+    x = _bounded_blend(a.reshape(-1), increments.reshape(n, -1), d.reshape(n, -1), b.reshape(-1), alpha,
+                       lo, hi, max_step)
     if n > 1:
         out[1:] = x[:-1].reshape((n - 1,) + a.shape)
     return out
