@@ -646,6 +646,55 @@ def render_full(shapes: TrackerShapes, poses, K, image_shape) -> np.ndarray:
     return depth.min(axis=0)
 
 
+def surface_distance(shapes: TrackerShapes, segments, poses, points) -> np.ndarray:
+    """Approximate signed distances of points from phalanx primitives at many poses.
+
+    segments : one phalanx (1..15) for all poses, or (M,) one per pose; poses : (M, 4, 4)
+    segment -> camera; points : (P, 3) camera-frame points for every pose, or (M, P, 3) a set
+    per pose, metres. Returns (M, P) float metres, negative inside.
+
+    Each of the primitive's three parts (the cone between y0 and y1, the two end ellipsoids) is
+    measured along the ray from its axis (the cone: from the axis point at the same y; a cap:
+    from its centre): the distance is (n - 1) times the part's radius in the point's direction,
+    n being the point's radius in the part's unit space (X, Y, Z divided by its semi-axes). This
+    is exact for spheres and round cylinders and within about 0.1 mm of the true distance for the
+    tracker's nearly round, slightly tapering phalanges (semi-axes 1.1 : 1; a dense surface
+    sampling in the tests); the union's distance is the smallest of the three.
+    """
+    T = np.asarray(poses, dtype=float)
+    q = np.asarray(points, dtype=float)
+    if (T.ndim != 3 or T.shape[1:] != (4, 4) or q.shape[-1:] != (3,) or q.ndim not in (2, 3)
+            or (q.ndim == 3 and len(q) != len(T))):
+        raise InvalidInputError(f"poses must be (M, 4, 4) and points (P, 3) or (M, P, 3), not {T.shape}, {q.shape}")
+    seg = np.broadcast_to(np.asarray(segments), (len(T),)).astype(np.int64)
+    if np.any(seg < 1) or np.any(seg >= N_SEGMENTS) or not np.all(shapes.has_model[seg]):
+        raise InvalidInputError(f"segment(s) {np.unique(seg).tolist()} include one without a primitive "
+                                f"(phalanges are 1..15)")
+    rx, rz, c = (a[seg][:, None] for a in (shapes.radius_x, shapes.radius_z, shapes.cap))
+    y0, y1, taper = (a[seg][:, None] for a in (shapes.y0, shapes.y1, shapes.taper))
+    # points in every pose's segment frame, R^T (q - t) = q R - t R: (M, P, 3)
+    R = T[:, :3, :3]
+    local = np.matmul(q if q.ndim == 3 else q[None], R) - np.matmul(T[:, None, :3, 3], R)
+    x, y, z = local[..., 0], local[..., 1], local[..., 2]
+    radial = np.hypot(x, z)
+    rho = np.hypot(x / rx, z / rz)                        # the unit-space radius at y0's cross-section
+    tiny = 1e-9
+    smallest = np.minimum(np.minimum(rx, rz), c)
+
+    def from_centre(offset_y, scale):
+        # (n - 1) times the part's radius along the point's direction, |q - c| / n (its
+        # smallest semi-axis at the centre itself)
+        n = np.sqrt((rho / scale) ** 2 + (offset_y / (scale * c)) ** 2)
+        along = np.where(n > tiny, np.hypot(radial, offset_y) / np.maximum(n, tiny), scale * smallest)
+        return (n - 1.0) * along
+
+    best = np.minimum(from_centre(y - y0, 1.0), from_centre(y - y1, taper))
+    span = y1 - y0
+    level = 1.0 + (taper - 1.0) * (y - y0) / np.where(span > 0, span, 1.0)   # the cone's factor at y
+    along = np.where(rho > tiny, radial / np.maximum(rho, tiny), np.minimum(rx, rz))
+    cone = (rho - level) * along
+    return np.where((y >= y0) & (y <= y1) & (span > 0), np.minimum(best, cone), best)
+
 __all__ = ["BREADTH_TO_DEPTH", "PHALANX_SEGMENTS", "TrackerShapes", "finger_profile", "tracker_shapes", "render_patches",
            "render_sparse",
-           "patch_windows", "render_full"]
+           "patch_windows", "render_full", "surface_distance"]

@@ -108,6 +108,10 @@ from .kinematics import forward_kinematics, inverse_kinematics, keypoints_from_s
 PHALANGES = np.arange(1, N_SEGMENTS)
 #: the five fingertips' keypoints (hand-model.md order: thumb_tip, index_tip, ..., little_tip)
 FINGERTIP_KEYPOINTS = np.array([4, 8, 12, 16, 20])
+#: a phalanx given fewer skin points than this has no data-to-model term in that level
+MIN_COVERAGE_POINTS = 5
+#: at most about this many of a phalanx's skin points enter its data-to-model term (evenly strided)
+MAX_COVERAGE_POINTS = 64
 
 
 @dataclass(frozen=True)
@@ -179,6 +183,16 @@ class HandTrackSettings:
         would drag an approaching or leaving hand onto the grasp. (A gate on the palm's distance
         to the prior's palms fails across objects and persons: the scripted palms of one person on
         the big and the medium cup lie 27 mm apart.)
+    coverage_weight : factor of the data-to-model term (ours; 0: the thesis's likelihood alone).
+        The thesis's likelihood (4.3.1) ignores data no model pixel lies on, so a finger can leave
+        its data for a neighbour's, or fold onto the palm's skin, at no cost. Per level every skin
+        point of the hand is given to the nearest segment of the current estimate (the prediction,
+        then each segment's best sample of the last level; the palm by its ICP surface), and the
+        samples of a phalanx pay -w (dbar / sigma_obs)^2 with dbar the mean distance of its points
+        from the sample's surface (``core.handpatches.surface_distance``, each capped at
+        ``max_distance``)
+    coverage_radius : metres; skin points farther than this from every segment of the estimate
+        belong to none (the forearm, another hand)
     seed : the random generator's seed (results are reproducible)
     """
 
@@ -209,6 +223,8 @@ class HandTrackSettings:
     skin_theta: float = 0.15
     prior_weight: float = 1.0
     prior_gate: float = 0.02
+    coverage_weight: float = 2.0
+    coverage_radius: float = 0.02
     seed: int = 0
 
     def __post_init__(self):
@@ -222,10 +238,13 @@ class HandTrackSettings:
             raise InvalidInputError(f"tracker setting skin_theta must lie between 0 and 1, not {self.skin_theta!r}")
         for name in ("shrink", "sigma_obs", "sigma_prox", "sigma_angle", "self_occlusion",
                      "thickness_scale", "range_scale", "palm_range_scale", "icp_distance", "region_margin", "prior_weight",
-                     "prior_gate"):
+                     "prior_gate", "coverage_radius"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float, np.floating)) and np.isfinite(value) and value > 0):
                 raise InvalidInputError(f"tracker setting {name} must be a positive number, not {value!r}")
+        if not (isinstance(self.coverage_weight, (int, float, np.floating)) and np.isfinite(self.coverage_weight)
+                and self.coverage_weight >= 0):
+            raise InvalidInputError(f"tracker setting coverage_weight must be a number >= 0, not {self.coverage_weight!r}")
         if not 0.0 <= self.velocity <= 1.0:
             raise InvalidInputError(f"tracker setting velocity must lie in 0..1, not {self.velocity!r}")
         if self.data_icp_margin is not None and not (np.isfinite(self.data_icp_margin)
@@ -656,6 +675,8 @@ class HandTracker:
         self.prior_used.append(to_object is not None)
         kernels = [predicted[i][None] for i in range(N_SEGMENTS)]
         n = s.samples
+        hand_points = self._hand_data(observation, predicted[0]) if s.coverage_weight > 0 else None
+        current = predicted             # the estimate the data points are assigned by
         for level in range(s.levels):
             scale = level_scale(level, s.levels, s.shrink)
             samples = np.stack([sample_around(kernels[i], self.ranges[i].scaled(scale), n, self.rng)
@@ -670,6 +691,8 @@ class HandTracker:
                 part = slice(j * n, (j + 1) * n)
                 log_phi[seg] += segment_log_likelihood(scores.dhat[part], scores.counted[part],
                                                       alpha[seg], s.sigma_obs)
+            if hand_points is not None:
+                log_phi += s.coverage_weight * self._coverage(hand_points, current, samples)
             if to_object is not None:
                 for seg in range(N_SEGMENTS):
                     log_phi[seg] += s.prior_weight * self.prior.log_density(seg, to_object @ samples[seg])
@@ -679,6 +702,7 @@ class HandTracker:
             belief = belief_propagation(log_phi, log_psi)
             if level + 1 < s.levels:
                 kernels = [best_samples(belief[i], samples[i], s.keep) for i in range(N_SEGMENTS)]
+                current = np.stack([k[0] for k in kernels])
         # the output: the jointly most probable configuration of the last level (max-product),
         # a coherent hand, rather than each segment's own most probable sample
         best, _ = max_product(log_phi, log_psi)
@@ -686,6 +710,58 @@ class HandTracker:
 
         self.previous, self.current, self.first = self.current, estimate, False
         return estimate, 1.0 - alpha
+
+    def _owners(self, points: np.ndarray, segments: np.ndarray) -> np.ndarray:
+        """(P,) int: the segment (0-15) whose surface at ``segments`` (16, 4, 4) lies nearest to
+        each camera-frame point (P, 3), -1 beyond ``coverage_radius`` of all. The palm's surface
+        is its ICP surface (``palm_template`` or the plate)."""
+        from scipy.spatial import cKDTree
+
+        from .handpatches import surface_distance
+
+        distance = np.empty((N_SEGMENTS, len(points)))
+        palm = self.palm_plate[0] @ segments[0, :3, :3].T + segments[0, :3, 3]
+        distance[0] = cKDTree(palm).query(points)[0]
+        distance[PHALANGES] = np.abs(surface_distance(self.shapes, PHALANGES, segments[PHALANGES], points))
+        owner = np.argmin(distance, axis=0)
+        owner[distance[owner, np.arange(len(points))] > self.settings.coverage_radius] = -1
+        return owner
+
+    def _coverage(self, points: np.ndarray, current: np.ndarray, samples: np.ndarray) -> np.ndarray:
+        """(16, N) log factor of the data-to-model term (see ``coverage_weight``): each phalanx's
+        samples (``samples`` (16, N, 4, 4)) against the skin points ``points`` (P, 3) that the
+        estimate ``current`` (16, 4, 4) gives it; 0 for the palm and for a phalanx with fewer than
+        ``MIN_COVERAGE_POINTS`` points (too little to say anything)."""
+        from .handpatches import surface_distance
+
+        out = np.zeros(samples.shape[:2])
+        if len(points) == 0:
+            return out
+        owner = self._owners(points, current)
+        # every phalanx's points, evenly strided to at most MAX_COVERAGE_POINTS (a mean needs no
+        # more) and padded to one length, so that all samples are measured in one call
+        chosen, own = [], []
+        for seg in PHALANGES:
+            mine = points[owner == seg]
+            if len(mine) >= MIN_COVERAGE_POINTS:
+                chosen.append(seg)
+                own.append(mine[:: len(mine) // MAX_COVERAGE_POINTS + 1])
+        if not chosen:
+            return out
+        width = max(len(o) for o in own)
+        padded = np.zeros((len(own), width, 3))
+        used = np.zeros((len(own), width), dtype=bool)
+        for k, o in enumerate(own):
+            padded[k, :len(o)], used[k, :len(o)] = o, True
+        chosen = np.array(chosen)
+        n = samples.shape[1]
+        distance = surface_distance(self.shapes, np.repeat(chosen, n), samples[chosen].reshape(-1, 4, 4),
+                                    np.repeat(padded, n, axis=0)).reshape(len(chosen), n, width)
+        cap = self.settings.max_distance if self.settings.max_distance is not None else np.inf
+        distance = np.where(used[:, None, :], np.minimum(np.abs(distance), cap), 0.0)
+        mean = distance.sum(axis=2) / used.sum(axis=1)[:, None]
+        out[chosen] = -(mean / self.settings.sigma_obs) ** 2
+        return out
 
     def _prior_frame(self, predicted: np.ndarray, object_pose):
         """(4, 4) camera -> object when the prior acts on this frame (see ``prior_gate``), else None."""

@@ -8,7 +8,8 @@ from core.anatomy import default_anatomy
 from core.errors import InvalidInputError
 from core.handmodel import FINGER_SEGMENTS, SEGMENT_KEYPOINTS
 from core.handpatches import (
-    BREADTH_TO_DEPTH, TrackerShapes, finger_profile, patch_windows, render_full, render_patches, tracker_shapes,
+    BREADTH_TO_DEPTH, TrackerShapes, finger_profile, patch_windows, render_full, render_patches, surface_distance,
+    tracker_shapes,
 )
 from core.kinematics import HandPose, forward_kinematics, keypoints_from_segments
 from core.synth import kinect_calibration
@@ -338,3 +339,53 @@ def test_sparse_rendering_holds_the_hits_of_the_dense_patches(shapes, rng):
         assert sorted(zip(sample.tolist(), pixel.tolist())) == dense
         order = np.lexsort((pixel, sample))
         np.testing.assert_allclose(depth[order], full[m, i, j], rtol=1e-6)
+
+
+def dense_surface(shapes, s, n=300):
+    """(M, 3) points on the surfaces of segment s's three parts (the tapered side and the two end
+    ellipsoids), in its frame, sampled by their parameters (no distances involved)."""
+    rx, rz, c, y0, y1, tau = (shapes.radius_x[s], shapes.radius_z[s], shapes.cap[s], shapes.y0[s],
+                              shapes.y1[s], shapes.taper[s])
+    theta = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    y = np.linspace(y0, y1, n)
+    f = 1.0 + (tau - 1.0) * (y - y0) / (y1 - y0)
+    T, Y = np.meshgrid(theta, y)
+    F = np.repeat(f[:, None], n, axis=1)
+    side = np.stack([F * rx * np.cos(T), Y, F * rz * np.sin(T)], axis=-1).reshape(-1, 3)
+    U, V = np.meshgrid(np.linspace(0.0, np.pi, n), theta)
+    cap = np.stack([rx * np.sin(U) * np.cos(V), c * np.cos(U), rz * np.sin(U) * np.sin(V)], axis=-1).reshape(-1, 3)
+    return np.concatenate([side, cap + [0.0, y0, 0.0], tau * cap + [0.0, y1, 0.0]])
+
+
+@pytest.mark.parametrize("taper", [None, 0.5])
+def test_surface_distance_matches_a_dense_surface(shapes, rng, taper):
+    from scipy.spatial import cKDTree
+
+    if taper is not None:
+        shapes = strongly_tapered(shapes, taper)
+    for s in (1, 5, 6, 8, 15):
+        local = rng.uniform([-0.025, -0.02, -0.025], [0.025, shapes.length[s] + 0.02, 0.025], (1500, 3))
+        # the same points seen through two poses of the segment: distances belong to the frame
+        poses = make_transform(Rotation.random(2, random_state=s).as_matrix(), [[0.0, 0.0, 0.5], [0.1, -0.05, 0.7]])
+        world = np.stack([local @ T[:3, :3].T + T[:3, 3] for T in poses])
+        d0 = surface_distance(shapes, s, poses[:1], world[0])[0]
+        d1 = surface_distance(shapes, s, poses[1:], world[1])[0]
+        np.testing.assert_allclose(d0, d1, atol=1e-9)
+        # the sign says inside or out (the test's own inside test)
+        np.testing.assert_array_equal(d0 < 0, inside(shapes, s, local))
+        reference = cKDTree(dense_surface(shapes, s)).query(local)[0]
+        out = d0 > 0
+        assert out.sum() > 1000
+        # outside: the unsigned distance to the surface within 0.15 mm (the steep cone's slope is
+        # ignored by the radial measure; the sampling's spacing is about 0.1 mm)
+        tolerance = 1.5e-4 if taper is None else 1e-3
+        assert np.max(np.abs(d0[out] - reference[out])) < tolerance, s
+
+
+def test_surface_distance_refuses_the_palm_and_bad_shapes(shapes):
+    with pytest.raises(InvalidInputError, match="without a primitive"):
+        surface_distance(shapes, 0, np.eye(4)[None], np.zeros((3, 3)))
+    with pytest.raises(InvalidInputError, match=r"\(P, 3\)"):
+        surface_distance(shapes, 3, np.eye(4)[None], np.zeros((3, 2)))
+    with pytest.raises(InvalidInputError, match=r"\(M, P, 3\)"):
+        surface_distance(shapes, 3, np.eye(4)[None], np.zeros((2, 3, 3)))    # two sets, one pose

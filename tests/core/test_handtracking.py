@@ -190,7 +190,8 @@ def test_the_sink_keeps_frames_of_a_stopped_job(fist):
 @pytest.mark.parametrize("options, message", [
     ({"samples": 0}, "samples"), ({"keep": 9, "samples": 8}, "keep"), ({"sigma_obs": -1.0}, "sigma_obs"),
     ({"velocity": 2.0}, "velocity"), ({"skin_theta": 1.5}, "skin_theta"), ({"prediction": "joint"}, "prediction"),
-    ({"palm_range_scale": 0.0}, "palm_range_scale"),
+    ({"palm_range_scale": 0.0}, "palm_range_scale"), ({"coverage_weight": -1.0}, "coverage_weight"),
+    ({"coverage_radius": 0.0}, "coverage_radius"),
 ])
 def test_settings_are_checked(options, message):
     with pytest.raises(InvalidInputError, match=message):
@@ -483,3 +484,33 @@ def test_the_palm_template_leaves_out_fingers_over_the_palm():
     on_palm = palm[:3, 3] + palm[:3, :3] @ np.array([0.0, 0.03, 0.016])     # the palm's middle
     kept = tracker._off_the_fingers(np.vstack([on_fingers, on_palm]), poses)
     np.testing.assert_allclose(kept, on_palm[None])
+
+
+def test_the_coverage_term_charges_a_finger_that_leaves_its_data(fist):
+    """The thesis's likelihood ignores unexplained data (4.3.1): the middle finger moved onto the
+    index finger's data scores about as well as at its true pose. The data-to-model term
+    (``coverage_weight``) charges it for the middle finger's data it leaves (frame 4, truth)."""
+    from core.handtracking import PHALANGES, HandTracker, initial_state
+    from core.observation import segment_log_likelihood
+
+    with open_recording(fist) as rec:
+        first, frame = rec.frame(0), rec.frame(4)
+        anatomy, initial = initial_state(first.hand_keypoints, rec.hand_side)
+        tracker = HandTracker(anatomy, initial, rec.calibration.K, rec.calibration.shape, HandTrackSettings())
+        depth, segments = np.asarray(frame.depth, dtype=float), np.asarray(frame.hand_segments)
+    observation = tracker.observe(depth, tracker._region(depth, frame_skin(frame, 0.15, color_first=True), segments))
+    points = tracker._hand_data(observation, segments[0])
+    owner = tracker._owners(points, segments)
+    middle = [7, 8, 9]
+    assert all((owner == s).sum() >= 20 for s in middle)          # every phalanx has its own data
+    moved = segments.copy()
+    moved[middle, :3, 3] += segments[4, :3, 3] - segments[7, :3, 3]  # onto the index finger
+    samples = np.stack([segments, moved], axis=1)                    # (16, 2, 4, 4): truth, moved
+    scores = tracker._scores(observation, np.repeat(PHALANGES, 2), samples[1:].reshape(-1, 4, 4))
+    thesis = np.array([segment_log_likelihood(scores.dhat[2 * (s - 1): 2 * s], scores.counted[2 * (s - 1): 2 * s],
+                                              1.0, tracker.settings.sigma_obs) for s in middle])
+    coverage = tracker._coverage(points, segments, samples)[middle]
+    # measured: the thesis's term -0.65 (truth) against -1.35 (moved); the coverage -0.2 against -17.8
+    assert thesis[:, 0].sum() - thesis[:, 1].sum() < 2.0, thesis
+    assert coverage[:, 0].sum() > -1.0, coverage
+    assert coverage[:, 0].sum() - coverage[:, 1].sum() > 10.0, coverage
