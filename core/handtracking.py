@@ -84,12 +84,38 @@ is not penalised, and its mean d_u even drops, the capsule's tip being fuller
 than the synthetic finger's): better on fist, 14 and 19 mm instead of 8 mm on
 the cup sample.
 
+* A data-to-model term (``coverage_weight``, ours): the thesis's likelihood
+  ignores unexplained data (4.3.1), so a finger can leave its data for a
+  neighbour's or fold onto the palm's skin at no cost (seen on the spread
+  fist's opening: the middle finger slid onto the index finger's data, the
+  index folded onto the palm). Every level, each skin point of the hand is
+  given to the nearest segment of the current estimate, and each phalanx's
+  samples pay for the mean distance of its points from their surface: the
+  two directions of a chamfer distance, the thesis's and its mirror. On the
+  fist's frame 4, the middle finger moved onto the index finger's data scores
+  -1.35 against -0.65 at the truth in the thesis's term, and -17.8 against
+  -0.2 in this one. Measured, fist at 320x240, 160 frames, seeds 0 / 1 / 2:
+  10.34 / 4.86 / 4.93 -> 2.88 / 3.66 / 3.29 mm (weight 2; weight 1: 3.48 /
+  3.70 / 3.55, 4: 2.98 / 4.00 / 3.23); occlusion levels 0-4, seed 0: 1.78 /
+  2.08 / 3.05 / 4.17 / 15.60 -> 1.24 / 1.38 / 1.95 / 3.29 / 10.14 mm (weight
+  4: level 4 21.2 mm: occluded fingers then take their visible neighbours'
+  points). Not kept: letting only phalanges at least half visible own points
+  and scaling the term by alpha (occlusion level 3 / 4: 3.96 / 11.71 mm; fist
+  seeds 0 / 1: 3.02 / 3.36); the same term for the palm against its template
+  (one frame from a perfect past, 320x240: palm 2.2 -> 2.3 mm, ten times
+  stronger 3.2 mm: the palm's skin is not rigid, the knuckles' changes as the
+  fingers curl).
+
 What remains: with the default sensor model the closure of ``fist`` (frames
-16-25) still loses the fingers. There the structured-light artefacts leave the
-distal phalanges' true pixels 0-30 % skin, 50-77 % without depth; the
-distance transform then pulls the model toward the skin that remains (the
-palm), and fingers that have left their data are not pulled back (the
-likelihood ignores unexplained data), so the hand only partly recovers.
+16-25) and its openings (50-59, 130-149) still lose the distal phalanges for
+a while: the structured-light artefacts leave their true pixels 0-30 % skin,
+50-77 % without depth. Occlusion level 4 (two thirds of every finger hidden)
+loses the spreading fingers from its first frames: only a stub of each
+proximal phalanx is seen. One frame tracked from the true poses of the two
+before (320x240, every 8th frame) is 1.53 mm off on average, the palm 2.2 mm:
+the data-to-model ICP moves a palm at its true pose about 2 mm (without it,
+data to data alone, 1.14 mm and the palm 0.6 mm, but over the sequence the
+hand then drifts: seeds 0 / 1 8.25 / 6.51 mm).
 """
 
 from __future__ import annotations
