@@ -44,19 +44,60 @@ smooth; grasps are authored against the object's surface by
 limits and penetration of the skinned hand into the object).
 
 Grips are authored once per object and hand: for the default hand they are
-stored in ``AUTHORED`` (made by ``python -m core.scenarios --author``, which
-runs the optimiser from the designed start poses) and only measured at run
-time; another hand starts from the stored grip, moved so that its contact
+stored in ``AUTHORED`` (made by ``python -m core.scenarios --author [GRIP ...]``,
+which runs the optimiser from the designed start poses, for every grip or the
+named ones with the others kept as stored) and only measured at run time;
+another hand starts from the stored grip, moved so that its contact
 fingers' keypoints keep their places (the retargeting rule of
 hand-model.md), and is refined on its own skin (a few seconds). The fingers'
 lifting and the thumb's per-key poses are solved per scenario (capsule
 model, fast). Measured on the default hand: the cups' grasps touch the
-handle within 0.1 mm with at most 1.1 (big), 2.0 (medium) and 2.0 (tiny)
+handle within 0.1 mm with at most 1.1 (big), 2.0 (medium) and 0.2 (tiny)
 mm of skin inside; known limits: the phone grip puts the thumb's base near
 the keypad's lower right corner, so pushing the lid open takes the thumb's
 TM joint about 28 degrees past its soft extension limit, and the keys
 nearest its base (3, 6, 9, #) need the IP flexed up to about 20 degrees
-past its range.
+past its range. A full ``--author`` run today no longer reproduces the
+stored big-cup, phone and camera grips (it lands in other local minima; the
+tiny cup's and the pestle's reproduce): re-author single grips by name.
+
+One grasp type on the two-finger handles (the thesis's people held cups 1
+and 3 alike, and a prior from one cup is warped onto the other): the medium
+cup's two-finger grasp is not optimised from the designed start but carried
+over from the same hand's big-cup grasp (``CUP_GRASP_REFERENCE``,
+``_carried_cup_grasp``): the palm moved by the difference of the handles'
+anchors (``cup_handle_anchor``: the opening's centre, 2.5 mm nearer the wall
+on the medium cup, at the same height) and held there, the big grasp's joint
+angles the start and the prior, each contact's target its place on the big
+handle mapped onto the medium one (``cup_handle_map``, 3 mm tolerance);
+thumb, index and middle adapt. This holds for every hand (another hand
+carries its own big grasp; the stored medium grip is the default hand's).
+Authored cup by cup from the designed start, the two grasps had landed in
+different local minima (the medium one with its palm turned, the thumb's MCP
+flexed 48 degrees instead of 0): the medium grasp warped onto the big cup
+(``core.warp``, the committed correspondences) was 18-36 mm (palm origin),
+10-18 mm (index_dp), 6.5-12.8 mm (middle_dp) and 16.5-22 mm (thumb_dp) from the
+big grasp over persons 0-6 (default hand 29.4, 16.3, 12.8, 16.5 mm);
+carried, 5.4-6.8, 3.3-12.6, 3.0-8.1 and 2.3-5.8 mm (default hand 6.3, 6.0,
+3.0, 3.4 mm). What remains is the handles' difference, not a second grasp
+type: the warp's extrapolation moves the wrist, 120 mm from the handle, by
+about 5 mm; the 37 mm opening is 8 mm lower than the big's 45 mm and the two
+fingers (34-41 mm thick together) converge in it by turning about their MCP
+joints, which moves their distal phalanges farther than the 4 mm each moves
+in the opening. Quality: contacts within 0.13 mm and at most 2.0 mm of skin
+inside for persons 0-6 (before: up to 4.6 mm inside, person 1); the price is
+anatomical strain for hands other than the default: with the palm held, the
+middle finger's DIP flexes 13-19 degrees past its soft range for persons 1,
+2, 3, 5, 6 (default hand 4 degrees; before: at most 9 degrees). Those
+grips feed the priors of ``benchmarks/bench_grasp.py``: its cup_medium ->
+cup_big transfer reaches 10.8 degrees of violation on one seed of three
+(goal 10; 7.3 before) and the tiny-handle cure 11.3 degrees on one seed of
+three (before 3 of 3 valid). In ``benchmarks/bench_trackprior.py`` the
+cross-cup prior now holds the tracked palm 4.7-5.0 mm from the truth (15.9-16.3
+before) and the occluded middle_dp at 6.8-7.7 mm on average (7.6-7.9 before;
+docs/tracking.md).
+The tiny cup's one-finger grasp and every other one-finger or non-default
+grasp are authored as before.
 
 ``frames`` stretches or compresses a scenario's timeline uniformly (the
 script's key frames scale with it). ``seed`` varies the slow sway of the
@@ -414,8 +455,8 @@ AUTHOR_NFEV = 30
 AUTHORED: dict = {
     "cup_big": {"palm": [0.127594, -0.139413, 0.981980, 0.059311, -0.025356, -0.990207, -0.137287, 0.121814, 0.991502, -0.007383, -0.129879, 0.042353],
                "angles": [-8.037, 1.092, 0.000, 11.593, 0.000, 0.000, -0.114, 0.000, 0.000, 3.744, -8.870, 0.000, 72.594, 0.000, 0.000, 75.623, 0.000, 0.000, 8.169, -15.496, 0.000, 79.450, 0.000, 0.000, 83.490, 0.000, 0.000, 40.000, 0.000, 0.000, 90.000, 0.000, 0.000, 60.000, 0.000, 0.000, 45.000, 0.000, 0.000, 90.000, 0.000, 0.000, 60.000, 0.000, 0.000]},
-    "cup_medium": {"palm": [0.271097, 0.165482, 0.948221, 0.031135, -0.097972, -0.975251, 0.198210, 0.109878, 0.957553, -0.146633, -0.248175, 0.057509],
-               "angles": [-7.135, 8.673, 0.000, -4.123, 0.000, 0.000, 48.329, 0.000, 0.000, -11.317, 2.239, 0.000, 98.441, 0.000, 0.000, 71.058, 0.000, 0.000, -3.951, -18.251, 0.000, 109.016, 0.000, 0.000, 79.600, 0.000, 0.000, 40.000, 0.000, 0.000, 90.000, 0.000, 0.000, 60.000, 0.000, 0.000, 45.000, 0.000, 0.000, 90.000, 0.000, 0.000, 60.000, 0.000, 0.000]},
+    "cup_medium": {"palm": [0.127594, -0.139413, 0.981980, 0.056811, -0.025356, -0.990207, -0.137287, 0.121814, 0.991502, -0.007383, -0.129879, 0.042353],
+               "angles": [-9.380, 1.299, 0.000, 24.606, 0.000, 0.000, -19.143, 0.000, 0.000, 0.785, -2.009, 0.000, 78.179, 0.000, 0.000, 67.886, 0.000, 0.000, 3.907, -18.097, 0.000, 87.968, 0.000, 0.000, 73.439, 0.000, 0.000, 40.000, 0.000, 0.000, 90.000, 0.000, 0.000, 60.000, 0.000, 0.000, 45.000, 0.000, 0.000, 90.000, 0.000, 0.000, 60.000, 0.000, 0.000]},
     "cup_tiny": {"palm": [0.284290, -0.188719, 0.939981, 0.062214, 0.108154, -0.967864, -0.227028, 0.114373, 0.952619, 0.166205, -0.254743, 0.019119],
                "angles": [3.966, 5.656, 0.000, -7.122, 0.000, 0.000, 14.828, 0.000, 0.000, 5.689, 3.333, 0.000, 85.336, 0.000, 0.000, 58.304, 0.000, 0.000, 50.000, 0.000, 0.000, 95.000, 0.000, 0.000, 60.000, 0.000, 0.000, 55.000, 0.000, 0.000, 95.000, 0.000, 0.000, 60.000, 0.000, 0.000, 60.000, 0.000, 0.000, 95.000, 0.000, 0.000, 60.000, 0.000, 0.000]},
     "phone": {"palm": [0.443851, -0.165126, -0.880755, 0.041122, 0.402617, 0.914830, 0.031382, -0.078338, 0.800560, -0.368536, 0.472531, 0.000330],
@@ -512,6 +553,72 @@ def cup_handle_fingers(cup) -> int:
     return 2 if cup.info["handle_opening_height"] > 0.03 else 1
 
 
+#: the cup whose two-finger grasp is carried over to every other two-finger handle
+CUP_GRASP_REFERENCE = "cup_big"
+#: metres: how far a carried grasp's contacts may slide from their carried places
+CUP_CARRY_TOLERANCE = 0.003
+
+
+def cup_handle_anchor(cup) -> np.ndarray:
+    """(3,) object frame, metres: the point of the handle a carried grasp's palm keeps its
+    place to, the centre of the handle's opening (half-way from the wall to the outer bar's
+    inner side, at the handle's centre height; the object's ``handle_opening`` feature).
+    The two fingers pass through the opening; near the wall (the same on every cup) their
+    proximal phalanges keep their place, around the outer bar their tips move with it, and
+    the opening's centre splits the difference (measured in the module docstring)."""
+    r, t = cup.info["radius"], cup.info["handle_tube_radius"]
+    sx = cup.info["handle_semi_axes"][0]
+    return np.array([r + 0.5 * (sx - t), 0.0, cup.info["handle_centre_z"]])
+
+
+def cup_handle_map(points, source, target) -> np.ndarray:
+    """(..., 3) object-frame points about ``source``'s handle -> the corresponding points
+    about ``target``'s: the distance out from the wall scaled by the ratio of the handles'
+    horizontal semi-axes (centreline), the height from the handle's centre by the vertical
+    ones, y (across the handle) kept. Maps a contact place on one handle to its counterpart
+    on the other (within the tube radii's difference, 0.5 mm for the cups)."""
+    q = np.array(points, dtype=float)
+    (sx0, sz0), (sx1, sz1) = source.info["handle_semi_axes"], target.info["handle_semi_axes"]
+    q[..., 0] = target.info["radius"] + (q[..., 0] - source.info["radius"]) * (sx1 / sx0)
+    q[..., 2] = target.info["handle_centre_z"] + (q[..., 2] - source.info["handle_centre_z"]) * (sz1 / sz0)
+    return q
+
+
+def _carried_cup_grasp(cup, anatomy: Anatomy, name: str):
+    """The two-finger grasp of ``cup`` carried over from the same hand's grasp of the
+    reference cup (CUP_GRASP_REFERENCE): the palm moved by the handles' anchors
+    (:func:`cup_handle_anchor`) and held there, the joint angles the reference's as start
+    and prior, each contact's target its place on the reference mapped by
+    :func:`cup_handle_map` (tolerance CUP_CARRY_TOLERANCE); thumb, index and middle adapt
+    to the handle (e.g. the two fingers come closer in a lower opening). For the default
+    hand the stored pose (AUTHORED) is measured instead of optimised."""
+    from dataclasses import replace
+
+    from .grasping_tools import author_pose, cached_hand_mesh, evaluate_pose, surface_vertex
+    from .handmesh import skin_vertices
+    from .kinematics import forward_kinematics
+    from .objects import make_object
+
+    ref_cup = make_object(CUP_GRASP_REFERENCE)
+    ref = cup_grasp(ref_cup, anatomy, 2)
+    mesh = cached_hand_mesh(anatomy)
+    skin = skin_vertices(mesh, anatomy, forward_kinematics(anatomy, ref.pose))
+    contacts = [replace(c, target=cup_handle_map(skin[surface_vertex(mesh, anatomy, c.segment, c.where)],
+                                                 ref_cup, cup),
+                        tolerance=CUP_CARRY_TOLERANCE)
+                for c in ref.info["contacts"]]
+    stored = _stored_pose(name)
+    if stored is not None and _anatomy_key(anatomy) == _default_key():
+        result = evaluate_pose(anatomy, cup, HandPose(*stored), contacts)
+    else:
+        palm = _translated(ref.pose.palm, cup_handle_anchor(cup) - cup_handle_anchor(ref_cup))
+        result = author_pose(anatomy, cup, contacts, palm, ref.pose.angles, free_joints=_free_dofs(
+            "thumb", "index", "middle"), move_palm=False, rounds=2, max_nfev=AUTHOR_NFEV, model="both",
+            prior_angles=ref.pose.angles)
+    result.info["contacts"] = contacts
+    return result
+
+
 def cup_grasp(cup, anatomy: Anatomy, handle_fingers: int | None = None):
     """The handle grasp of a cup (object frame): index and middle through the handle
     (index only for the tiny handle), hooked around its outer bar, the thumb's pad on
@@ -520,7 +627,10 @@ def cup_grasp(cup, anatomy: Anatomy, handle_fingers: int | None = None):
     handle_fingers : None (the cup's default, :func:`cup_handle_fingers`), 1 or 2. A
         grasp other than the default has no stored pose and is optimised from the
         designed start (thesis figure 5.17: a large hand holds the medium handle with
-        one finger)."""
+        one finger).
+
+    A default two-finger grasp of a cup other than CUP_GRASP_REFERENCE is that cup's
+    grasp carried over (:func:`_carried_cup_grasp`, the module docstring)."""
     from .grasping_tools import Contact
 
     default = cup_handle_fingers(cup)
@@ -528,6 +638,8 @@ def cup_grasp(cup, anatomy: Anatomy, handle_fingers: int | None = None):
     if fingers not in (1, 2):
         raise InvalidInputError(f"handle_fingers must be 1 or 2, not {handle_fingers!r}")
     name = cup.name if fingers == default else f"{cup.name}:{fingers}_fingers"
+    if fingers == 2 == default and cup.name != CUP_GRASP_REFERENCE:
+        return _cached(("cup", name), anatomy, lambda: _carried_cup_grasp(cup, anatomy, name))
 
     def make():
         r, t = cup.info["radius"], cup.info["handle_tube_radius"]
@@ -1031,22 +1143,33 @@ def _not_yet(*args, **kwargs):
 _OBJECT_SCENARIOS = {"cup": _cup_scenario, "phone": _phone_scenario, "camera": _camera_scenario, "pestle": _pestle_scenario}
 
 
-def author_defaults() -> dict:
-    """Author every grip for the default hand from scratch (slow: about a minute)."""
+def author_defaults(names=None) -> dict:
+    """Author the default hand's grips from scratch (slow: about half a minute for all).
+
+    names : None (every grip) or the grips to author (e.g. ``["cup_medium"]``); the others
+        keep their stored poses, so a carried grip (the medium cup's, from the big cup's)
+        starts from the stored reference. Returns {name: GraspResult} of the authored grips.
+    """
     from .objects import CUP_SPECS, make_object
 
+    every = list(CUP_SPECS) + ["phone", "camera", "pestle"]
+    names = every if names is None else list(names)
+    unknown = [n for n in names if n not in every]
+    if unknown:
+        raise InvalidInputError(f"no grip named {', '.join(unknown)}; choose from {', '.join(every)}")
     saved = dict(AUTHORED)
-    AUTHORED.clear()
+    for name in names:
+        AUTHORED.pop(name, None)
     _GRASP_CACHE.clear()
     out = {}
     try:
         anatomy = default_anatomy()
-        for name in CUP_SPECS:
-            out[name] = cup_grasp(make_object(name), anatomy)
-        out["phone"] = phone_grip(make_object("phone"), anatomy)
-        out["camera"] = camera_grip(make_object("camera"), anatomy)
-        out["pestle"] = pestle_grip(make_object("pestle"), anatomy)
+        makers = {"phone": phone_grip, "camera": camera_grip, "pestle": pestle_grip}
+        for name in names:
+            obj = make_object(name)
+            out[name] = cup_grasp(obj, anatomy) if name in CUP_SPECS else makers[name](obj, anatomy)
     finally:
+        AUTHORED.clear()
         AUTHORED.update(saved)
         _GRASP_CACHE.clear()
     return out
@@ -1067,11 +1190,12 @@ def main(argv=None) -> int:
     import argparse
 
     parser = argparse.ArgumentParser(prog="python -m core.scenarios")
-    parser.add_argument("--author", action="store_true",
-                        help="author the default hand's grips and print them (for AUTHORED)")
+    parser.add_argument("--author", nargs="*", metavar="GRIP", default=None,
+                        help="author the default hand's grips (all, or the named ones with the others "
+                             "kept as stored) and print them (for AUTHORED)")
     args = parser.parse_args(argv)
-    if args.author:
-        results = author_defaults()
+    if args.author is not None:
+        results = author_defaults(args.author or None)
         for name, r in results.items():
             print(f"# {name}: contact mm " + ", ".join(f"{k} {v * 1000:.2f}" for k, v in r.contact_distance.items())
                   + f"; penetration {r.penetration * 1000:.2f} mm; limit penalty {r.limit_penalty:.3f}")

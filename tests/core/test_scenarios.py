@@ -213,6 +213,55 @@ def test_other_cups(name, fingers):
     assert grasp.limit_penalty < 1.0
 
 
+def _warped_medium_and_big(anatomy):
+    """(16, 4, 4) segment poses of ``anatomy``'s medium-cup grasp warped onto the big cup
+    (the committed correspondences, core.warp) and (16, 4, 4) its big-cup grasp."""
+    from pathlib import Path
+
+    from core.objects import make_object
+    from core.scenarios import cup_grasp
+    from core.warp import fit_from_files
+
+    root = Path(__file__).resolve().parents[2] / "sample_scenes"
+    warp = fit_from_files(root / "meshes" / "cup_medium.ply", root / "meshes" / "cup_big.ply",
+                          root / "correspondences" / "cup_medium_to_cup_big.json")
+    medium = forward_kinematics(anatomy, cup_grasp(make_object("cup_medium"), anatomy).pose)
+    big = forward_kinematics(anatomy, cup_grasp(make_object("cup_big"), anatomy).pose)
+    return warp.warp_poses(medium, anatomy.segment_lengths), big
+
+
+def test_two_finger_cup_grasps_agree_in_the_handles_frame():
+    """One grasp type on the big and the medium handle (the thesis's people held cups 1 and 3
+    alike): the medium grasp, warped onto the big cup, is where the big grasp is. Bounds: the
+    palm's origin (the wrist) within 10 mm, as the warp's extrapolation moves it by 5-6 mm
+    there, 120 mm from the handle; the contact segments' origins within 8 mm, as the two
+    fingers, carried from a 45 mm opening into a 37 mm one, converge by turning about their
+    MCP joints, which moves their distal phalanges farther than the 4 mm each finger moves in
+    the opening (3-6 mm measured). The grasps authored cup by cup were 29 mm (palm) and
+    13-17 mm (index_dp, middle_dp, thumb_dp) apart."""
+    from core.handmodel import SEGMENT_NAMES
+
+    warped, big = _warped_medium_and_big(default_anatomy())
+    gap = {name: 1e3 * np.linalg.norm(warped[i, :3, 3] - big[i, :3, 3]) for i, name in enumerate(SEGMENT_NAMES)}
+    assert gap["palm"] <= 10.0, gap
+    for name in ("index_dp", "middle_dp", "thumb_dp"):
+        assert gap[name] <= 8.0, (name, gap)
+
+
+def test_cup_handle_map_carries_the_handle_features():
+    """The handle map takes the big handle's features onto the medium handle's ones; the
+    anchor is the object's handle_opening feature; unknown grips are refused by name."""
+    from core.objects import make_object
+    from core.scenarios import author_defaults, cup_handle_anchor, cup_handle_map
+
+    big, medium = make_object("cup_big"), make_object("cup_medium")
+    for feature in ("handle_top", "handle_bottom", "handle_outer"):
+        assert np.allclose(cup_handle_map(big.features[feature], big, medium), medium.features[feature], atol=1e-9)
+    assert np.allclose(cup_handle_anchor(medium), medium.features["handle_opening"])
+    with pytest.raises(InvalidInputError, match="no grip named"):
+        author_defaults(["cup_huge"])
+
+
 def test_one_finger_grasp_of_the_medium_handle():
     """Thesis figure 5.17: a hand holding the medium handle with one finger only."""
     s = make_scenario("cup", cup="cup_medium", frames=90, handle_fingers=1)
