@@ -23,6 +23,13 @@ with the object's analytic signed distance (``ObjectModel.signed_distance``).
 The vertices checked for penetration are chosen near the object and grown
 over a few rounds. This is a tool for scripting ground truth, not the
 thesis's grasp synthesis (that is ``core.grasp``, issue #5).
+
+The palm term is a regulariser toward the start palm: the palm's motion in its
+own frame, translation (3, metres) over its first scale and rotation vector (3,
+radians, its norm the angle) over its second; ``palm_sigma`` replaces the loose
+default so that a palm carried to a known place may give a little (a few mm and
+degrees) to relieve the fingers instead of being held (``move_palm=False``).
+core.scenarios uses (2 mm, 2 degrees) for the carried medium-cup grasps.
 """
 
 from __future__ import annotations
@@ -166,7 +173,8 @@ def capsule_points(anatomy: Anatomy, segment_poses: np.ndarray, per_segment: int
 def author_pose(anatomy: Anatomy, obj, contacts: list, palm0: np.ndarray, angles0: np.ndarray,
                 articulation: dict | None = None, free_joints=None, move_palm: bool = True,
                 parts=None, rounds: int = 3, max_nfev: int = 60, avoid: bool = True,
-                prior_angles: np.ndarray | None = None, model: str = "skin") -> GraspResult:
+                prior_angles: np.ndarray | None = None, model: str = "skin",
+                palm_sigma: tuple | None = None) -> GraspResult:
     """Optimise a hand pose (palm in the object frame) for ``contacts`` on ``obj``.
 
     palm0 : (4, 4) start palm pose (object frame); angles0 : (15, 3) start angles
@@ -175,6 +183,11 @@ def author_pose(anatomy: Anatomy, obj, contacts: list, palm0: np.ndarray, angles
     move_palm : optimise the palm's pose too
     parts : the object's parts the hand must not enter (default all)
     avoid : penalise penetration
+    palm_sigma : (metres, degrees), the palm regulariser's scales (with ``move_palm``):
+        the residuals translation / metres and rotation vector / degrees (in the palm's
+        frame) pull the palm toward ``palm0``; default PRIOR_PALM (a loose 40 mm, 30
+        degrees). A tight one (a few mm and degrees) lets the palm give a little to
+        relieve the fingers while keeping it near a carried place.
     """
     from scipy.optimize import least_squares
     from scipy.spatial.transform import Rotation
@@ -187,6 +200,9 @@ def author_pose(anatomy: Anatomy, obj, contacts: list, palm0: np.ndarray, angles
     n_ang = int(mask.sum())
     n_palm = 6 if move_palm else 0
     limits_sigma = np.radians(SOFT_LIMIT_SIGMA_DEG)
+    palm_m, palm_deg = PRIOR_PALM if palm_sigma is None else (float(palm_sigma[0]), float(palm_sigma[1]))
+    if not (palm_m > 0 and palm_deg > 0):
+        raise InvalidInputError(f"palm_sigma must be two positive scales (metres, degrees), not {palm_sigma!r}")
 
     c_vertices = []
     for c in contacts:
@@ -220,7 +236,7 @@ def author_pose(anatomy: Anatomy, obj, contacts: list, palm0: np.ndarray, angles
         terms = [limit_excess(pose.angles, anatomy.side)[mask] / limits_sigma,
                  (pose.angles[mask] - prior[mask]) / np.radians(PRIOR_ANGLE_DEG)]
         if move_palm:
-            terms += [x[:3] / np.radians(PRIOR_PALM[1]), x[3:6] / PRIOR_PALM[0]]
+            terms += [x[:3] / np.radians(palm_deg), x[3:6] / palm_m]
         return terms
 
     def capsule_residuals(x):

@@ -70,32 +70,37 @@ anchors (``cup_handle_anchor``: the opening's centre, 2.5 mm nearer the wall
 on the medium cup, at the same height) and held there, the big grasp's joint
 angles the start and the prior, each contact's target its place on the big
 handle mapped onto the medium one (``cup_handle_map``, 3 mm tolerance);
-thumb, index and middle adapt. This holds for every hand (another hand
-carries its own big grasp; the stored medium grip is the default hand's).
+thumb, index and middle adapt. If the held palm leaves a joint more than
+``CUP_CARRY_STRAIN_DEG`` (10 degrees, one soft-limit sigma) past its soft
+range, the grasp is solved again from the same start with the palm free but
+regularised toward its carried place (``CUP_CARRY_PALM_SIGMA``: 2 mm, 2
+degrees; ``core.grasping_tools.author_pose``'s ``palm_sigma``). This holds
+for every hand (another hand carries its own big grasp; the stored medium
+grip is the default hand's, whose held palm leaves 4.1 degrees and is kept).
 Authored cup by cup from the designed start, the two grasps had landed in
 different local minima (the medium one with its palm turned, the thumb's MCP
 flexed 48 degrees instead of 0): the medium grasp warped onto the big cup
 (``core.warp``, the committed correspondences) was 18-36 mm (palm origin),
 10-18 mm (index_dp), 6.5-12.8 mm (middle_dp) and 16.5-22 mm (thumb_dp) from the
 big grasp over persons 0-6 (default hand 29.4, 16.3, 12.8, 16.5 mm);
-carried, 5.4-6.8, 3.3-12.6, 3.0-8.1 and 2.3-5.8 mm (default hand 6.3, 6.0,
-3.0, 3.4 mm). What remains is the handles' difference, not a second grasp
+carried, 5.4-7.0, 6.0-11.2, 3.0-8.2 and 0.6-5.6 mm (default hand 6.3, 6.0,
+3.0, 3.4 mm; with the palm held for every hand 5.4-6.8, 3.3-12.6, 3.0-8.1,
+2.3-5.8 mm). What remains is the handles' difference, not a second grasp
 type: the warp's extrapolation moves the wrist, 120 mm from the handle, by
 about 5 mm; the 37 mm opening is 8 mm lower than the big's 45 mm and the two
 fingers (34-41 mm thick together) converge in it by turning about their MCP
 joints, which moves their distal phalanges farther than the 4 mm each moves
-in the opening. Quality: contacts within 0.13 mm and at most 2.0 mm of skin
-inside for persons 0-6 (before: up to 4.6 mm inside, person 1); the price is
-anatomical strain for hands other than the default: with the palm held, the
-middle finger's DIP flexes 13-19 degrees past its soft range for persons 1,
-2, 3, 5, 6 (default hand 4 degrees; before: at most 9 degrees). Those
-grips feed the priors of ``benchmarks/bench_grasp.py``: its cup_medium ->
-cup_big transfer reaches 10.8 degrees of violation on one seed of three
-(goal 10; 7.3 before) and the tiny-handle cure 11.3 degrees on one seed of
-three (before 3 of 3 valid). In ``benchmarks/bench_trackprior.py`` the
-cross-cup prior now holds the tracked palm 4.7-5.0 mm from the truth (15.9-16.3
-before) and the occluded middle_dp at 6.8-7.7 mm on average (7.6-7.9 before;
-docs/tracking.md).
+in the opening. Quality: contacts within 0.17 mm and at most 2.0 mm of skin
+inside for persons 0-6 (before carrying: up to 4.6 mm inside, person 1).
+Strain: held, the middle finger's DIP flexed 13-19 degrees past its soft
+range for persons 1, 2, 3, 5, 6; with their palms given (2 mm, 2 degrees)
+the largest excess of any joint is 1.4-8.9 degrees (the thumb's IP; persons
+0 and 4, held, 4.1), within the 9 degrees of the grasps authored cup by cup.
+Those grips feed the priors of ``benchmarks/bench_grasp.py`` (every goal
+met: cup_medium -> cup_big at most 1.8 degrees of violation, the tiny-handle
+cure 3 of 3 seeds valid; with the palms held 10.8 degrees on one seed and 2
+of 3) and of ``benchmarks/bench_trackprior.py`` (the cross-cup prior's
+section of docs/tracking.md).
 The tiny cup's one-finger grasp and every other one-finger or non-default
 grasp are authored as before.
 
@@ -557,6 +562,13 @@ def cup_handle_fingers(cup) -> int:
 CUP_GRASP_REFERENCE = "cup_big"
 #: metres: how far a carried grasp's contacts may slide from their carried places
 CUP_CARRY_TOLERANCE = 0.003
+#: degrees: a carried grasp whose palm, held, takes a joint farther than this past its soft
+#: range (kinematics.limit_excess; one sigma of the soft-limit penalty) is solved again
+#: with the palm free but regularised (CUP_CARRY_PALM_SIGMA)
+CUP_CARRY_STRAIN_DEG = 10.0
+#: (metres, degrees): the scales of the regulariser pulling such a grasp's palm toward its
+#: carried place (core.grasping_tools.author_pose's palm_sigma)
+CUP_CARRY_PALM_SIGMA = (0.002, 2.0)
 
 
 def cup_handle_anchor(cup) -> np.ndarray:
@@ -590,13 +602,16 @@ def _carried_cup_grasp(cup, anatomy: Anatomy, name: str):
     (:func:`cup_handle_anchor`) and held there, the joint angles the reference's as start
     and prior, each contact's target its place on the reference mapped by
     :func:`cup_handle_map` (tolerance CUP_CARRY_TOLERANCE); thumb, index and middle adapt
-    to the handle (e.g. the two fingers come closer in a lower opening). For the default
-    hand the stored pose (AUTHORED) is measured instead of optimised."""
+    to the handle (e.g. the two fingers come closer in a lower opening). If the held palm
+    leaves a joint more than CUP_CARRY_STRAIN_DEG past its soft range, solved again with
+    the palm free, regularised toward its carried place (CUP_CARRY_PALM_SIGMA); the result's
+    ``info["held_strain_deg"]`` is that held excess (degrees). For the default hand the
+    stored pose (AUTHORED) is measured instead of optimised."""
     from dataclasses import replace
 
     from .grasping_tools import author_pose, cached_hand_mesh, evaluate_pose, surface_vertex
     from .handmesh import skin_vertices
-    from .kinematics import forward_kinematics
+    from .kinematics import forward_kinematics, limit_excess
     from .objects import make_object
 
     ref_cup = make_object(CUP_GRASP_REFERENCE)
@@ -612,9 +627,19 @@ def _carried_cup_grasp(cup, anatomy: Anatomy, name: str):
         result = evaluate_pose(anatomy, cup, HandPose(*stored), contacts)
     else:
         palm = _translated(ref.pose.palm, cup_handle_anchor(cup) - cup_handle_anchor(ref_cup))
-        result = author_pose(anatomy, cup, contacts, palm, ref.pose.angles, free_joints=_free_dofs(
-            "thumb", "index", "middle"), move_palm=False, rounds=2, max_nfev=AUTHOR_NFEV, model="both",
-            prior_angles=ref.pose.angles)
+        solve = dict(free_joints=_free_dofs("thumb", "index", "middle"), rounds=2, max_nfev=AUTHOR_NFEV,
+                     model="both", prior_angles=ref.pose.angles)
+        result = author_pose(anatomy, cup, contacts, palm, ref.pose.angles, move_palm=False, **solve)
+        strain = float(np.degrees(np.abs(limit_excess(result.pose.angles, anatomy.side)).max()))
+        result.info["held_strain_deg"] = strain
+        if strain > CUP_CARRY_STRAIN_DEG:
+            # the fingers cannot reach the carried contacts within their soft ranges from
+            # the held palm (measured: the middle DIP 13-19 degrees past for five of seven
+            # hands): let the palm give a few millimetres and degrees instead
+            given = author_pose(anatomy, cup, contacts, palm, ref.pose.angles, move_palm=True,
+                                palm_sigma=CUP_CARRY_PALM_SIGMA, **solve)
+            given.info["held_strain_deg"] = strain
+            result = given
     result.info["contacts"] = contacts
     return result
 

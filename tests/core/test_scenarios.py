@@ -248,6 +248,59 @@ def test_two_finger_cup_grasps_agree_in_the_handles_frame():
         assert gap[name] <= 8.0, (name, gap)
 
 
+def test_a_strained_hand_gives_its_palm_to_stay_in_its_soft_ranges():
+    """Person 2's carried medium grasp: with the palm held its middle DIP flexes 19 degrees
+    past the soft range (measured), so the palm is given, regularised toward its carried place
+    (2 mm, 2 degrees): it moves a few mm and degrees (3.7 mm, 3.5 measured), every joint ends
+    within one soft-limit sigma (10 degrees) of its range (6.6 measured), the contacts hold,
+    and the grasp still agrees with the big one in the handles' frame (palm 6.7 mm)."""
+    from scipy.spatial.transform import Rotation
+
+    from core.kinematics import limit_excess
+    from core.objects import make_object
+    from core.scenarios import CUP_CARRY_STRAIN_DEG, cup_grasp, cup_handle_anchor, _translated
+
+    person = persons(7)[2]
+    big, medium = make_object("cup_big"), make_object("cup_medium")
+    grasp = cup_grasp(medium, person)
+    assert grasp.info["held_strain_deg"] > CUP_CARRY_STRAIN_DEG
+    assert np.degrees(np.abs(limit_excess(grasp.pose.angles, person.side))).max() <= CUP_CARRY_STRAIN_DEG
+    carried = _translated(cup_grasp(big, person).pose.palm, cup_handle_anchor(medium) - cup_handle_anchor(big))
+    moved = invert_transform(carried) @ grasp.pose.palm
+    assert 1e-4 < np.linalg.norm(moved[:3, 3]) <= 0.006
+    assert np.degrees(Rotation.from_matrix(moved[:3, :3]).magnitude()) <= 6.0
+    assert max(grasp.contact_distance.values()) <= 0.0005 and grasp.penetration <= 0.0021
+    warped, reference = _warped_medium_and_big(person)
+    assert np.linalg.norm(warped[0, :3, 3] - reference[0, :3, 3]) <= 0.010
+
+
+def test_palm_regulariser_scales():
+    """author_pose's palm_sigma: a tight regulariser keeps the palm at its start while the
+    loose default lets it travel to the contact; bad scales are refused."""
+    from core.grasping_tools import Contact, author_pose
+    from core.objects import make_object
+    from core.scenarios import cup_grasp
+
+    anatomy = default_anatomy()
+    cup = make_object("cup_big")
+    start = cup_grasp(cup, anatomy).pose
+    def pad(pose):
+        """(3,) the palm's contact point of the capsule model (its centre, on the palmar side)."""
+        frame = forward_kinematics(anatomy, pose)[0]
+        return frame[:3, :3] @ [0.0, 0.5 * anatomy.segment_lengths[0], 0.5 * anatomy.thickness[0]] + frame[:3, 3]
+
+    # the palm's contact asked 10 mm away from where the start puts it, fingers fixed
+    target = pad(start) + np.array([0.0, 0.0, 0.01])
+    contacts = [Contact("palm", target, on_surface=False, tolerance=0.001)]
+    kwargs = dict(free_joints=np.zeros((15, 3), bool), rounds=0, model="capsule", avoid=False, max_nfev=20)
+    loose = author_pose(anatomy, cup, contacts, start.palm, start.angles, **kwargs)
+    tight = author_pose(anatomy, cup, contacts, start.palm, start.angles, palm_sigma=(1e-4, 0.1), **kwargs)
+    travel = lambda r: np.linalg.norm(pad(r.pose) - pad(start))
+    assert travel(loose) > 0.009 and travel(tight) < 0.001, (travel(loose), travel(tight))
+    with pytest.raises(InvalidInputError, match="palm_sigma"):
+        author_pose(anatomy, cup, contacts, start.palm, start.angles, palm_sigma=(0.0, 2.0), **kwargs)
+
+
 def test_cup_handle_map_carries_the_handle_features():
     """The handle map takes the big handle's features onto the medium handle's ones; the
     anchor is the object's handle_opening feature; unknown grips are refused by name."""
