@@ -89,22 +89,32 @@ the cup sample.
   neighbour's or fold onto the palm's skin at no cost (seen on the spread
   fist's opening: the middle finger slid onto the index finger's data, the
   index folded onto the palm). Every level, each skin point of the hand is
-  given to the nearest segment of the current estimate, and each phalanx's
-  samples pay for the mean distance of its points from their surface: the
-  two directions of a chamfer distance, the thesis's and its mirror. On the
-  fist's frame 4, the middle finger moved onto the index finger's data scores
-  -1.35 against -0.65 at the truth in the thesis's term, and -17.8 against
-  -0.2 in this one. Measured, fist at 320x240, 160 frames, seeds 0 / 1 / 2:
-  10.34 / 4.86 / 4.93 -> 2.88 / 3.66 / 3.29 mm (weight 2; weight 1: 3.48 /
-  3.70 / 3.55, 4: 2.98 / 4.00 / 3.23); occlusion levels 0-4, seed 0: 1.78 /
-  2.08 / 3.05 / 4.17 / 15.60 -> 1.24 / 1.38 / 1.95 / 3.29 / 10.14 mm (weight
-  4: level 4 21.2 mm: occluded fingers then take their visible neighbours'
-  points). Not kept: letting only phalanges at least half visible own points
-  and scaling the term by alpha (occlusion level 3 / 4: 3.96 / 11.71 mm; fist
-  seeds 0 / 1: 3.02 / 3.36); the same term for the palm against its template
-  (one frame from a perfect past, 320x240: palm 2.2 -> 2.3 mm, ten times
-  stronger 3.2 mm: the palm's skin is not rigid, the knuckles' changes as the
-  fingers curl).
+  given to the segment of the nearest point of the current estimate's visible
+  surface, and each phalanx's samples pay for the mean distance of its points
+  from their surface: the two directions of a chamfer distance, the thesis's
+  and its mirror. On the fist's frame 4, the middle finger moved onto the
+  index finger's data scores -1.35 against -0.65 at the truth in the thesis's
+  term, and -17.8 against -0.2 in this one. Two details, each measured:
+  points go only to the *visible* surface (where neither another phalanx nor
+  the data hide it, 4.3.2): nearest in 3D, a finger hidden behind others (the
+  cup sample's hand seen from its side) took its neighbours' points (cup
+  16.4 mm, little finger lost); and the proximal phalanges are measured from
+  their joints (the observation's primitives start in the palm's flesh,
+  ``core.handpatches.PROXIMAL_START``; their caps there pulled the phalanges
+  toward the knuckles' skin: one frame from a perfect past, cup 2.06 against
+  1.82 mm without the term; from the joints 1.82). Dropping those points
+  instead lost the occlusion sequence (level 4: 31 mm). Fist at 320x240, 160
+  frames, seeds 0 / 1 / 2: 10.34 / 4.86 / 4.93 -> 2.67 / 3.41 / 2.76 mm;
+  occlusion levels 3 / 4 (seed 0): 4.17 / 15.60 -> 2.68 / 9.20 mm; samples
+  phone 8.17 -> 6.22, camera 6.93 -> 6.50, but cup 4.73 -> 7.28 mm (its
+  little finger, curled under the handle and hidden, is lost: 9.6 -> 24 mm at
+  its middle phalanx; the other fingers gain, middle_dp 4.6 -> 2.5 mm).
+  Weight 2 (1: fist 3.48 / 3.70 / 3.55 mm; 4: 2.98 / 4.00 / 3.23 and
+  occlusion level 4 21 mm). Not kept: scaling the term by alpha; the same
+  term for the palm against its template (one frame from a perfect past:
+  palm 2.2 -> 2.3 mm, ten times stronger 3.2 mm: the palm's skin is not
+  rigid, the knuckles' changes as the fingers curl); a 5 mm cap per point
+  (fist 3.82, cup 9.08 mm).
 
 What remains: with the default sensor model the closure of ``fist`` (frames
 16-25) and its openings (50-59, 130-149) still lose the distal phalanges for
@@ -212,11 +222,12 @@ class HandTrackSettings:
     coverage_weight : factor of the data-to-model term (ours; 0: the thesis's likelihood alone).
         The thesis's likelihood (4.3.1) ignores data no model pixel lies on, so a finger can leave
         its data for a neighbour's, or fold onto the palm's skin, at no cost. Per level every skin
-        point of the hand is given to the nearest segment of the current estimate (the prediction,
-        then each segment's best sample of the last level; the palm by its ICP surface), and the
-        samples of a phalanx pay -w (dbar / sigma_obs)^2 with dbar the mean distance of its points
-        from the sample's surface (``core.handpatches.surface_distance``, each capped at
-        ``max_distance``)
+        point of the hand is given to the segment of the nearest point of the current estimate's
+        visible surface (the prediction, then each segment's best sample of the last level; the
+        phalanges where neither another phalanx nor the data hide them, 4.3.2, the palm by its ICP
+        surface), and the samples of a phalanx pay -w (dbar / sigma_obs)^2 with dbar the mean
+        distance of its points from the sample's surface (``core.handpatches.surface_distance``
+        on the primitives drawn from the joints, each distance capped at ``max_distance``)
     coverage_radius : metres; skin points farther than this from every segment of the estimate
         belong to none (the forearm, another hand)
     seed : the random generator's seed (results are reproducible)
@@ -473,6 +484,11 @@ class HandTracker:
             raise InvalidInputError(f"initial segment poses must be finite (16, 4, 4), not {poses.shape}")
         self.shapes = tracker_shapes(anatomy, self.settings.thickness_scale, self.settings.broadness_scale,
                                      tapered=self.settings.tapered)
+        # the data-to-model term measures the knuckles' skin against the proximal phalanges from
+        # their joints on (the observation's primitives start in the palm's flesh, PROXIMAL_START,
+        # and their caps there would pull a phalanx toward the palm to meet that skin)
+        self.coverage_shapes = tracker_shapes(anatomy, self.settings.thickness_scale, self.settings.broadness_scale,
+                                              proximal_start={}, tapered=self.settings.tapered)
         self.ranges = [r.scaled(self.settings.range_scale) for r in default_ranges(anatomy)]
         # the palm has no observation (4.3.1): its proposal stays close to the ICP's prediction
         self.ranges[0] = self.ranges[0].scaled(self.settings.palm_range_scale)
@@ -718,7 +734,7 @@ class HandTracker:
                 log_phi[seg] += segment_log_likelihood(scores.dhat[part], scores.counted[part],
                                                       alpha[seg], s.sigma_obs)
             if hand_points is not None:
-                log_phi += s.coverage_weight * self._coverage(hand_points, current, samples)
+                log_phi += s.coverage_weight * self._coverage(hand_points, current, samples, observation)
             if to_object is not None:
                 for seg in range(N_SEGMENTS):
                     log_phi[seg] += s.prior_weight * self.prior.log_density(seg, to_object @ samples[seg])
@@ -737,23 +753,42 @@ class HandTracker:
         self.previous, self.current, self.first = self.current, estimate, False
         return estimate, 1.0 - alpha
 
-    def _owners(self, points: np.ndarray, segments: np.ndarray) -> np.ndarray:
-        """(P,) int: the segment (0-15) whose surface at ``segments`` (16, 4, 4) lies nearest to
-        each camera-frame point (P, 3), -1 beyond ``coverage_radius`` of all. The palm's surface
-        is its ICP surface (``palm_template`` or the plate)."""
+    def _owners(self, points: np.ndarray, segments: np.ndarray, observation) -> np.ndarray:
+        """(P,) int: the segment (0-15) of the hand at ``segments`` (16, 4, 4) that each
+        camera-frame point (P, 3) belongs to, -1 for none: the segment of the nearest point of
+        the hand's *visible* surface (the phalanges' primitives where the camera sees them and
+        the data (``observation``) do not hide them, 4.3.2; the palm's ICP surface facing the
+        camera), within ``coverage_radius``. A phalanx hidden behind another (a hand seen from
+        its side, a curled finger) or by an object owns no points: the nearest surface in 3D
+        would give it its visible neighbours' points and pull it onto them."""
         from scipy.spatial import cKDTree
 
-        from .handpatches import surface_distance
+        from .handpatches import render_sparse
 
-        distance = np.empty((N_SEGMENTS, len(points)))
-        palm = self.palm_plate[0] @ segments[0, :3, :3].T + segments[0, :3, 3]
-        distance[0] = cKDTree(palm).query(points)[0]
-        distance[PHALANGES] = np.abs(surface_distance(self.shapes, PHALANGES, segments[PHALANGES], points))
-        owner = np.argmin(distance, axis=0)
-        owner[distance[owner, np.arange(len(points))] > self.settings.coverage_radius] = -1
+        H, W = self.image_shape
+        sample, pixel, depth = render_sparse(self.shapes, PHALANGES, segments[PHALANGES], self.K, self.image_shape)
+        # a z-buffer: per pixel the nearest hit
+        order = np.lexsort((depth, pixel))
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = pixel[order][1:] != pixel[order][:-1]
+        front = order[first]
+        front = front[~observation.occluded(pixel[front], depth[front])]
+        v, u = np.divmod(pixel[front], W)
+        z = depth[front].astype(float)
+        visible = np.stack([self.ray_x[v, u] * z, self.ray_y[v, u] * z, z], axis=1)
+        labels = PHALANGES[sample[front]]
+        palm = self._palm_points(segments[0])
+        surface = np.concatenate([visible, palm])
+        labels = np.concatenate([labels, np.zeros(len(palm), dtype=labels.dtype)])
+        owner = np.full(len(points), -1, dtype=np.int64)
+        if len(surface) == 0 or len(points) == 0:
+            return owner
+        distance, index = cKDTree(surface).query(points, distance_upper_bound=self.settings.coverage_radius)
+        found = np.isfinite(distance)
+        owner[found] = labels[index[found]]
         return owner
 
-    def _coverage(self, points: np.ndarray, current: np.ndarray, samples: np.ndarray) -> np.ndarray:
+    def _coverage(self, points: np.ndarray, current: np.ndarray, samples: np.ndarray, observation) -> np.ndarray:
         """(16, N) log factor of the data-to-model term (see ``coverage_weight``): each phalanx's
         samples (``samples`` (16, N, 4, 4)) against the skin points ``points`` (P, 3) that the
         estimate ``current`` (16, 4, 4) gives it; 0 for the palm and for a phalanx with fewer than
@@ -763,7 +798,7 @@ class HandTracker:
         out = np.zeros(samples.shape[:2])
         if len(points) == 0:
             return out
-        owner = self._owners(points, current)
+        owner = self._owners(points, current, observation)
         # every phalanx's points, evenly strided to at most MAX_COVERAGE_POINTS (a mean needs no
         # more) and padded to one length, so that all samples are measured in one call
         chosen, own = [], []
@@ -781,7 +816,7 @@ class HandTracker:
             padded[k, :len(o)], used[k, :len(o)] = o, True
         chosen = np.array(chosen)
         n = samples.shape[1]
-        distance = surface_distance(self.shapes, np.repeat(chosen, n), samples[chosen].reshape(-1, 4, 4),
+        distance = surface_distance(self.coverage_shapes, np.repeat(chosen, n), samples[chosen].reshape(-1, 4, 4),
                                     np.repeat(padded, n, axis=0)).reshape(len(chosen), n, width)
         cap = self.settings.max_distance if self.settings.max_distance is not None else np.inf
         distance = np.where(used[:, None, :], np.minimum(np.abs(distance), cap), 0.0)

@@ -231,13 +231,31 @@ class DepthObservation:
             sample, pixel, z = sample[ok], pixel[ok], z[ok]
         return self._score(sample.astype(np.int64), pixel.astype(np.int64), z, int(m))
 
-    def _score(self, sample, pix, zmod, m) -> PatchScores:
-        """The rules of the module docstring for model pixels (sample, image pixel, depth)."""
+    def occluded(self, pixel, model_depth) -> np.ndarray:
+        """(n,) bool: model pixels (flat image index v * W + u (n,) int, camera z (n,) metres)
+        that the data hide, by skin (self-occlusion) or by anything else (an object), under the
+        rules of 4.3.2 (the module docstring)."""
+        pix = np.asarray(pixel, dtype=np.int64)
+        z = np.asarray(model_depth, dtype=np.float32)
+        if pix.shape != z.shape or pix.ndim != 1:
+            raise InvalidInputError(f"pixel and model_depth must be (n,) arrays of one length, not {pix.shape}, {z.shape}")
+        if len(pix) and (pix.min() < 0 or pix.max() >= self.shape[0] * self.shape[1]):
+            raise InvalidInputError(f"pixel indices must lie inside the {self.shape[1]}x{self.shape[0]} image")
+        _, _, self_occ, obj_occ = self._occlusion(pix, z)
+        return self_occ | obj_occ
+
+    def _occlusion(self, pix, zmod):
+        """(skin, closer, self-occluded, object-occluded) of model pixels (4.3.2)."""
         code = self._code[pix]
         sk = code > 0
         closer = zmod - np.abs(code)             # > 0: the data lies in front of the model; -inf: no data
         self_occ = sk & (closer > np.float32(self.self_occlusion_m))
         obj_occ = ~sk & (closer > np.float32(self.object_tolerance_m))
+        return sk, closer, self_occ, obj_occ
+
+    def _score(self, sample, pix, zmod, m) -> PatchScores:
+        """The rules of the module docstring for model pixels (sample, image pixel, depth)."""
+        sk, closer, self_occ, obj_occ = self._occlusion(pix, zmod)
         # one bincount for the three classes: 0 compared, 1 self-, 2 object-occluded
         cls = self_occ.view(np.int8) + 2 * obj_occ.view(np.int8)
         counts = np.bincount(3 * sample + cls, minlength=3 * m).reshape(m, 3)

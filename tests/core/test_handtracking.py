@@ -500,7 +500,7 @@ def test_the_coverage_term_charges_a_finger_that_leaves_its_data(fist):
         depth, segments = np.asarray(frame.depth, dtype=float), np.asarray(frame.hand_segments)
     observation = tracker.observe(depth, tracker._region(depth, frame_skin(frame, 0.15, color_first=True), segments))
     points = tracker._hand_data(observation, segments[0])
-    owner = tracker._owners(points, segments)
+    owner = tracker._owners(points, segments, observation)
     middle = [7, 8, 9]
     assert all((owner == s).sum() >= 20 for s in middle)          # every phalanx has its own data
     moved = segments.copy()
@@ -509,8 +509,36 @@ def test_the_coverage_term_charges_a_finger_that_leaves_its_data(fist):
     scores = tracker._scores(observation, np.repeat(PHALANGES, 2), samples[1:].reshape(-1, 4, 4))
     thesis = np.array([segment_log_likelihood(scores.dhat[2 * (s - 1): 2 * s], scores.counted[2 * (s - 1): 2 * s],
                                               1.0, tracker.settings.sigma_obs) for s in middle])
-    coverage = tracker._coverage(points, segments, samples)[middle]
+    coverage = tracker._coverage(points, segments, samples, observation)[middle]
     # measured: the thesis's term -0.65 (truth) against -1.35 (moved); the coverage -0.2 against -17.8
     assert thesis[:, 0].sum() - thesis[:, 1].sum() < 2.0, thesis
     assert coverage[:, 0].sum() > -1.0, coverage
     assert coverage[:, 0].sum() - coverage[:, 1].sum() > 10.0, coverage
+
+
+def test_a_hidden_phalanx_owns_no_data(fist):
+    """The data-to-model term's points go to the hand's visible surface (``_owners``): a phalanx
+    just behind a wall of skin (3 mm) owns the wall's points in front of it; 15 mm behind, the
+    wall hides it (self-occlusion, 4.3.2) and it owns none, although they lie within
+    ``coverage_radius`` of it (nearest in 3D it would own them and be pulled onto them)."""
+    from core.handtracking import HandTracker, initial_state
+    from core.transforms import make_transform, rot_x
+
+    with open_recording(fist) as rec:
+        anatomy, initial = initial_state(rec.frame(0).hand_keypoints, rec.hand_side)
+        K, shape = rec.calibration.K, rec.calibration.shape
+    tracker = HandTracker(anatomy, initial, K, shape, HandTrackSettings())
+    wall = 0.5
+    observation = tracker.observe(np.full(shape, wall), np.ones(shape, dtype=bool))
+    points = observation.points.reshape(-1, 3).astype(float)
+    radius = tracker.coverage_shapes.radius_z[5]
+    owned = {}
+    for behind in (0.003, 0.015):
+        segments = np.repeat(make_transform(np.eye(3), [0.0, 0.0, 9.0])[None], 16, axis=0)   # far away
+        # index_ip along the image's y axis, its front surface ``behind`` the wall
+        segments[5] = make_transform(rot_x(0.0), [0.0, -0.01, wall + behind + radius])
+        # the wall's points in front of the phalanx: ``behind`` from its surface
+        near = (np.abs(points[:, 0]) < 0.004) & (points[:, 1] > -0.008) & (points[:, 1] < 0.01)
+        owned[behind] = int((tracker._owners(points[near], segments, observation) == 5).sum())
+    assert owned[0.003] > 20, owned
+    assert owned[0.015] == 0, owned

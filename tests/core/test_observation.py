@@ -359,3 +359,18 @@ def test_the_sparse_path_scores_like_the_dense_patches(shapes, skinned_capture, 
         obs.evaluate_sparse(np.array([0]), np.array([240 * 320]), np.array([0.5]), 1)
     empty = obs.evaluate_sparse(np.zeros(0, int), np.zeros(0, int), np.zeros(0), 3)
     assert np.all(empty.counted == 0) and len(empty) == 3
+
+
+def test_occluded_model_pixels_follow_the_occlusion_rules():
+    """``DepthObservation.occluded``: a model pixel is hidden by skin more than self_occlusion_m
+    in front of it, or by anything else in front of it; not by data behind it or by no data."""
+    depth = np.full((4, 4), 0.70)
+    depth[0, 0] = 0.0                                  # no data
+    skin = np.zeros((4, 4), dtype=bool)
+    skin[1] = True                                     # row 1 skin, the others an object
+    obs = DepthObservation(depth, skin, np.array([[100.0, 0, 2], [0, 100.0, 2], [0, 0, 1]]))
+    pixel = np.array([0, 4, 5, 6, 8, 9])               # (0,0) no data; row 1 skin; row 2 object
+    model = np.array([0.75, 0.705, 0.72, 0.69, 0.75, 0.69])
+    np.testing.assert_array_equal(obs.occluded(pixel, model), [False, False, True, False, True, False])
+    with pytest.raises(InvalidInputError, match="inside"):
+        obs.occluded(np.array([16]), np.array([0.7]))
