@@ -90,7 +90,7 @@ def main(argv=None) -> int:
     where = machine()
     print(f"Benchmarks, {date}, {where}\n")
     failed = []
-    text = DOC.read_text() if DOC.is_file() else HEADER
+    blocks = {}
     for script in scripts:
         print(f"running {script.name} ...", flush=True)
         try:
@@ -101,8 +101,12 @@ def main(argv=None) -> int:
             continue
         block = section(result, date, where)
         print(block.split("\n", 1)[1].rsplit("\n", 1)[0] + "\n", flush=True)
-        text = update_doc(text, result["name"], block)
+        blocks[result["name"]] = block
     if not args.no_write:
+        # read the document only now: another run that finished meanwhile keeps its sections
+        text = DOC.read_text() if DOC.is_file() else HEADER
+        for name, block in blocks.items():
+            text = update_doc(text, name, block)
         DOC.parent.mkdir(exist_ok=True)
         DOC.write_text(text if text.endswith("\n") else text + "\n")
         print(f"results recorded in {DOC.relative_to(ROOT)}")
