@@ -662,16 +662,28 @@ class HandTracker:
         free[inside] = ~covered[v[inside], u[inside]]
         return points[free]
 
+    def _front_pixels(self, segments: np.ndarray):
+        """The phalanges' pixels the camera sees of the hand at ``segments`` (16, 4, 4), nearest
+        hit per pixel (a z-buffer of ``render_sparse``): segment (n,) int, flat pixel index (n,)
+        in row-major order, camera z (n,) float metres."""
+        from .handpatches import render_sparse
+
+        sample, pixel, depth = render_sparse(self.shapes, PHALANGES, segments[PHALANGES], self.K, self.image_shape)
+        order = np.lexsort((depth, pixel))
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = pixel[order][1:] != pixel[order][:-1]
+        front = order[first]
+        return PHALANGES[sample[front]], pixel[front], depth[front].astype(float)
+
+    def _back_project(self, pixel: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """(n, 3) camera-frame points of flat pixel indices (n,) at camera z (n,) metres."""
+        v, u = np.divmod(pixel, self.image_shape[1])
+        return np.stack([self.ray_x[v, u] * depth, self.ray_y[v, u] * depth, depth], axis=1)
+
     def _visible_model_points(self, segments: np.ndarray) -> np.ndarray:
         """(P, 3) camera-frame points of the phalanges' primitives seen from the camera."""
-        from .handpatches import render_full
-
-        depth = render_full(self.shapes, segments, self.K, self.image_shape)
-        v, u = np.nonzero(np.isfinite(depth))
-        z = depth[v, u].astype(float)
-        x = (u - self.K[0, 2]) * z / self.K[0, 0]
-        y = (v - self.K[1, 2]) * z / self.K[1, 1]
-        return np.stack([x, y, z], axis=1)
+        _, pixel, depth = self._front_pixels(segments)
+        return self._back_project(pixel, depth)
 
     def _palm_points(self, palm_pose: np.ndarray) -> np.ndarray:
         """(P, 3) camera-frame points of the palm plate's face toward the camera (for ICP only:
@@ -763,20 +775,10 @@ class HandTracker:
         would give it its visible neighbours' points and pull it onto them."""
         from scipy.spatial import cKDTree
 
-        from .handpatches import render_sparse
-
-        H, W = self.image_shape
-        sample, pixel, depth = render_sparse(self.shapes, PHALANGES, segments[PHALANGES], self.K, self.image_shape)
-        # a z-buffer: per pixel the nearest hit
-        order = np.lexsort((depth, pixel))
-        first = np.ones(len(order), dtype=bool)
-        first[1:] = pixel[order][1:] != pixel[order][:-1]
-        front = order[first]
-        front = front[~observation.occluded(pixel[front], depth[front])]
-        v, u = np.divmod(pixel[front], W)
-        z = depth[front].astype(float)
-        visible = np.stack([self.ray_x[v, u] * z, self.ray_y[v, u] * z, z], axis=1)
-        labels = PHALANGES[sample[front]]
+        labels, pixel, depth = self._front_pixels(segments)
+        seen = ~observation.occluded(pixel, depth)
+        visible = self._back_project(pixel[seen], depth[seen])
+        labels = labels[seen]
         palm = self._palm_points(segments[0])
         surface = np.concatenate([visible, palm])
         labels = np.concatenate([labels, np.zeros(len(palm), dtype=labels.dtype)])
