@@ -223,8 +223,7 @@ class DepthObservation:
             raise InvalidInputError("sample and pixel must be integer arrays")
         if n and (sample.min() < 0 or sample.max() >= m):
             raise InvalidInputError(f"sample indices must lie in 0..{m - 1}")
-        if n and (pixel.min() < 0 or pixel.max() >= self.shape[0] * self.shape[1]):
-            raise InvalidInputError(f"pixel indices must lie inside the {self.shape[1]}x{self.shape[0]} image")
+        self._check_pixels(pixel)
         with np.errstate(invalid="ignore"):
             ok = (z > 0) & (z < np.inf)
         if not ok.all():
@@ -239,10 +238,14 @@ class DepthObservation:
         z = np.asarray(model_depth, dtype=np.float32)
         if pix.shape != z.shape or pix.ndim != 1:
             raise InvalidInputError(f"pixel and model_depth must be (n,) arrays of one length, not {pix.shape}, {z.shape}")
-        if len(pix) and (pix.min() < 0 or pix.max() >= self.shape[0] * self.shape[1]):
-            raise InvalidInputError(f"pixel indices must lie inside the {self.shape[1]}x{self.shape[0]} image")
+        self._check_pixels(pix)
         _, _, self_occ, obj_occ = self._occlusion(pix, z)
         return self_occ | obj_occ
+
+    def _check_pixels(self, pixel: np.ndarray) -> None:
+        """Refuse flat pixel indices (n,) outside the image."""
+        if len(pixel) and (pixel.min() < 0 or pixel.max() >= self.shape[0] * self.shape[1]):
+            raise InvalidInputError(f"pixel indices must lie inside the {self.shape[1]}x{self.shape[0]} image")
 
     def _occlusion(self, pix, zmod):
         """(skin, closer, self-occluded, object-occluded) of model pixels (4.3.2)."""
