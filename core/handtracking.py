@@ -122,10 +122,12 @@ a while: the structured-light artefacts leave their true pixels 0-30 % skin,
 50-77 % without depth. Occlusion level 4 (two thirds of every finger hidden)
 loses the spreading fingers from its first frames: only a stub of each
 proximal phalanx is seen. One frame tracked from the true poses of the two
-before (320x240, every 8th frame) is 1.53 mm off on average, the palm 2.2 mm:
-the data-to-model ICP moves a palm at its true pose about 2 mm (without it,
-data to data alone, 1.14 mm and the palm 0.6 mm, but over the sequence the
-hand then drifts: seeds 0 / 1 8.25 / 6.51 mm).
+before (320x240, every 8th frame, the palm template from frame 0) is 1.23
+mm off on average, the palm 0.89 mm, against 0.91 mm for its prediction
+alone: a single frame is near the thesis's 1.04 mm, the sequence's error
+accumulates (the palm drifts 3-5 mm along the curling fingers and returns
+when the hand opens). docs/tracking.md has the measurements, including an
+articulated ICP that was tried and not kept.
 """
 
 from __future__ import annotations
