@@ -232,6 +232,14 @@ class HandTrackSettings:
         on the primitives drawn from the joints, each distance capped at ``max_distance``)
     coverage_radius : metres; skin points farther than this from every segment of the estimate
         belong to none (the forearm, another hand)
+    hold_sigma : radians, or None (off). A hidden phalanx keeps its predicted joint rotation
+        (ours): every edge's compatibility gets the factor exp(-(1 - alpha) theta^2 / (2 sigma^2)),
+        alpha the child's unoccluded fraction at its prediction (4.3.2) and theta the angle between
+        the pair's relative rotation and the predicted one (``hold_log_compatibility``). The
+        thesis hallucinates a hidden finger from the anatomical constraints alone (4.4.1). Those
+        leave it free inside its soft ranges, and behind an object it wandered frame by frame (the
+        spreading hand with two thirds of every finger hidden curled its fingers, the distal
+        phalanges 20-28 mm off). Seen segments (alpha 1) are not affected
     seed : the random generator's seed (results are reproducible)
     """
 
@@ -264,6 +272,7 @@ class HandTrackSettings:
     prior_gate: float = 0.02
     coverage_weight: float = 2.0
     coverage_radius: float = 0.02
+    hold_sigma: float | None = float(np.radians(5.0))
     seed: int = 0
 
     def __post_init__(self):
@@ -284,6 +293,10 @@ class HandTrackSettings:
         if not (isinstance(self.coverage_weight, (int, float, np.floating)) and np.isfinite(self.coverage_weight)
                 and self.coverage_weight >= 0):
             raise InvalidInputError(f"tracker setting coverage_weight must be a number >= 0, not {self.coverage_weight!r}")
+        if self.hold_sigma is not None and not (isinstance(self.hold_sigma, (int, float, np.floating))
+                                                and np.isfinite(self.hold_sigma) and self.hold_sigma > 0):
+            raise InvalidInputError(f"tracker setting hold_sigma must be a positive angle in radians or None, "
+                                    f"not {self.hold_sigma!r}")
         if not 0.0 <= self.velocity <= 1.0:
             raise InvalidInputError(f"tracker setting velocity must lie in 0..1, not {self.velocity!r}")
         if self.data_icp_margin is not None and not (np.isfinite(self.data_icp_margin)
@@ -380,6 +393,23 @@ def motion_log_prior(samples: np.ndarray, predicted: np.ndarray, sigma: tuple) -
     cos = (np.einsum("sji,snji->sn", predicted[:, :3, :3], samples[..., :3, :3]) - 1.0) / 2.0
     angle = np.arccos(np.clip(cos, -1.0, 1.0))
     return -0.5 * ((dt / sigma[0]) ** 2 + (angle / sigma[1]) ** 2)
+
+
+def hold_log_compatibility(parent_samples: np.ndarray, child_samples: np.ndarray, predicted_parent: np.ndarray,
+                           predicted_child: np.ndarray, hidden: float, sigma: float) -> np.ndarray:
+    """(N_parent, N_child) log factor keeping a hidden child at its predicted joint rotation.
+
+    -hidden / 2 (theta / sigma)^2, theta (radians) the angle between the relative rotation
+    R_parent^T R_child of every pair of samples and the predicted one; ``hidden`` in 0..1 (the
+    child's occluded fraction, 1 - alpha), ``sigma`` radians (``HandTrackSettings.hold_sigma``).
+    parent_samples : (N_parent, 4, 4); child_samples : (N_child, 4, 4); predicted_* : (4, 4)
+    """
+    predicted_relative = predicted_parent[:3, :3].T @ predicted_child[:3, :3]
+    # trace((R_p Q)^T R_c) = 1 + 2 cos(theta): theta is the angle of Q^T R_p^T R_c
+    expected = parent_samples[:, :3, :3] @ predicted_relative
+    cos = (np.einsum("pij,cij->pc", expected, child_samples[:, :3, :3]) - 1.0) / 2.0
+    theta = np.arccos(np.clip(cos, -1.0, 1.0))
+    return -0.5 * hidden * (theta / sigma) ** 2
 
 
 def palm_plate(anatomy: Anatomy, spacing: float = 0.004) -> tuple[np.ndarray, np.ndarray]:
@@ -755,6 +785,12 @@ class HandTracker:
             log_psi = np.stack([edge_log_compatibility(self.anatomy, seg, samples[SEGMENT_PARENT[seg]],
                                                        samples[seg], s.sigma_prox, s.sigma_angle)
                                 for seg in segments])
+            if s.hold_sigma is not None:
+                for j, seg in enumerate(segments):
+                    if alpha[seg] < 1.0:
+                        parent = SEGMENT_PARENT[seg]
+                        log_psi[j] += hold_log_compatibility(samples[parent], samples[seg], predicted[parent],
+                                                             predicted[seg], 1.0 - alpha[seg], s.hold_sigma)
             belief = belief_propagation(log_phi, log_psi)
             if level + 1 < s.levels:
                 kernels = [best_samples(belief[i], samples[i], s.keep) for i in range(N_SEGMENTS)]
@@ -1068,5 +1104,5 @@ def evaluate_track(track_path, truth_path) -> Evaluation:
     return Evaluation(np.array(frames), per_segment.mean(axis=1), per_segment, gaps)
 
 
-__all__ = ["HandTrackSettings", "HandTrackResult", "HandTracker", "track_recording", "write_track",
+__all__ = ["HandTrackSettings", "HandTrackResult", "HandTracker", "hold_log_compatibility", "track_recording", "write_track",
            "read_init_keypoints", "initial_state", "evaluate_track", "Evaluation", "frame_skin"]

@@ -191,7 +191,8 @@ def test_the_sink_keeps_frames_of_a_stopped_job(fist):
     ({"samples": 0}, "samples"), ({"keep": 9, "samples": 8}, "keep"), ({"sigma_obs": -1.0}, "sigma_obs"),
     ({"velocity": 2.0}, "velocity"), ({"skin_theta": 1.5}, "skin_theta"), ({"prediction": "joint"}, "prediction"),
     ({"palm_range_scale": 0.0}, "palm_range_scale"), ({"coverage_weight": -1.0}, "coverage_weight"),
-    ({"coverage_radius": 0.0}, "coverage_radius"),
+    ({"coverage_radius": 0.0}, "coverage_radius"), ({"hold_sigma": 0.0}, "hold_sigma"),
+    ({"hold_sigma": float("nan")}, "hold_sigma"),
 ])
 def test_settings_are_checked(options, message):
     with pytest.raises(InvalidInputError, match=message):
@@ -542,3 +543,47 @@ def test_a_hidden_phalanx_owns_no_data(fist):
         owned[behind] = int((tracker._owners(points[near], segments, observation) == 5).sum())
     assert owned[0.003] > 20, owned
     assert owned[0.015] == 0, owned
+
+
+def test_the_hold_factor_measures_the_joint_rotation_against_its_prediction():
+    """``hold_log_compatibility``: 0 at the predicted relative rotation (wherever the parent is),
+    -1/2 hidden (theta / sigma)^2 for a child turned theta about its joint, nothing when seen."""
+    from core.handtracking import hold_log_compatibility
+    from core.transforms import make_transform, rot_x, rot_z
+
+    parent_pred = make_transform(rot_z(0.3), [0.0, 0.0, 0.6])
+    child_pred = parent_pred @ make_transform(rot_x(0.5), [0.0, 0.04, 0.0])
+    turn = make_transform(rot_z(-0.7), [0.01, 0.0, 0.0])                 # the parent moved and turned
+    parents = np.stack([parent_pred, turn @ parent_pred])
+    theta = np.radians([0.0, 10.0, 20.0])
+    children = np.stack([parents[1] @ make_transform(rot_x(0.5 + t), [0.0, 0.04, 0.0]) for t in theta])
+    sigma = np.radians(5.0)
+    log = hold_log_compatibility(parents, children, parent_pred, child_pred, 0.8, sigma)
+    assert log.shape == (2, 3)
+    np.testing.assert_allclose(log[1], -0.5 * 0.8 * (theta / sigma) ** 2, atol=1e-9)
+    assert log[0, 0] < -1.0          # the unmoved parent with the turned parent's child: not the held rotation
+    assert np.all(hold_log_compatibility(parents, children, parent_pred, child_pred, 0.0, sigma) == 0)
+
+
+@pytest.fixture(scope="module")
+def hidden_fingers(tmp_path_factory):
+    """The first 8 frames of the occlusion sequence at level 4 (two thirds of every finger behind
+    an occluder while the hand spreads), 320x240."""
+    path = tmp_path_factory.mktemp("hold") / "occlusion4.mcap"
+    run(synth_capture("occlusion", path, frames=45, stop=8, resolution=(320, 240), occlusion_level=4))
+    return path
+
+
+def test_hidden_fingers_keep_their_joints(hidden_fingers):
+    """Behind the occluder the thesis's constraints leave the fingers' middle and distal
+    phalanges free within their soft ranges; the hold factor keeps them at their predicted joint
+    rotations. Over frames 4-7 of the spreading hand (ground truth: straight fingers) their
+    error stays at most half of what it is without it."""
+    errors = {}
+    for hold in (None, HandTrackSettings().hold_sigma):
+        result = run(track_recording(hidden_fingers, HandTrackSettings(hold_sigma=hold)))
+        est = segment_endpoints(result.segment_array(), result.anatomy.segment_lengths)
+        e = segment_errors(est, keypoint_endpoints(truth(hidden_fingers, len(result))))
+        errors[hold] = float(e[4:, [5, 6, 8, 9, 11, 12]].mean())          # index, middle, ring ip and dp
+    held, free = errors[HandTrackSettings().hold_sigma], errors[None]
+    assert held < 0.5 * free, errors
