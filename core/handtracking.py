@@ -116,6 +116,13 @@ the cup sample.
   rigid, the knuckles' changes as the fingers curl); a 5 mm cap per point
   (fist 3.82, cup 9.08 mm).
 
+* A phalanx hidden by an object keeps its predicted joint rotation
+  (``hold_sigma``, 5 degrees): each edge's psi gets exp(-h theta^2 / (2
+  sigma^2)), theta the angle between the pair's relative rotation and the
+  predicted one, h the child's object-occluded share. The thesis's soft
+  ranges alone let the fingers behind an object curl frame by frame
+  (docs/tracking.md, "Hidden phalanges").
+
 What remains: with the default sensor model the closure of ``fist`` (frames
 16-25) and its openings (50-59, 130-149) still lose the distal phalanges for
 a while: the structured-light artefacts leave their true pixels 0-30 % skin,
@@ -232,14 +239,16 @@ class HandTrackSettings:
         on the primitives drawn from the joints, each distance capped at ``max_distance``)
     coverage_radius : metres; skin points farther than this from every segment of the estimate
         belong to none (the forearm, another hand)
-    hold_sigma : radians, or None (off). A hidden phalanx keeps its predicted joint rotation
-        (ours): every edge's compatibility gets the factor exp(-(1 - alpha) theta^2 / (2 sigma^2)),
-        alpha the child's unoccluded fraction at its prediction (4.3.2) and theta the angle between
-        the pair's relative rotation and the predicted one (``hold_log_compatibility``). The
-        thesis hallucinates a hidden finger from the anatomical constraints alone (4.4.1). Those
-        leave it free inside its soft ranges, and behind an object it wandered frame by frame (the
-        spreading hand with two thirds of every finger hidden curled its fingers, the distal
-        phalanges 20-28 mm off). Seen segments (alpha 1) are not affected
+    hold_sigma : radians, or None (off). A phalanx hidden by an object keeps its predicted joint
+        rotation (ours): every edge's compatibility gets the factor exp(-h theta^2 / (2 sigma^2)),
+        h the share of the child's pixels an object hides at its prediction (object occlusion,
+        4.3.2) and theta the angle between the pair's relative rotation and the predicted one
+        (``hold_log_compatibility``). The thesis hallucinates a hidden finger from the anatomical
+        constraints alone (4.4.1). Those leave it free inside its soft ranges, and behind an
+        object it wandered frame by frame (the spreading hand with two thirds of every finger
+        hidden curled its fingers, the distal phalanges 20-28 mm off). Self-occlusion does not
+        count: weighted by the whole occluded fraction, the factor also held back the fist's
+        curling fingers (fist 640x480 2.93 -> 3.33 mm)
     seed : the random generator's seed (results are reproducible)
     """
 
@@ -756,6 +765,10 @@ class HandTracker:
         scores = self._scores(observation, segments, predicted[segments])
         alpha = np.zeros(N_SEGMENTS)
         alpha[segments] = unoccluded_fraction(scores)
+        # the share of each phalanx that an object hides at its prediction (the hold factor's weight)
+        behind_object = np.zeros(N_SEGMENTS)
+        behind_object[segments] = np.divide(scores.object_occluded, scores.model_pixels,
+                                            out=np.zeros(len(segments)), where=scores.model_pixels > 0)
 
         to_object = self._prior_frame(predicted, object_pose)
         self.prior_used.append(to_object is not None)
@@ -787,10 +800,10 @@ class HandTracker:
                                 for seg in segments])
             if s.hold_sigma is not None:
                 for j, seg in enumerate(segments):
-                    if alpha[seg] < 1.0:
+                    if behind_object[seg] > 0.0:
                         parent = SEGMENT_PARENT[seg]
                         log_psi[j] += hold_log_compatibility(samples[parent], samples[seg], predicted[parent],
-                                                             predicted[seg], 1.0 - alpha[seg], s.hold_sigma)
+                                                             predicted[seg], behind_object[seg], s.hold_sigma)
             belief = belief_propagation(log_phi, log_psi)
             if level + 1 < s.levels:
                 kernels = [best_samples(belief[i], samples[i], s.keep) for i in range(N_SEGMENTS)]
