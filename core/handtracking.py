@@ -157,6 +157,12 @@ FINGERTIP_KEYPOINTS = np.array([4, 8, 12, 16, 20])
 MIN_COVERAGE_POINTS = 5
 #: at most about this many of a phalanx's skin points enter its data-to-model term (evenly strided)
 MAX_COVERAGE_POINTS = 64
+#: the hold factor (``HandTrackSettings.hold_sigma``) acts on a phalanx at least this share of
+#: which an object hides at its prediction. Misclassified skin and the structured-light spill
+#: of fast fingers count as small object occlusions too: with every share the factor held back
+#: the fist's curling fingers (640x480, seeds 0 / 1: 2.93 / 3.07 -> 3.93 / 3.47 mm); from half on,
+#: 3.01 mm (seed 0), while occlusion level 4 kept its gain (9.20 -> 6.31 mm)
+HOLD_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -242,8 +248,8 @@ class HandTrackSettings:
     hold_sigma : radians, or None (off). A phalanx hidden by an object keeps its predicted joint
         rotation (ours): every edge's compatibility gets the factor exp(-h theta^2 / (2 sigma^2)),
         h the share of the child's pixels an object hides at its prediction (object occlusion,
-        4.3.2) and theta the angle between the pair's relative rotation and the predicted one
-        (``hold_log_compatibility``). The thesis hallucinates a hidden finger from the anatomical
+        4.3.2; only phalanges at least ``HOLD_SHARE`` hidden) and theta the angle between the
+        pair's relative rotation and the predicted one (``hold_log_compatibility``). The thesis hallucinates a hidden finger from the anatomical
         constraints alone (4.4.1). Those leave it free inside its soft ranges, and behind an
         object it wandered frame by frame (the spreading hand with two thirds of every finger
         hidden curled its fingers, the distal phalanges 20-28 mm off). Self-occlusion does not
@@ -765,7 +771,8 @@ class HandTracker:
         scores = self._scores(observation, segments, predicted[segments])
         alpha = np.zeros(N_SEGMENTS)
         alpha[segments] = unoccluded_fraction(scores)
-        # the share of each phalanx that an object hides at its prediction (the hold factor's weight)
+        # the share of each phalanx that an object hides at its prediction: at least HOLD_SHARE of
+        # it, and the hold factor acts with this weight
         behind_object = np.zeros(N_SEGMENTS)
         behind_object[segments] = np.divide(scores.object_occluded, scores.model_pixels,
                                             out=np.zeros(len(segments)), where=scores.model_pixels > 0)
@@ -800,7 +807,7 @@ class HandTracker:
                                 for seg in segments])
             if s.hold_sigma is not None:
                 for j, seg in enumerate(segments):
-                    if behind_object[seg] > 0.0:
+                    if behind_object[seg] >= HOLD_SHARE:
                         parent = SEGMENT_PARENT[seg]
                         log_psi[j] += hold_log_compatibility(samples[parent], samples[seg], predicted[parent],
                                                              predicted[seg], behind_object[seg], s.hold_sigma)
