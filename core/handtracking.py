@@ -249,12 +249,13 @@ class HandTrackSettings:
         rotation (ours): every edge's compatibility gets the factor exp(-h theta^2 / (2 sigma^2)),
         h the share of the child's pixels an object hides at its prediction (object occlusion,
         4.3.2; only phalanges at least ``HOLD_SHARE`` hidden) and theta the angle between the
-        pair's relative rotation and the predicted one (``hold_log_compatibility``). The thesis hallucinates a hidden finger from the anatomical
-        constraints alone (4.4.1). Those leave it free inside its soft ranges, and behind an
-        object it wandered frame by frame (the spreading hand with two thirds of every finger
-        hidden curled its fingers, the distal phalanges 20-28 mm off). Self-occlusion does not
-        count: weighted by the whole occluded fraction, the factor also held back the fist's
-        curling fingers (fist 640x480 2.93 -> 3.33 mm)
+        pair's relative rotation and the predicted one (``hold_log_compatibility``). The thesis
+        hallucinates a hidden finger from the anatomical constraints alone (4.4.1). Those leave
+        it free inside its soft ranges, and behind an object it wandered frame by frame (the
+        spreading hand with two thirds of every finger hidden curled its fingers, the distal
+        phalanges 20-28 mm off). Self-occlusion does not count: weighted by the whole occluded
+        fraction, the factor also held back the fist's curling fingers (fist 640x480 2.93 ->
+        3.33 mm)
     seed : the random generator's seed (results are reproducible)
     """
 
@@ -416,7 +417,7 @@ def hold_log_compatibility(parent_samples: np.ndarray, child_samples: np.ndarray
 
     -hidden / 2 (theta / sigma)^2, theta (radians) the angle between the relative rotation
     R_parent^T R_child of every pair of samples and the predicted one; ``hidden`` in 0..1 (the
-    child's occluded fraction, 1 - alpha), ``sigma`` radians (``HandTrackSettings.hold_sigma``).
+    share of the child an object hides), ``sigma`` radians (``HandTrackSettings.hold_sigma``).
     parent_samples : (N_parent, 4, 4); child_samples : (N_child, 4, 4); predicted_* : (4, 4)
     """
     predicted_relative = predicted_parent[:3, :3].T @ predicted_child[:3, :3]
@@ -759,7 +760,7 @@ class HandTracker:
         """
         from .handbp import belief_propagation, edge_log_compatibility, max_product
         from .handsampling import best_samples, level_scale, sample_around
-        from .observation import segment_log_likelihood, unoccluded_fraction
+        from .observation import object_occluded_fraction, segment_log_likelihood, unoccluded_fraction
 
         s = self.settings
         skin = self._region(depth, skin, self.current)
@@ -771,11 +772,9 @@ class HandTracker:
         scores = self._scores(observation, segments, predicted[segments])
         alpha = np.zeros(N_SEGMENTS)
         alpha[segments] = unoccluded_fraction(scores)
-        # the share of each phalanx that an object hides at its prediction: at least HOLD_SHARE of
-        # it, and the hold factor acts with this weight
+        # the share of each phalanx an object hides at its prediction: the hold factor's weight
         behind_object = np.zeros(N_SEGMENTS)
-        behind_object[segments] = np.divide(scores.object_occluded, scores.model_pixels,
-                                            out=np.zeros(len(segments)), where=scores.model_pixels > 0)
+        behind_object[segments] = object_occluded_fraction(scores)
 
         to_object = self._prior_frame(predicted, object_pose)
         self.prior_used.append(to_object is not None)

@@ -303,6 +303,14 @@ def unoccluded_fraction(scores: PatchScores) -> np.ndarray:
     return np.divide(visible, mp, out=np.zeros_like(mp), where=mp > 0)
 
 
+def object_occluded_fraction(scores: PatchScores) -> np.ndarray:
+    """object_occluded / model_pixels, (M,) float in 0..1: the share of each sample's model
+    pixels that an object hides (rule 3); 0 where a sample has no model pixel in the image."""
+    mp = np.asarray(scores.model_pixels, dtype=np.float64)
+    hidden = np.asarray(scores.object_occluded, dtype=np.float64)
+    return np.divide(hidden, mp, out=np.zeros_like(mp), where=mp > 0)
+
+
 def segment_log_likelihood(dhat, counted, alpha, sigma_obs: float) -> np.ndarray:
     """log L = -alpha (dhat / sigma_obs)^2 (eq. 4.3) for the samples of ONE segment.
 
@@ -331,4 +339,4 @@ def segment_log_likelihood(dhat, counted, alpha, sigma_obs: float) -> np.ndarray
 
 
 __all__ = ["SELF_OCCLUSION_M", "OBJECT_TOLERANCE_M", "PatchScores", "DepthObservation",
-           "unoccluded_fraction", "segment_log_likelihood"]
+           "unoccluded_fraction", "object_occluded_fraction", "segment_log_likelihood"]

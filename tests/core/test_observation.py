@@ -8,7 +8,7 @@ from core.errors import InvalidInputError
 from core.handpatches import patch_windows, render_full, render_patches, tracker_shapes
 from core.kinematics import HandPose, forward_kinematics
 from core.observation import (
-    DepthObservation, PatchScores, segment_log_likelihood, unoccluded_fraction,
+    DepthObservation, PatchScores, object_occluded_fraction, segment_log_likelihood, unoccluded_fraction,
 )
 from core.synth import kinect_calibration
 from core.transforms import make_transform, rot_x
@@ -184,6 +184,7 @@ def test_self_and_object_occlusion_are_labelled(shapes):
     # skin rows compare depth: 5 mm; the others are 3D distances to the nearest skin point
     assert sc.dhat[0] > 0.005
     np.testing.assert_allclose(unoccluded_fraction(sc), [0.5])
+    np.testing.assert_allclose(object_occluded_fraction(sc), [24 / 120])   # the object rows only
 
 
 def test_evaluate_agrees_with_a_pixel_by_pixel_reference(shapes, rng):
