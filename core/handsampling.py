@@ -218,15 +218,19 @@ def predict_constant_velocity(previous: np.ndarray, current: np.ndarray, damping
     if not (np.isfinite(damping) and 0.0 <= damping <= 1.0):
         raise InvalidInputError(f"velocity damping must be in [0, 1], not {damping}")
     # the step in each segment's own frame: current = previous @ step
+    from scipy.spatial.transform import Rotation
+
     step = invert_transform(previous) @ current
     angle = _step_angle(step[:, :3, :3])
-    if damping != 1.0:
-        from scipy.spatial.transform import Rotation
-
-        rotvec = Rotation.from_matrix(step[:, :3, :3]).as_rotvec() * damping
-        step[:, :3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
-        step[:, :3, 3] *= damping
+    # the step's rotation goes through a rotation vector also at damping 1: that projects it back
+    # onto a rotation. Composed as it is, rounding grows geometrically from frame to frame (the
+    # step is taken again on its own result): at the thesis's constant velocity (1) a track of
+    # 30 frames had rotations 1e-6 off orthonormal, and later poses overflowed
+    rotvec = Rotation.from_matrix(step[:, :3, :3]).as_rotvec() * damping
+    step[:, :3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+    step[:, :3, 3] *= damping
     predicted = current @ step
+    predicted[:, :3, :3] = Rotation.from_matrix(predicted[:, :3, :3]).as_matrix()
     hold = np.zeros(len(current), dtype=bool)
     if max_step_angle is not None:
         hold |= angle > max_step_angle

@@ -135,6 +135,22 @@ def test_constant_velocity_is_exact_for_constant_velocity(rng, random_pose):
     np.testing.assert_allclose(predict_constant_velocity(hand, hand), hand, atol=1e-12)
 
 
+def test_constant_velocity_stays_rigid_when_fed_its_own_predictions():
+    # a tracker whose estimate barely changes feeds each prediction back as the next frame:
+    # the step is then taken again on its own result, frame after frame, and rounding must not
+    # grow (before, at damping 1, rotations were 1e-6 off orthonormal after 25 frames and then
+    # overflowed)
+    step = make_transform(Rotation.from_rotvec([[0.05, 0.02, 0.0]]).as_matrix(), np.array([[0.001, 0.0, 0.0]]))
+    for damping in (1.0, 0.75):
+        previous, current = np.eye(4)[None], step.copy()
+        for _ in range(200):
+            previous, current = current, predict_constant_velocity(previous, current, damping)
+        R = current[0, :3, :3]
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        assert np.isclose(np.linalg.det(R), 1.0)
+        np.testing.assert_array_equal(current[0, 3], [0.0, 0.0, 0.0, 1.0])
+
+
 def test_damped_and_implausible_velocities(rng):
     start = random_rigid(rng, 4)
     axis_angle = np.array([[0.2, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.05], [1.5, 0.0, 0.0]])
