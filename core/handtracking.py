@@ -119,9 +119,10 @@ the cup sample.
 * A phalanx hidden by an object keeps its predicted joint rotation
   (``hold_sigma``, 5 degrees): each edge's psi gets exp(-h theta^2 / (2
   sigma^2)), theta the angle between the pair's relative rotation and the
-  predicted one, h the child's object-occluded share. The thesis's soft
-  ranges alone let the fingers behind an object curl frame by frame
-  (docs/tracking.md, "Hidden phalanges").
+  predicted one, h the child's object-occluded share; such a phalanx's
+  samples are its parent's, carried by the predicted joint transform. The
+  thesis's soft ranges alone let the fingers behind an object curl frame by
+  frame (docs/tracking.md, "Hidden phalanges").
 
 What remains: with the default sensor model the closure of ``fist`` (frames
 16-25) and its openings (50-59, 130-149) still lose the distal phalanges for
@@ -255,7 +256,13 @@ class HandTrackSettings:
         spreading hand with two thirds of every finger hidden curled its fingers, the distal
         phalanges 20-28 mm off). Self-occlusion does not count: weighted by the whole occluded
         fraction, the factor also held back the fist's curling fingers (fist 640x480 2.93 ->
-        3.33 mm)
+        3.33 mm). Such a phalanx's samples are also its parent's samples carried by the predicted
+        joint transform (its own proposal samples nothing it could see): drawn on their own, a
+        parent's move found few children at the held joint among its N, so the hidden children
+        dragged a half-seen proximal phalanx back to its prediction and it lagged the spreading
+        (occlusion level 4 at 320x240, seed 0: 6.31 -> 4.52 mm; levels 2 / 3 3.70 / 3.81 -> 2.49 /
+        2.92 mm; level 1 1.40 -> 1.93 mm, the distal phalanges' biased half-view then moving their
+        finger; docs/tracking.md)
     seed : the random generator's seed (results are reproducible)
     """
 
@@ -761,6 +768,7 @@ class HandTracker:
         from .handbp import belief_propagation, edge_log_compatibility, max_product
         from .handsampling import best_samples, level_scale, sample_around
         from .observation import object_occluded_fraction, segment_log_likelihood, unoccluded_fraction
+        from .transforms import invert_transform
 
         s = self.settings
         skin = self._region(depth, skin, self.current)
@@ -776,6 +784,11 @@ class HandTracker:
         behind_object = np.zeros(N_SEGMENTS)
         behind_object[segments] = object_occluded_fraction(scores)
 
+        # the phalanges an object hides at least HOLD_SHARE of (the hold): they move with their
+        # parent, carried by the predicted joint transform (see ``hold_sigma``)
+        held = [seg for seg in segments if s.hold_sigma is not None and behind_object[seg] >= HOLD_SHARE]
+        carried = {seg: invert_transform(predicted[SEGMENT_PARENT[seg]]) @ predicted[seg] for seg in held}
+
         to_object = self._prior_frame(predicted, object_pose)
         self.prior_used.append(to_object is not None)
         kernels = [predicted[i][None] for i in range(N_SEGMENTS)]
@@ -789,6 +802,8 @@ class HandTracker:
             # the prediction stays a candidate at every level: without evidence (occlusion, no
             # skin) the hand keeps it instead of the last survivor of the kernels
             samples[:, -1] = predicted
+            for seg in held:            # parents first (tree order), so a held chain moves as one
+                samples[seg] = samples[SEGMENT_PARENT[seg]] @ carried[seg]
             flat = samples[1:].reshape(-1, 4, 4)
             scores = self._scores(observation, np.repeat(segments, n), flat)
             log_phi = motion_log_prior(samples, predicted, s.motion_sigma)
@@ -804,12 +819,10 @@ class HandTracker:
             log_psi = np.stack([edge_log_compatibility(self.anatomy, seg, samples[SEGMENT_PARENT[seg]],
                                                        samples[seg], s.sigma_prox, s.sigma_angle)
                                 for seg in segments])
-            if s.hold_sigma is not None:
-                for j, seg in enumerate(segments):
-                    if behind_object[seg] >= HOLD_SHARE:
-                        parent = SEGMENT_PARENT[seg]
-                        log_psi[j] += hold_log_compatibility(samples[parent], samples[seg], predicted[parent],
-                                                             predicted[seg], behind_object[seg], s.hold_sigma)
+            for seg in held:
+                parent = SEGMENT_PARENT[seg]
+                log_psi[seg - 1] += hold_log_compatibility(samples[parent], samples[seg], predicted[parent],
+                                                           predicted[seg], behind_object[seg], s.hold_sigma)
             belief = belief_propagation(log_phi, log_psi)
             if level + 1 < s.levels:
                 kernels = [best_samples(belief[i], samples[i], s.keep) for i in range(N_SEGMENTS)]
