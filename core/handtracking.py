@@ -257,12 +257,12 @@ class HandTrackSettings:
         phalanges 20-28 mm off). Self-occlusion does not count: weighted by the whole occluded
         fraction, the factor also held back the fist's curling fingers (fist 640x480 2.93 ->
         3.33 mm). Such a phalanx's samples are also its parent's samples carried by the predicted
-        joint transform (its own proposal samples nothing it could see): drawn on their own, a
-        parent's move found few children at the held joint among its N, so the hidden children
-        dragged a half-seen proximal phalanx back to its prediction and it lagged the spreading
-        (occlusion level 4 at 320x240, seed 0: 6.31 -> 4.52 mm; levels 2 / 3 3.70 / 3.81 -> 2.49 /
-        2.92 mm; level 1 1.40 -> 1.93 mm, the distal phalanges' biased half-view then moving their
-        finger; docs/tracking.md)
+        joint transform, so its joint keeps the predicted rotation exactly: the half-seen stub of
+        a proximal phalanx behind an occluder (at 320x240 a 5 degree turn moves its seen end by
+        under a pixel) steered it off, and its hidden children with it (occlusion level 4 at
+        320x240, seed 0: 6.31 -> 4.52 mm; levels 2 / 3 3.70 / 3.81 -> 2.49 / 2.92 mm; but level 1
+        1.40 -> 1.93 mm; carrying only the phalanges at least 0.75 / 0.9 hidden: level 4 6.77 /
+        6.41 mm; docs/tracking.md)
     seed : the random generator's seed (results are reproducible)
     """
 
