@@ -262,7 +262,11 @@ class HandTrackSettings:
         under a pixel) steered it off, and its hidden children with it (occlusion level 4 at
         320x240, seed 0: 6.31 -> 4.52 mm; levels 2 / 3 3.70 / 3.81 -> 2.49 / 2.92 mm; but level 1
         1.40 -> 1.93 mm; carrying only the phalanges at least 0.75 / 0.9 hidden: level 4 6.77 /
-        6.41 mm; docs/tracking.md)
+        6.41 mm; docs/tracking.md). Not while a prior acts (``prior_gate``): its V2 is the hidden
+        phalanges' evidence (thesis 5.6.1), and held they could not follow it (benchmarks/
+        bench_trackprior.py, the cross-cup prior, occluded middle_dp mean at levels 1 / 2 / 3:
+        7.4 / 7.9 / 8.6 mm without the hold, 7.9 / 8.2 / 9.1 with the factor, 7.5 / 11.2 / 10.4
+        with the carried samples)
     seed : the random generator's seed (results are reproducible)
     """
 
@@ -784,13 +788,14 @@ class HandTracker:
         behind_object = np.zeros(N_SEGMENTS)
         behind_object[segments] = object_occluded_fraction(scores)
 
-        # the phalanges an object hides at least HOLD_SHARE of (the hold): they move with their
-        # parent, carried by the predicted joint transform (see ``hold_sigma``)
-        held = [seg for seg in segments if s.hold_sigma is not None and behind_object[seg] >= HOLD_SHARE]
-        carried = {seg: invert_transform(predicted[SEGMENT_PARENT[seg]]) @ predicted[seg] for seg in held}
-
         to_object = self._prior_frame(predicted, object_pose)
         self.prior_used.append(to_object is not None)
+        # the phalanges an object hides at least HOLD_SHARE of (the hold): they move with their
+        # parent, carried by the predicted joint transform (see ``hold_sigma``). Not while a
+        # prior acts: it is the hidden phalanges' evidence (thesis 5.6.1)
+        held = [seg for seg in segments
+                if s.hold_sigma is not None and to_object is None and behind_object[seg] >= HOLD_SHARE]
+        carried = {seg: invert_transform(predicted[SEGMENT_PARENT[seg]]) @ predicted[seg] for seg in held}
         kernels = [predicted[i][None] for i in range(N_SEGMENTS)]
         n = s.samples
         hand_points = self._hand_data(observation, predicted[0]) if s.coverage_weight > 0 else None

@@ -588,3 +588,33 @@ def test_hidden_fingers_keep_their_joints(hidden_fingers):
         errors[hold] = float(e[4:, [5, 6, 8, 9, 11, 12]].mean())          # index, middle, ring ip and dp
     held, free = errors[HandTrackSettings().hold_sigma], errors[None]
     assert held < 0.5 * free, errors
+
+
+def test_a_prior_acting_replaces_the_hold(hidden_fingers, tmp_path):
+    """While a prior acts it is the hidden phalanges' evidence (thesis 5.6.1), so the hold (factor
+    and carried samples) stands aside: with the prior the tracks with and without ``hold_sigma``
+    are the same, without it they differ (the fixture hides two thirds of every finger)."""
+    from core.handtracking import FINGERTIP_KEYPOINTS, initial_state
+    from core.kinematics import keypoints_from_segments
+    from core.objects import box
+    from core.prior import TrainingSequence, build_prior
+
+    def with_pose(i, fields):
+        fields["object_pose"] = np.eye(4)
+    path = rewrite(hidden_fingers, tmp_path / "hidden_object.mcap", with_pose)
+    with open_recording(path) as rec:
+        anatomy, segments = initial_state(rec.frame(0).hand_keypoints, rec.hand_side)
+    tip = keypoints_from_segments(anatomy, segments)[FINGERTIP_KEYPOINTS[1]]
+    empty = tuple(np.zeros((0, 3)) for _ in range(16))
+    prior = build_prior([TrainingSequence("held", anatomy, _prior_at(segments, (0.0, 0.0, 0.0)), np.arange(5), empty)],
+                        mesh=box((0.01, 0.01, 0.01), tip + np.array([0.012, 0.0, 0.0])))
+    tracks = {}
+    for hold in (None, HandTrackSettings().hold_sigma):
+        # the default N and levels: with fewer, the exact prediction of the still start wins anyway
+        settings = HandTrackSettings(hold_sigma=hold)
+        tracks[hold, "prior"] = run(track_recording(path, settings, stop=3, prior=prior))
+        tracks[hold, "none"] = run(track_recording(path, settings, stop=3)).segment_array()
+    assert all(tracks[hold, "prior"].prior_used for hold in (None, HandTrackSettings().hold_sigma))
+    np.testing.assert_array_equal(tracks[None, "prior"].segment_array(),
+                                  tracks[HandTrackSettings().hold_sigma, "prior"].segment_array())
+    assert not np.allclose(tracks[None, "none"], tracks[HandTrackSettings().hold_sigma, "none"])
