@@ -128,8 +128,8 @@ What remains: with the default sensor model the closure of ``fist`` (frames
 16-25) and its openings (50-59, 130-149) still lose the distal phalanges for
 a while: the structured-light artefacts leave their true pixels 0-30 % skin,
 50-77 % without depth. Occlusion level 4 (two thirds of every finger hidden)
-loses the spreading fingers from its first frames: only a stub of each
-proximal phalanx is seen. One frame tracked from the true poses of the two
+is still 4.5 mm off: only a stub of each proximal phalanx is seen, and the
+index's (under half hidden, so not held) wanders. One frame tracked from the true poses of the two
 before (320x240, every 8th frame, the palm template from frame 0) is 1.23
 mm off on average, the palm 0.89 mm, against 0.91 mm for its prediction
 alone: a single frame is near the thesis's 1.04 mm, the sequence's error
