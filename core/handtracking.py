@@ -116,13 +116,11 @@ the cup sample.
   rigid, the knuckles' changes as the fingers curl); a 5 mm cap per point
   (fist 3.82, cup 9.08 mm).
 
-* A phalanx hidden by an object keeps its predicted joint rotation
-  (``hold_sigma``, 5 degrees): each edge's psi gets exp(-h theta^2 / (2
-  sigma^2)), theta the angle between the pair's relative rotation and the
-  predicted one, h the child's object-occluded share; such a phalanx's
-  samples are its parent's, carried by the predicted joint transform. The
-  thesis's soft ranges alone let the fingers behind an object curl frame by
-  frame (docs/tracking.md, "Hidden phalanges").
+* A phalanx at least half hidden by an object keeps its predicted joint
+  rotation (``hold``): its samples are its parent's, carried by the predicted
+  joint transform, and each goes only with the parent sample it came from.
+  The thesis's soft ranges alone let the fingers behind an object curl frame
+  by frame (docs/tracking.md, "Hidden phalanges").
 
 What remains: with the default sensor model the closure of ``fist`` (frames
 16-25) and its openings (50-59, 130-149) still lose the distal phalanges for
@@ -158,11 +156,11 @@ FINGERTIP_KEYPOINTS = np.array([4, 8, 12, 16, 20])
 MIN_COVERAGE_POINTS = 5
 #: at most about this many of a phalanx's skin points enter its data-to-model term (evenly strided)
 MAX_COVERAGE_POINTS = 64
-#: the hold factor (``HandTrackSettings.hold_sigma``) acts on a phalanx at least this share of
-#: which an object hides at its prediction. Misclassified skin and the structured-light spill
-#: of fast fingers count as small object occlusions too: with every share the factor held back
-#: the fist's curling fingers (640x480, seeds 0 / 1: 2.93 / 3.07 -> 3.93 / 3.47 mm); from half on,
-#: 3.01 mm (seed 0), while occlusion level 4 kept its gain (9.20 -> 6.31 mm)
+#: the hold (``HandTrackSettings.hold``) acts on a phalanx at least this share of which an
+#: object hides at its prediction. Misclassified skin and the structured-light spill of fast
+#: fingers count as small object occlusions too: held from every share on (with the soft hold
+#: factor measured first), the fist's curling fingers were held back (640x480, seeds 0 / 1: 2.93 /
+#: 3.07 -> 3.93 / 3.47 mm); from half on, 3.01 mm (seed 0)
 HOLD_SHARE = 0.5
 
 
@@ -246,27 +244,22 @@ class HandTrackSettings:
         on the primitives drawn from the joints, each distance capped at ``max_distance``)
     coverage_radius : metres; skin points farther than this from every segment of the estimate
         belong to none (the forearm, another hand)
-    hold_sigma : radians, or None (off). A phalanx hidden by an object keeps its predicted joint
-        rotation (ours): every edge's compatibility gets the factor exp(-h theta^2 / (2 sigma^2)),
-        h the share of the child's pixels an object hides at its prediction (object occlusion,
-        4.3.2; only phalanges at least ``HOLD_SHARE`` hidden) and theta the angle between the
-        pair's relative rotation and the predicted one (``hold_log_compatibility``). The thesis
-        hallucinates a hidden finger from the anatomical constraints alone (4.4.1). Those leave
-        it free inside its soft ranges, and behind an object it wandered frame by frame (the
-        spreading hand with two thirds of every finger hidden curled its fingers, the distal
-        phalanges 20-28 mm off). Self-occlusion does not count: weighted by the whole occluded
-        fraction, the factor also held back the fist's curling fingers (fist 640x480 2.93 ->
-        3.33 mm). Such a phalanx's samples are also its parent's samples carried by the predicted
-        joint transform, so its joint keeps the predicted rotation exactly: the half-seen stub of
-        a proximal phalanx behind an occluder (at 320x240 a 5 degree turn moves its seen end by
-        under a pixel) steered it off, and its hidden children with it (occlusion level 4 at
-        320x240, seed 0: 6.31 -> 4.52 mm; levels 2 / 3 3.70 / 3.81 -> 2.49 / 2.92 mm; but level 1
-        1.40 -> 1.93 mm; carrying only the phalanges at least 0.75 / 0.9 hidden: level 4 6.77 /
-        6.41 mm; docs/tracking.md). Not while a prior acts (``prior_gate``): its V2 is the hidden
-        phalanges' evidence (thesis 5.6.1), and held they could not follow it (benchmarks/
-        bench_trackprior.py, the cross-cup prior, occluded middle_dp mean at levels 1 / 2 / 3:
-        7.4 / 7.9 / 8.6 mm without the hold, 7.9 / 8.2 / 9.1 with the factor, 7.5 / 11.2 / 10.4
-        with the carried samples)
+    hold : a phalanx an object hides at least ``HOLD_SHARE`` of at its prediction (object
+        occlusion, 4.3.2) keeps its predicted joint rotation (ours): its samples are its parent's
+        samples carried by the predicted joint transform (parents first, so a hidden chain moves
+        as one with its first seen phalanx), and in psi each goes only with the parent sample it
+        came from. The thesis hallucinates a hidden finger from the anatomical constraints alone
+        (4.4.1). Those leave it free inside its soft ranges: behind an object it curled frame by
+        frame (the spreading hand with two thirds of every finger hidden: distal phalanges 20-28
+        mm off), and the half-seen stub of a proximal phalanx (at 320x240 a 5 degree turn moves
+        its seen end by under a pixel) steered its hidden children off. Occlusion levels 1-4 at
+        320x240, mean over the sampling seeds 0-2: 1.56 / 2.35 / 4.12 / 8.66 mm without, 1.46 /
+        1.94 / 2.02 / 4.70 mm with it. Self-occlusion does not count: the fist's curling fingers,
+        hidden behind their neighbours, move (a soft version weighted by all occlusion: fist
+        640x480 2.93 -> 3.33 mm). Not while a prior acts (``prior_gate``): its V2 is the hidden
+        phalanges' evidence (thesis 5.6.1; bench_trackprior's cross-cup prior, occluded middle_dp
+        mean at levels 1 / 2 / 3: 7.4 / 7.9 / 8.6 mm free, 7.5 / 11.2 / 10.4 held). The versions
+        measured on the way are in docs/tracking.md
     seed : the random generator's seed (results are reproducible)
     """
 
@@ -299,7 +292,7 @@ class HandTrackSettings:
     prior_gate: float = 0.02
     coverage_weight: float = 2.0
     coverage_radius: float = 0.02
-    hold_sigma: float | None = float(np.radians(5.0))
+    hold: bool = True
     seed: int = 0
 
     def __post_init__(self):
@@ -320,10 +313,8 @@ class HandTrackSettings:
         if not (isinstance(self.coverage_weight, (int, float, np.floating)) and np.isfinite(self.coverage_weight)
                 and self.coverage_weight >= 0):
             raise InvalidInputError(f"tracker setting coverage_weight must be a number >= 0, not {self.coverage_weight!r}")
-        if self.hold_sigma is not None and not (isinstance(self.hold_sigma, (int, float, np.floating))
-                                                and np.isfinite(self.hold_sigma) and self.hold_sigma > 0):
-            raise InvalidInputError(f"tracker setting hold_sigma must be a positive angle in radians or None, "
-                                    f"not {self.hold_sigma!r}")
+        if not isinstance(self.hold, (bool, np.bool_)):
+            raise InvalidInputError(f"tracker setting hold must be True or False, not {self.hold!r}")
         if not 0.0 <= self.velocity <= 1.0:
             raise InvalidInputError(f"tracker setting velocity must lie in 0..1, not {self.velocity!r}")
         if self.data_icp_margin is not None and not (np.isfinite(self.data_icp_margin)
@@ -420,23 +411,6 @@ def motion_log_prior(samples: np.ndarray, predicted: np.ndarray, sigma: tuple) -
     cos = (np.einsum("sji,snji->sn", predicted[:, :3, :3], samples[..., :3, :3]) - 1.0) / 2.0
     angle = np.arccos(np.clip(cos, -1.0, 1.0))
     return -0.5 * ((dt / sigma[0]) ** 2 + (angle / sigma[1]) ** 2)
-
-
-def hold_log_compatibility(parent_samples: np.ndarray, child_samples: np.ndarray, predicted_parent: np.ndarray,
-                           predicted_child: np.ndarray, hidden: float, sigma: float) -> np.ndarray:
-    """(N_parent, N_child) log factor keeping a hidden child at its predicted joint rotation.
-
-    -hidden / 2 (theta / sigma)^2, theta (radians) the angle between the relative rotation
-    R_parent^T R_child of every pair of samples and the predicted one; ``hidden`` in 0..1 (the
-    share of the child an object hides), ``sigma`` radians (``HandTrackSettings.hold_sigma``).
-    parent_samples : (N_parent, 4, 4); child_samples : (N_child, 4, 4); predicted_* : (4, 4)
-    """
-    predicted_relative = predicted_parent[:3, :3].T @ predicted_child[:3, :3]
-    # trace((R_p Q)^T R_c) = 1 + 2 cos(theta): theta is the angle of Q^T R_p^T R_c
-    expected = parent_samples[:, :3, :3] @ predicted_relative
-    cos = (np.einsum("pij,cij->pc", expected, child_samples[:, :3, :3]) - 1.0) / 2.0
-    theta = np.arccos(np.clip(cos, -1.0, 1.0))
-    return -0.5 * hidden * (theta / sigma) ** 2
 
 
 def palm_plate(anatomy: Anatomy, spacing: float = 0.004) -> tuple[np.ndarray, np.ndarray]:
@@ -784,18 +758,18 @@ class HandTracker:
         scores = self._scores(observation, segments, predicted[segments])
         alpha = np.zeros(N_SEGMENTS)
         alpha[segments] = unoccluded_fraction(scores)
-        # the share of each phalanx an object hides at its prediction: the hold factor's weight
+        # the share of each phalanx an object hides at its prediction (the hold, ``hold``)
         behind_object = np.zeros(N_SEGMENTS)
         behind_object[segments] = object_occluded_fraction(scores)
 
         to_object = self._prior_frame(predicted, object_pose)
         self.prior_used.append(to_object is not None)
         # the phalanges an object hides at least HOLD_SHARE of (the hold): they move with their
-        # parent, carried by the predicted joint transform (see ``hold_sigma``). Not while a
-        # prior acts: it is the hidden phalanges' evidence (thesis 5.6.1)
-        held = [seg for seg in segments
-                if s.hold_sigma is not None and to_object is None and behind_object[seg] >= HOLD_SHARE]
+        # parent, carried by the predicted joint transform (see ``hold``). Not while a prior
+        # acts: it is the hidden phalanges' evidence (thesis 5.6.1)
+        held = [seg for seg in segments if s.hold and to_object is None and behind_object[seg] >= HOLD_SHARE]
         carried = {seg: invert_transform(predicted[SEGMENT_PARENT[seg]]) @ predicted[seg] for seg in held}
+        same_sample = np.eye(s.samples, dtype=bool)
         kernels = [predicted[i][None] for i in range(N_SEGMENTS)]
         n = s.samples
         hand_points = self._hand_data(observation, predicted[0]) if s.coverage_weight > 0 else None
@@ -824,10 +798,8 @@ class HandTracker:
             log_psi = np.stack([edge_log_compatibility(self.anatomy, seg, samples[SEGMENT_PARENT[seg]],
                                                        samples[seg], s.sigma_prox, s.sigma_angle)
                                 for seg in segments])
-            for seg in held:
-                parent = SEGMENT_PARENT[seg]
-                log_psi[seg - 1] += hold_log_compatibility(samples[parent], samples[seg], predicted[parent],
-                                                           predicted[seg], behind_object[seg], s.hold_sigma)
+            for seg in held:            # a carried sample goes with the parent sample it came from
+                log_psi[seg - 1][~same_sample] = -np.inf
             belief = belief_propagation(log_phi, log_psi)
             if level + 1 < s.levels:
                 kernels = [best_samples(belief[i], samples[i], s.keep) for i in range(N_SEGMENTS)]
@@ -1141,5 +1113,5 @@ def evaluate_track(track_path, truth_path) -> Evaluation:
     return Evaluation(np.array(frames), per_segment.mean(axis=1), per_segment, gaps)
 
 
-__all__ = ["HandTrackSettings", "HandTrackResult", "HandTracker", "hold_log_compatibility", "track_recording", "write_track",
+__all__ = ["HandTrackSettings", "HandTrackResult", "HandTracker", "track_recording", "write_track",
            "read_init_keypoints", "initial_state", "evaluate_track", "Evaluation", "frame_skin"]

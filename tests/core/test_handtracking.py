@@ -16,6 +16,7 @@ import pytest
 
 from core.errors import InvalidInputError
 from core.handmetrics import keypoint_endpoints, segment_endpoints, segment_errors
+from core.handmodel import SEGMENT_PARENT
 from core.handtracking import (
     HandTrackResult, HandTrackSettings, evaluate_track, frame_skin, read_init_keypoints, track_recording,
 )
@@ -191,8 +192,7 @@ def test_the_sink_keeps_frames_of_a_stopped_job(fist):
     ({"samples": 0}, "samples"), ({"keep": 9, "samples": 8}, "keep"), ({"sigma_obs": -1.0}, "sigma_obs"),
     ({"velocity": 2.0}, "velocity"), ({"skin_theta": 1.5}, "skin_theta"), ({"prediction": "joint"}, "prediction"),
     ({"palm_range_scale": 0.0}, "palm_range_scale"), ({"coverage_weight": -1.0}, "coverage_weight"),
-    ({"coverage_radius": 0.0}, "coverage_radius"), ({"hold_sigma": 0.0}, "hold_sigma"),
-    ({"hold_sigma": float("nan")}, "hold_sigma"),
+    ({"coverage_radius": 0.0}, "coverage_radius"), ({"hold": "yes"}, "hold"),
 ])
 def test_settings_are_checked(options, message):
     with pytest.raises(InvalidInputError, match=message):
@@ -545,26 +545,6 @@ def test_a_hidden_phalanx_owns_no_data(fist):
     assert owned[0.015] == 0, owned
 
 
-def test_the_hold_factor_measures_the_joint_rotation_against_its_prediction():
-    """``hold_log_compatibility``: 0 at the predicted relative rotation (wherever the parent is),
-    -1/2 hidden (theta / sigma)^2 for a child turned theta about its joint, nothing when seen."""
-    from core.handtracking import hold_log_compatibility
-    from core.transforms import make_transform, rot_x, rot_z
-
-    parent_pred = make_transform(rot_z(0.3), [0.0, 0.0, 0.6])
-    child_pred = parent_pred @ make_transform(rot_x(0.5), [0.0, 0.04, 0.0])
-    turn = make_transform(rot_z(-0.7), [0.01, 0.0, 0.0])                 # the parent moved and turned
-    parents = np.stack([parent_pred, turn @ parent_pred])
-    theta = np.radians([0.0, 10.0, 20.0])
-    children = np.stack([parents[1] @ make_transform(rot_x(0.5 + t), [0.0, 0.04, 0.0]) for t in theta])
-    sigma = np.radians(5.0)
-    log = hold_log_compatibility(parents, children, parent_pred, child_pred, 0.8, sigma)
-    assert log.shape == (2, 3)
-    np.testing.assert_allclose(log[1], -0.5 * 0.8 * (theta / sigma) ** 2, atol=1e-9)
-    assert log[0, 0] < -1.0          # the unmoved parent with the turned parent's child: not the held rotation
-    assert np.all(hold_log_compatibility(parents, children, parent_pred, child_pred, 0.0, sigma) == 0)
-
-
 @pytest.fixture(scope="module")
 def hidden_fingers(tmp_path_factory):
     """The first 8 frames of the occlusion sequence at level 4 (two thirds of every finger behind
@@ -576,24 +556,53 @@ def hidden_fingers(tmp_path_factory):
 
 def test_hidden_fingers_keep_their_joints(hidden_fingers):
     """Behind the occluder the thesis's constraints leave the fingers' middle and distal
-    phalanges free within their soft ranges; the hold (the factor, and samples carried from the
-    parent's by the predicted joint) keeps them at their predicted joint rotations. Over frames
-    4-7 of the spreading hand (ground truth: straight fingers) their error stays at most half of
-    what it is without it (measured: 3.9 against 11.2 mm)."""
+    phalanges free within their soft ranges; the hold keeps them at their predicted joint
+    rotations. Over frames 4-7 of the spreading hand (ground truth: straight fingers) their
+    error stays at most half of what it is without it (measured: 4.4 against 11.2 mm)."""
     errors = {}
-    for hold in (None, HandTrackSettings().hold_sigma):
-        result = run(track_recording(hidden_fingers, HandTrackSettings(hold_sigma=hold)))
+    for hold in (False, True):
+        result = run(track_recording(hidden_fingers, HandTrackSettings(hold=hold)))
         est = segment_endpoints(result.segment_array(), result.anatomy.segment_lengths)
         e = segment_errors(est, keypoint_endpoints(truth(hidden_fingers, len(result))))
         errors[hold] = float(e[4:, [5, 6, 8, 9, 11, 12]].mean())          # index, middle, ring ip and dp
-    held, free = errors[HandTrackSettings().hold_sigma], errors[None]
-    assert held < 0.5 * free, errors
+    assert errors[True] < 0.5 * errors[False], errors
+
+
+def test_a_held_phalanx_keeps_the_predicted_joint_exactly(hidden_fingers, monkeypatch):
+    """The fully hidden middle and distal phalanges of the index, middle and ring fingers are
+    carried by the predicted joint transform from their parent's sample: in every frame their
+    pose relative to their parent is the prediction's (to rounding); without the hold it is not."""
+    from core.handtracking import HandTracker
+    from core.transforms import invert_transform
+
+    hidden = [5, 6, 8, 9, 11, 12]
+    parent = np.array([SEGMENT_PARENT[s] for s in hidden])
+
+    def relative(poses):
+        return invert_transform(poses[parent]) @ poses[hidden]
+
+    for hold in (True, False):
+        predictions = []
+        original = HandTracker.predict
+
+        def predict(self, observation):
+            predictions.append(original(self, observation))
+            return predictions[-1]
+        monkeypatch.setattr(HandTracker, "predict", predict)
+        result = run(track_recording(hidden_fingers, HandTrackSettings(hold=hold), stop=4))
+        monkeypatch.undo()
+        gap = np.array([np.abs(relative(est) - relative(pred)).max()
+                        for est, pred in zip(result.segment_array(), predictions)])
+        if hold:
+            assert gap.max() < 1e-9, gap
+        else:
+            assert gap[1:].min() > 1e-3, gap
 
 
 def test_a_prior_acting_replaces_the_hold(hidden_fingers, tmp_path):
-    """While a prior acts it is the hidden phalanges' evidence (thesis 5.6.1), so the hold (factor
-    and carried samples) stands aside: with the prior the tracks with and without ``hold_sigma``
-    are the same, without it they differ (the fixture hides two thirds of every finger)."""
+    """While a prior acts it is the hidden phalanges' evidence (thesis 5.6.1), so the hold stands
+    aside: with the prior the tracks with and without ``hold`` are the same, without it they
+    differ (the fixture hides two thirds of every finger)."""
     from core.handtracking import FINGERTIP_KEYPOINTS, initial_state
     from core.kinematics import keypoints_from_segments
     from core.objects import box
@@ -609,12 +618,11 @@ def test_a_prior_acting_replaces_the_hold(hidden_fingers, tmp_path):
     prior = build_prior([TrainingSequence("held", anatomy, _prior_at(segments, (0.0, 0.0, 0.0)), np.arange(5), empty)],
                         mesh=box((0.01, 0.01, 0.01), tip + np.array([0.012, 0.0, 0.0])))
     tracks = {}
-    for hold in (None, HandTrackSettings().hold_sigma):
+    for hold in (False, True):
         # the default N and levels: with fewer, the exact prediction of the still start wins anyway
-        settings = HandTrackSettings(hold_sigma=hold)
+        settings = HandTrackSettings(hold=hold)
         tracks[hold, "prior"] = run(track_recording(path, settings, stop=3, prior=prior))
         tracks[hold, "none"] = run(track_recording(path, settings, stop=3)).segment_array()
-    assert all(tracks[hold, "prior"].prior_used for hold in (None, HandTrackSettings().hold_sigma))
-    np.testing.assert_array_equal(tracks[None, "prior"].segment_array(),
-                                  tracks[HandTrackSettings().hold_sigma, "prior"].segment_array())
-    assert not np.allclose(tracks[None, "none"], tracks[HandTrackSettings().hold_sigma, "none"])
+    assert all(tracks[hold, "prior"].prior_used for hold in (False, True))
+    np.testing.assert_array_equal(tracks[False, "prior"].segment_array(), tracks[True, "prior"].segment_array())
+    assert not np.allclose(tracks[False, "none"], tracks[True, "none"])
