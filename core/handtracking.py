@@ -127,8 +127,9 @@ What remains: with the default sensor model the closure of ``fist`` (frames
 a while: the structured-light artefacts leave their true pixels 0-30 % skin,
 50-77 % without depth. Occlusion level 4 (two thirds of every finger hidden)
 is still 4.5 mm off: only a stub of each proximal phalanx is seen, and the
-index's (under half hidden, so not held) wanders. One frame tracked from the true poses of the two
-before (320x240, every 8th frame, the palm template from frame 0) is 1.23
+index's (under half hidden, so not held) wanders. One frame tracked from the
+true poses of the two before (320x240, every 8th frame, the palm template
+from frame 0) is 1.23
 mm off on average, the palm 0.89 mm, against 0.91 mm for its prediction
 alone: a single frame is near the thesis's 1.04 mm, the sequence's error
 accumulates (the palm drifts 3-5 mm along the curling fingers and returns
