@@ -225,7 +225,8 @@ def predict_constant_velocity(previous: np.ndarray, current: np.ndarray, damping
     # the step's rotation goes through a rotation vector also at damping 1: that projects it back
     # onto a rotation. Composed as it is, rounding grows geometrically from frame to frame (the
     # step is taken again on its own result): at the thesis's constant velocity (1) a track of
-    # 30 frames had rotations 1e-6 off orthonormal, and later poses overflowed
+    # 30 frames had rotations 1e-6 off orthonormal, and later poses overflowed. The result is
+    # projected too, so that rounding in ``current`` is not handed on either
     rotvec = Rotation.from_matrix(step[:, :3, :3]).as_rotvec() * damping
     step[:, :3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
     step[:, :3, 3] *= damping

@@ -770,7 +770,7 @@ class HandTracker:
         # acts: it is the hidden phalanges' evidence (thesis 5.6.1)
         held = [seg for seg in segments if s.hold and to_object is None and behind_object[seg] >= HOLD_SHARE]
         carried = {seg: invert_transform(predicted[SEGMENT_PARENT[seg]]) @ predicted[seg] for seg in held}
-        same_sample = np.eye(s.samples, dtype=bool)
+        other_sample = ~np.eye(s.samples, dtype=bool)
         kernels = [predicted[i][None] for i in range(N_SEGMENTS)]
         n = s.samples
         hand_points = self._hand_data(observation, predicted[0]) if s.coverage_weight > 0 else None
@@ -800,7 +800,7 @@ class HandTracker:
                                                        samples[seg], s.sigma_prox, s.sigma_angle)
                                 for seg in segments])
             for seg in held:            # a carried sample goes with the parent sample it came from
-                log_psi[seg - 1][~same_sample] = -np.inf
+                log_psi[seg - 1][other_sample] = -np.inf
             belief = belief_propagation(log_phi, log_psi)
             if level + 1 < s.levels:
                 kernels = [best_samples(belief[i], samples[i], s.keep) for i in range(N_SEGMENTS)]
