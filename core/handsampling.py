@@ -217,9 +217,9 @@ def predict_constant_velocity(previous: np.ndarray, current: np.ndarray, damping
     current = _check_poses(current, "current segment poses", len(previous))
     if not (np.isfinite(damping) and 0.0 <= damping <= 1.0):
         raise InvalidInputError(f"velocity damping must be in [0, 1], not {damping}")
-    # the step in each segment's own frame: current = previous @ step
     from scipy.spatial.transform import Rotation
 
+    # the step in each segment's own frame: current = previous @ step
     step = invert_transform(previous) @ current
     angle = _step_angle(step[:, :3, :3])
     # the step's rotation goes through a rotation vector also at damping 1: that projects it back
