@@ -228,6 +228,15 @@ class HandTrackSettings:
         non-skin (their p(skin|c) is below 0.02, 0.02 and 0.17 at 5 % false positives)
     prior_weight : with a hand pose prior (thesis 5.5, ``hoi track --prior``), the factor of its
         term V2 = -log p_prior(x_s) in every segment's log phi (1: the thesis's eq. 5.5)
+    contact_terms : with a prior, phi also carries eq. 5.5's other two factors: the contact
+        attraction V3 (eq. 5.7) of the distal phalanges (the thesis's "V3 of the distal
+        phalanges"; ``core.grasp.contact_energy``) and the intersection term V4 (eq. 5.8, every
+        segment, sigma_inter ``core.grasp.SIGMA_INTER``; needs the prior's mesh closed, else it
+        is left out with a warning). The thesis tracks "with the additional term of the pose
+        prior" (5.5) and names V3 and V4 for synthesis; its contact points, warped by the mesh
+        warp itself, are what stays accurate across objects, where the warped samples lie off
+        by the warp's extrapolation. bench_trackprior's cross-cup prior, occluded middle_dp mean
+        / max at level 1: 7.4 / 8.7 mm with V2 alone, 3.9 / 5.1 mm with V2-V4 (docs/tracking.md)
     prior_gate : metres; the prior acts on a frame only while a fingertip of the predicted hand
         lies within this distance of the object's mesh (the prior's, on the object's pose): the
         prior describes the hand holding the object (its frames are the firmly held ones, 5.3) and
@@ -291,6 +300,7 @@ class HandTrackSettings:
     skin_theta: float = 0.15
     prior_weight: float = 1.0
     prior_gate: float = 0.02
+    contact_terms: bool = True
     coverage_weight: float = 2.0
     coverage_radius: float = 0.02
     hold: bool = True
@@ -314,8 +324,9 @@ class HandTrackSettings:
         if not (isinstance(self.coverage_weight, (int, float, np.floating)) and np.isfinite(self.coverage_weight)
                 and self.coverage_weight >= 0):
             raise InvalidInputError(f"tracker setting coverage_weight must be a number >= 0, not {self.coverage_weight!r}")
-        if not isinstance(self.hold, (bool, np.bool_)):
-            raise InvalidInputError(f"tracker setting hold must be True or False, not {self.hold!r}")
+        for name in ("hold", "contact_terms"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise InvalidInputError(f"tracker setting {name} must be True or False, not {getattr(self, name)!r}")
         if not 0.0 <= self.velocity <= 1.0:
             raise InvalidInputError(f"tracker setting velocity must lie in 0..1, not {self.velocity!r}")
         if self.data_icp_margin is not None and not (np.isfinite(self.data_icp_margin)
@@ -545,6 +556,15 @@ class HandTracker:
             from .prior import contact_candidates
 
             self._prior_mesh = cKDTree(contact_candidates(prior.mesh_vertices, prior.mesh_faces))
+        self.warnings = []              # for the result: what the tracker had to leave out
+        self._surface = None            # the prior's closed mesh for V4 (``contact_terms``)
+        if prior is not None and self.settings.contact_terms:
+            from .graspmetrics import ObjectSurface
+
+            try:
+                self._surface = ObjectSurface(prior.mesh_vertices, prior.mesh_faces, what="the prior's object mesh")
+            except InvalidInputError as exc:
+                self.warnings.append(f"{exc}; tracking goes on without the intersection term V4")
 
     # -- dynamics ------------------------------------------------------------
     def predict(self, observation) -> np.ndarray:
@@ -794,8 +814,7 @@ class HandTracker:
             if hand_points is not None:
                 log_phi += s.coverage_weight * self._coverage(hand_points, current, samples, observation)
             if to_object is not None:
-                for seg in range(N_SEGMENTS):
-                    log_phi[seg] += s.prior_weight * self.prior.log_density(seg, to_object @ samples[seg])
+                log_phi -= self._prior_energy(to_object @ samples)
             log_psi = np.stack([edge_log_compatibility(self.anatomy, seg, samples[SEGMENT_PARENT[seg]],
                                                        samples[seg], s.sigma_prox, s.sigma_angle)
                                 for seg in segments])
@@ -873,6 +892,27 @@ class HandTracker:
         mean = distance.sum(axis=2) / used.sum(axis=1)[:, None]
         out[chosen] = -(mean / self.settings.sigma_obs) ** 2
         return out
+
+    def _prior_energy(self, samples: np.ndarray) -> np.ndarray:
+        """(16, N) nats: eq. 5.5's prior terms of every sample, prior_weight * V2 (eq. 5.6) plus,
+        with ``contact_terms``, V3 (eq. 5.7, distal phalanges) and V4 (eq. 5.8, the prior's mesh
+        closed).
+
+        samples : (16, N, 4, 4) segment -> object, metres
+        """
+        from .grasp import DISTAL_NAMES, SIGMA_INTER, contact_energy, penetration_depths, prior_energy
+
+        energy = self.settings.prior_weight * np.stack([prior_energy(self.prior, seg, samples[seg])
+                                                        for seg in range(N_SEGMENTS)])
+        if not self.settings.contact_terms:
+            return energy
+        for seg in range(N_SEGMENTS):
+            if SEGMENT_NAMES[seg] in DISTAL_NAMES:
+                energy[seg] += contact_energy(self.prior, seg, samples[seg])
+        if self._surface is not None:
+            depth = penetration_depths(self._surface, self.anatomy, dict(enumerate(samples)))
+            energy += (np.stack([depth[seg] for seg in range(N_SEGMENTS)]) / SIGMA_INTER) ** 2
+        return energy
 
     def _prior_frame(self, predicted: np.ndarray, object_pose):
         """(4, 4) camera -> object when the prior acts on this frame (see ``prior_gate``), else None."""
@@ -1002,6 +1042,7 @@ def track_recording(path, settings: HandTrackSettings | None = None, init_keypoi
                               prior=prior)
         result.anatomy = anatomy
         result.warnings.extend(recording.warnings)
+        result.warnings.extend(tracker.warnings)
         total = end - start
         for i, frame in enumerate(recording.iter_frames(start, end)):
             began = time.perf_counter()

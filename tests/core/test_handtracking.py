@@ -193,6 +193,7 @@ def test_the_sink_keeps_frames_of_a_stopped_job(fist):
     ({"velocity": 2.0}, "velocity"), ({"skin_theta": 1.5}, "skin_theta"), ({"prediction": "joint"}, "prediction"),
     ({"palm_range_scale": 0.0}, "palm_range_scale"), ({"coverage_weight": -1.0}, "coverage_weight"),
     ({"coverage_radius": 0.0}, "coverage_radius"), ({"hold": "yes"}, "hold"),
+    ({"contact_terms": 1}, "contact_terms"),
 ])
 def test_settings_are_checked(options, message):
     with pytest.raises(InvalidInputError, match=message):
@@ -280,6 +281,78 @@ def test_a_prior_pulls_segments_without_evidence(fist, tmp_path):
     assert np.all(near.prior_used) and not np.any(far.prior_used)
     assert np.median(moved) > 0.003, moved                      # toward the prior (+x)
     assert np.allclose(far.segment_array(), plain)               # gated off: exactly the plain run
+
+
+def _still_hand_prior(fist, tmp_path, contacts=None, mesh=None):
+    """The fist's first frames with no skin from frame 2 and the object at the camera's origin, and
+    a prior at the initial hand (``_prior_at``, no shift) with the given contacts and mesh."""
+    from core.handtracking import initial_state
+    from core.prior import TrainingSequence, build_prior
+
+    path = _blue_with_object_pose(fist, tmp_path)
+    with open_recording(path) as rec:
+        anatomy, segments = initial_state(rec.frame(0).hand_keypoints, rec.hand_side)
+    if contacts is None:
+        contacts = tuple(np.zeros((0, 3)) for _ in range(16))
+    sequence = TrainingSequence("held", anatomy, _prior_at(segments, (0.0, 0.0, 0.0)), np.arange(5), contacts)
+    return path, anatomy, segments, sequence, build_prior, mesh
+
+
+def test_a_prior_keeps_hidden_phalanges_out_of_its_object(fist, tmp_path):
+    """Eq. 5.5's intersection term V4 with a prior: a closed 8 mm cube about the index fingertip,
+    which the prior's own hand (the initial one) passes through. With no skin from frame 2, the
+    prior alone (V2, ``contact_terms=False``) keeps the index's distal phalanx in the cube; with
+    V4 the phalanx leaves it (its penetration, ``core.grasp.penetration_depth``, falls below a
+    third)."""
+    from core.graspmetrics import ObjectSurface
+    from core.grasp import penetration_depth
+    from core.handtracking import FINGERTIP_KEYPOINTS
+    from core.kinematics import keypoints_from_segments
+    from core.objects import box
+
+    path, anatomy, segments, sequence, build_prior, _ = _still_hand_prior(fist, tmp_path)
+    tip = keypoints_from_segments(anatomy, segments)[FINGERTIP_KEYPOINTS[1]]
+    cube = box((0.008, 0.008, 0.008), tip, divisions=2)
+    prior = build_prior([sequence], mesh=cube)
+    surface = ObjectSurface(*cube)
+    depth = {}
+    for terms in (False, True):
+        result = run(track_recording(path, HandTrackSettings(contact_terms=terms), stop=6, prior=prior))
+        assert all(result.prior_used) and not result.warnings
+        depth[terms] = penetration_depth(surface, anatomy, 6, result.segment_array()[2:, 6])
+    assert depth[False].min() > 0.003, depth                      # the prior's hand, in the cube
+    assert depth[True].max() < depth[False].min() / 3, depth
+
+
+def test_a_prior_attracts_distal_phalanges_to_its_contacts(fist, tmp_path):
+    """Eq. 5.5's contact attraction V3 (eq. 5.7): the prior's hand is the initial one, its index
+    fingertip's contacts lie 8 mm beside that tip. With no skin from frame 2 the tip moves toward
+    them with ``contact_terms`` and stays without. The prior's mesh, a single triangle, is open:
+    V4 is left out and the result says so."""
+    from core.handtracking import FINGERTIP_KEYPOINTS
+    from core.kinematics import keypoints_from_segments
+    from core.transforms import invert_transform
+
+    path, anatomy, segments, _, build_prior, _ = _still_hand_prior(fist, tmp_path)
+    tip = keypoints_from_segments(anatomy, segments)[FINGERTIP_KEYPOINTS[1]]
+    side = invert_transform(segments[6])[:3, :3] @ np.array([0.0, 0.0, 1.0])   # camera z in the dp's frame
+    target = tip + 0.008 * (segments[6][:3, :3] @ side)
+    rng = np.random.default_rng(1)
+    contacts = [np.zeros((0, 3))] * 16
+    contacts[6] = target + rng.normal(0.0, 0.0005, (20, 3))
+    _, _, _, sequence, _, _ = _still_hand_prior(fist, tmp_path, contacts=tuple(contacts))
+    sequence.contact_anchor[6] = (invert_transform(segments[6]) @ np.append(tip, 1.0))[:3]
+    triangle = (tip + np.array([[0.01, 0.0, 0.0], [0.0, 0.01, 0.0], [0.0, 0.0, 0.01]]), np.array([[0, 1, 2]]))
+    prior = build_prior([sequence], mesh=triangle)
+    moved = {}
+    for terms in (False, True):
+        result = run(track_recording(path, HandTrackSettings(contact_terms=terms), stop=6, prior=prior))
+        assert all(result.prior_used)
+        tips = np.array([keypoints_from_segments(anatomy, p)[FINGERTIP_KEYPOINTS[1]] for p in result.segment_array()])
+        moved[terms] = (tips[-1] - tip) @ (target - tip) / 0.008        # metres toward the contacts
+        if terms:
+            assert any("without the intersection term V4" in w and "not watertight" in w for w in result.warnings)
+    assert abs(moved[False]) < 0.0015 and moved[True] > 0.003, moved
 
 
 def test_a_prior_needs_the_object_pose(fist, tmp_path):
