@@ -276,9 +276,9 @@ class HandTrackSettings:
         belong to none (the forearm, another hand)
     hold : a phalanx an object hides at least ``HOLD_SHARE`` of at its prediction (object
         occlusion, 4.3.2; once held, until under ``HOLD_RELEASE``) keeps its predicted joint
-        rotation (ours): its samples are its parent's samples carried by the predicted joint transform (parents first, so a hidden chain moves
-        as one with its first seen phalanx), and in psi each goes only with the parent sample it
-        came from. The thesis hallucinates a hidden finger from the anatomical constraints alone
+        rotation (ours): its samples are its parent's samples carried by the predicted joint
+        transform (parents first, so a hidden chain moves as one with its first seen phalanx),
+        and in psi each goes only with the parent sample it came from. The thesis hallucinates a hidden finger from the anatomical constraints alone
         (4.4.1). Those leave it free inside its soft ranges: behind an object it curled frame by
         frame (the spreading hand with two thirds of every finger hidden: distal phalanges 20-28
         mm off), and the half-seen stub of a proximal phalanx (at 320x240 a 5 degree turn moves
