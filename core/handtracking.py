@@ -274,22 +274,22 @@ class HandTrackSettings:
         on the primitives drawn from the joints, each distance capped at ``max_distance``)
     coverage_radius : metres; skin points farther than this from every segment of the estimate
         belong to none (the forearm, another hand)
-    hold : a phalanx an object hides at least ``HOLD_SHARE`` of at its prediction (object
-        occlusion, 4.3.2; once held, until under ``HOLD_RELEASE``) keeps its predicted joint
-        rotation (ours): its samples are its parent's samples carried by the predicted joint
-        transform (parents first, so a hidden chain moves as one with its first seen phalanx),
-        and in psi each goes only with the parent sample it came from. The thesis hallucinates a hidden finger from the anatomical constraints alone
-        (4.4.1). Those leave it free inside its soft ranges: behind an object it curled frame by
-        frame (the spreading hand with two thirds of every finger hidden: distal phalanges 20-28
-        mm off), and the half-seen stub of a proximal phalanx (at 320x240 a 5 degree turn moves
-        its seen end by under a pixel) steered its hidden children off. Occlusion levels 1-4 at
-        320x240, mean over the sampling seeds 0-2: 1.56 / 2.35 / 4.12 / 8.66 mm without, 1.46 /
-        1.94 / 2.02 / 4.70 mm with it. Self-occlusion does not count: the fist's curling fingers,
-        hidden behind their neighbours, move (a soft version weighted by all occlusion: fist
-        640x480 2.93 -> 3.33 mm). Not while a prior acts (``prior_gate``): its V2 is the hidden
-        phalanges' evidence (thesis 5.6.1; bench_trackprior's cross-cup prior with V2 alone,
-        occluded middle_dp mean at levels 1 / 2 / 3: 7.4 / 7.9 / 8.6 mm free, 7.5 / 11.2 / 10.4
-        held). The versions measured on the way are in docs/tracking.md
+    hold : a phalanx an object hides at least ``HOLD_SHARE`` of at its prediction (object occlusion,
+        4.3.2; once held, until under ``HOLD_RELEASE``) keeps its predicted joint rotation (ours):
+        its samples are its parent's samples carried by the predicted joint transform (parents
+        first, so a hidden chain moves as one with its first seen phalanx), and in psi each goes
+        only with the parent sample it came from. The thesis hallucinates a hidden finger from the
+        anatomical constraints alone (4.4.1). Those leave it free inside its soft ranges: behind an
+        object it curled frame by frame (the spreading hand with two thirds of every finger hidden:
+        distal phalanges 20-28 mm off), and the half-seen stub of a proximal phalanx (at 320x240 a 5
+        degree turn moves its seen end by under a pixel) steered its hidden children off. Occlusion
+        levels 1-4 at 320x240, mean over the sampling seeds 0-2: 1.56 / 2.35 / 4.12 / 8.66 mm
+        without, 1.46 / 1.94 / 2.02 / 4.70 mm with it. Self-occlusion does not count: the fist's
+        curling fingers, hidden behind their neighbours, move (a soft version weighted by all
+        occlusion: fist 640x480 2.93 -> 3.33 mm). Not while a prior acts (``prior_gate``): its V2 is
+        the hidden phalanges' evidence (thesis 5.6.1; bench_trackprior's cross-cup prior with V2
+        alone, occluded middle_dp mean at levels 1 / 2 / 3: 7.4 / 7.9 / 8.6 mm free, 7.5 / 11.2 /
+        10.4 held). The versions measured on the way are in docs/tracking.md
     seed : the random generator's seed (results are reproducible)
     """
 
