@@ -16,6 +16,9 @@ initialised from the first of them. The priors come from the scripts' ground tru
   tracked hand when tracking starts (core.prior);
 * "another person, same cup" (informative): person 5 on the big cup.
 
+Tracked with the tracker's defaults: while the prior acts, phi carries V2, the contact attraction V3
+of the distal phalanges and the intersection term V4 (eq. 5.5, ``HandTrackSettings.contact_terms``).
+
 The error of a segment is thesis 4.4.1's: the mean distance of its two end points from the
 ground truth's.
 """
