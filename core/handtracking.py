@@ -163,26 +163,6 @@ MAX_COVERAGE_POINTS = 64
 #: factor measured first), the fist's curling fingers were held back (640x480, seeds 0 / 1: 2.93 /
 #: 3.07 -> 3.93 / 3.47 mm); from half on, 3.01 mm (seed 0)
 HOLD_SHARE = 0.5
-#: a held phalanx stays held until its hidden share falls below this (hysteresis): a stub near
-#: HOLD_SHARE otherwise flips between held and free from frame to frame and steps in each free
-#: one. Occlusion levels 1 / 2 / 3 / 4 at 320x240, sampling seeds 0-2 mean: 1.46 / 1.94 / 2.02 /
-#: 4.70 mm without, 1.33 / 2.10 / 2.02 / 4.33 mm with it (0.25: level 4 4.30 mm); phone 4.01 ->
-#: 3.82 mm, cup and camera unchanged (docs/tracking.md)
-HOLD_RELEASE = 0.35
-
-
-def held_phalanges(hidden_share: np.ndarray, held_before=()) -> list:
-    """The phalanges the hold acts on (``HandTrackSettings.hold``), in tree order.
-
-    hidden_share : (16,) the share of each segment an object hides at its prediction (the palm's
-        entry is ignored); held_before : the phalanges held in the last frame
-    A phalanx is held from HOLD_SHARE hidden on, and a held one until its share falls below
-    HOLD_RELEASE.
-    """
-    share = np.asarray(hidden_share, dtype=float)
-    before = set(int(seg) for seg in held_before)
-    return [int(seg) for seg in PHALANGES
-            if share[seg] >= HOLD_SHARE or (seg in before and share[seg] >= HOLD_RELEASE)]
 
 
 @dataclass(frozen=True)
@@ -275,21 +255,21 @@ class HandTrackSettings:
     coverage_radius : metres; skin points farther than this from every segment of the estimate
         belong to none (the forearm, another hand)
     hold : a phalanx an object hides at least ``HOLD_SHARE`` of at its prediction (object occlusion,
-        4.3.2; once held, until under ``HOLD_RELEASE``) keeps its predicted joint rotation (ours):
-        its samples are its parent's samples carried by the predicted joint transform (parents
-        first, so a hidden chain moves as one with its first seen phalanx), and in psi each goes
-        only with the parent sample it came from. The thesis hallucinates a hidden finger from the
-        anatomical constraints alone (4.4.1). Those leave it free inside its soft ranges: behind an
-        object it curled frame by frame (the spreading hand with two thirds of every finger hidden:
-        distal phalanges 20-28 mm off), and the half-seen stub of a proximal phalanx (at 320x240 a 5
-        degree turn moves its seen end by under a pixel) steered its hidden children off. Occlusion
-        levels 1-4 at 320x240, mean over the sampling seeds 0-2: 1.56 / 2.35 / 4.12 / 8.66 mm
-        without, 1.46 / 1.94 / 2.02 / 4.70 mm with it. Self-occlusion does not count: the fist's
-        curling fingers, hidden behind their neighbours, move (a soft version weighted by all
-        occlusion: fist 640x480 2.93 -> 3.33 mm). Not while a prior acts (``prior_gate``): its V2 is
-        the hidden phalanges' evidence (thesis 5.6.1; bench_trackprior's cross-cup prior with V2
-        alone, occluded middle_dp mean at levels 1 / 2 / 3: 7.4 / 7.9 / 8.6 mm free, 7.5 / 11.2 /
-        10.4 held). The versions measured on the way are in docs/tracking.md
+        4.3.2) keeps its predicted joint rotation (ours): its samples are its parent's samples
+        carried by the predicted joint transform (parents first, so a hidden chain moves as one with
+        its first seen phalanx), and in psi each goes only with the parent sample it came from. The
+        thesis hallucinates a hidden finger from the anatomical constraints alone (4.4.1). Those
+        leave it free inside its soft ranges: behind an object it curled frame by frame (the
+        spreading hand with two thirds of every finger hidden: distal phalanges 20-28 mm off), and
+        the half-seen stub of a proximal phalanx (at 320x240 a 5 degree turn moves its seen end by
+        under a pixel) steered its hidden children off. Occlusion levels 1-4 at 320x240, mean over
+        the sampling seeds 0-2: 1.56 / 2.35 / 4.12 / 8.66 mm without, 1.46 / 1.94 / 2.02 / 4.70 mm
+        with it. Self-occlusion does not count: the fist's curling fingers, hidden behind their
+        neighbours, move (a soft version weighted by all occlusion: fist 640x480 2.93 -> 3.33 mm).
+        Not while a prior acts (``prior_gate``): its V2 is the hidden phalanges' evidence (thesis
+        5.6.1; bench_trackprior's cross-cup prior with V2 alone, occluded middle_dp mean at levels 1
+        / 2 / 3: 7.4 / 7.9 / 8.6 mm free, 7.5 / 11.2 / 10.4 held). The versions measured on the way
+        are in docs/tracking.md
     seed : the random generator's seed (results are reproducible)
     """
 
@@ -577,7 +557,6 @@ class HandTracker:
 
             self._prior_mesh = cKDTree(contact_candidates(prior.mesh_vertices, prior.mesh_faces))
         self.warnings = []              # for the result: what the tracker had to leave out
-        self._held = set()              # the phalanges the hold held in the last frame
         self._surface = None            # the prior's closed mesh for V4 (``contact_terms``)
         if prior is not None and self.settings.contact_terms:
             from .graspmetrics import ObjectSurface
@@ -806,11 +785,10 @@ class HandTracker:
 
         to_object = self._prior_frame(predicted, object_pose)
         self.prior_used.append(to_object is not None)
-        # the phalanges an object hides (the hold, ``held_phalanges``): they move with their
+        # the phalanges an object hides at least HOLD_SHARE of (the hold): they move with their
         # parent, carried by the predicted joint transform (see ``hold``). Not while a prior
         # acts: it is the hidden phalanges' evidence (thesis 5.6.1)
-        held = held_phalanges(behind_object, self._held) if s.hold and to_object is None else []
-        self._held = set(held)
+        held = [seg for seg in segments if s.hold and to_object is None and behind_object[seg] >= HOLD_SHARE]
         carried = {seg: invert_transform(predicted[SEGMENT_PARENT[seg]]) @ predicted[seg] for seg in held}
         other_sample = ~np.eye(s.samples, dtype=bool)
         kernels = [predicted[i][None] for i in range(N_SEGMENTS)]

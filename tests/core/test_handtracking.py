@@ -672,21 +672,6 @@ def test_a_held_phalanx_keeps_the_predicted_joint_exactly(hidden_fingers, monkey
             assert gap[1:].min() > 1e-3, gap
 
 
-def test_the_hold_releases_a_phalanx_only_below_the_release_share():
-    """Hysteresis: a phalanx is held from HOLD_SHARE hidden on; once held it stays held while its
-    share is at least HOLD_RELEASE, and a phalanx not held before is not taken in that band."""
-    from core.handtracking import HOLD_RELEASE, HOLD_SHARE, held_phalanges
-
-    share = np.zeros(16)
-    share[[2, 5, 9]] = HOLD_SHARE            # newly held
-    share[[3, 6]] = 0.5 * (HOLD_SHARE + HOLD_RELEASE)   # in the band
-    share[7] = 0.9 * HOLD_RELEASE            # under the release share
-    share[0] = 1.0                           # the palm is never held
-    assert held_phalanges(share) == [2, 5, 9]
-    assert held_phalanges(share, held_before={3, 7, 9}) == [2, 3, 5, 9]
-    assert held_phalanges(np.zeros(16), held_before=range(16)) == []
-
-
 def test_a_prior_acting_replaces_the_hold(hidden_fingers, tmp_path):
     """While a prior acts it is the hidden phalanges' evidence (thesis 5.6.1), so the hold stands
     aside: with the prior the tracks with and without ``hold`` are the same, without it they
