@@ -137,8 +137,9 @@ def add_commands(sub) -> None:
     p.add_argument("--sigma-obs", type=float, default=None, metavar="MM",
                    help="accuracy of the range data in mm (the likelihood's sigma_obs)")
     p.add_argument("--prior", metavar="PRIOR.npz",
-                   help="track with an object-dependent hand pose prior (hoi prior build; thesis 5.5): "
-                        "it needs the object's pose in every frame")
+                   help="track with an object-dependent hand pose prior (hoi prior build; thesis 5.5: "
+                        "its density, contact attraction and intersection terms): it needs the object's "
+                        "pose in every frame")
     p.add_argument("--object", metavar="OBJECT.mcap",
                    help="the object's poses for --prior (hoi track-object); default: the recording's "
                         "own /object/pose")
