@@ -611,12 +611,14 @@ def hand_energies(prior, surface, anatomy: Anatomy, candidates, settings: "Grasp
     """(V2, V3, V4) of every segment's samples: 16 triples of (N_s,) arrays, nats.
 
     candidates : 16 arrays (N_s, 4, 4) segment -> object. V3 is zero unless the segment is one
-    of ``settings.contact_segments`` with contacts in the prior. only : segment indices to
-    evaluate (the others' entries are None); default all.
+    of ``settings.contact_segments`` with contacts in the prior. V4 is zero with ``surface``
+    None (no closed mesh). only : segment indices to evaluate (the others' entries are None);
+    default all.
     """
     segments = range(N_SEGMENTS) if only is None else sorted(only)
     poses = [_check_poses(candidates[s], f"poses of {SEGMENT_NAMES[s]}") for s in range(N_SEGMENTS)]
-    depth = penetration_depths(surface, anatomy, {s: poses[s] for s in segments})
+    if surface is not None:
+        depth = penetration_depths(surface, anatomy, {s: poses[s] for s in segments})
     out = [None] * N_SEGMENTS
     for s in segments:
         v2 = prior_energy(prior, s, poses[s])
@@ -624,7 +626,8 @@ def hand_energies(prior, surface, anatomy: Anatomy, candidates, settings: "Grasp
             v3 = settings.contact_weight * contact_energy(prior, s, poses[s])
         else:
             v3 = np.zeros(len(poses[s]))
-        out[s] = (v2, v3, (depth[s] / settings.sigma_inter) ** 2)
+        v4 = (depth[s] / settings.sigma_inter) ** 2 if surface is not None else np.zeros(len(poses[s]))
+        out[s] = (v2, v3, v4)
     return out
 
 

@@ -558,6 +558,10 @@ class HandTracker:
             self._prior_mesh = cKDTree(contact_candidates(prior.mesh_vertices, prior.mesh_faces))
         self.warnings = []              # for the result: what the tracker had to leave out
         self._surface = None            # the prior's closed mesh for V4 (``contact_terms``)
+        # the segments with a contact term V3: the distal phalanges (eq. 5.7), none without contact_terms
+        from .grasp import DISTAL_NAMES, GraspSettings
+
+        self._contact_settings = GraspSettings(contact_segments=DISTAL_NAMES if self.settings.contact_terms else ())
         if prior is not None and self.settings.contact_terms:
             from .graspmetrics import ObjectSurface
 
@@ -896,23 +900,14 @@ class HandTracker:
     def _prior_energy(self, samples: np.ndarray) -> np.ndarray:
         """(16, N) nats: eq. 5.5's prior terms of every sample, prior_weight * V2 (eq. 5.6) plus,
         with ``contact_terms``, V3 (eq. 5.7, distal phalanges) and V4 (eq. 5.8, the prior's mesh
-        closed).
+        closed): ``core.grasp.hand_energies``, as in grasp synthesis.
 
         samples : (16, N, 4, 4) segment -> object, metres
         """
-        from .grasp import DISTAL_NAMES, SIGMA_INTER, contact_energy, penetration_depths, prior_energy
+        from .grasp import hand_energies
 
-        energy = self.settings.prior_weight * np.stack([prior_energy(self.prior, seg, samples[seg])
-                                                        for seg in range(N_SEGMENTS)])
-        if not self.settings.contact_terms:
-            return energy
-        for seg in range(N_SEGMENTS):
-            if SEGMENT_NAMES[seg] in DISTAL_NAMES:
-                energy[seg] += contact_energy(self.prior, seg, samples[seg])
-        if self._surface is not None:
-            depth = penetration_depths(self._surface, self.anatomy, dict(enumerate(samples)))
-            energy += (np.stack([depth[seg] for seg in range(N_SEGMENTS)]) / SIGMA_INTER) ** 2
-        return energy
+        terms = hand_energies(self.prior, self._surface, self.anatomy, samples, self._contact_settings)
+        return np.stack([self.settings.prior_weight * v2 + v3 + v4 for v2, v3, v4 in terms])
 
     def _prior_frame(self, predicted: np.ndarray, object_pose):
         """(4, 4) camera -> object when the prior acts on this frame (see ``prior_gate``), else None."""
