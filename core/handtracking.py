@@ -558,10 +558,11 @@ class HandTracker:
             self._prior_mesh = cKDTree(contact_candidates(prior.mesh_vertices, prior.mesh_faces))
         self.warnings = []              # for the result: what the tracker had to leave out
         self._surface = None            # the prior's closed mesh for V4 (``contact_terms``)
-        # the segments with a contact term V3: the distal phalanges (eq. 5.7), none without contact_terms
-        from .grasp import DISTAL_NAMES, GraspSettings
+        self._contact_settings = None   # the prior terms' settings: V3 on the distal phalanges (eq. 5.7)
+        if prior is not None:
+            from .grasp import DISTAL_NAMES, GraspSettings
 
-        self._contact_settings = GraspSettings(contact_segments=DISTAL_NAMES if self.settings.contact_terms else ())
+            self._contact_settings = GraspSettings(contact_segments=DISTAL_NAMES if self.settings.contact_terms else ())
         if prior is not None and self.settings.contact_terms:
             from .graspmetrics import ObjectSurface
 
@@ -766,7 +767,8 @@ class HandTracker:
 
         depth : (H, W) metres, NaN or 0 = no data; skin : (H, W) bool skin pixels
         object_pose : (4, 4) object -> camera, needed with a prior (thesis 5.5: phi carries
-            V2 = -log p_prior of every sample in the object's frame)
+            V2 = -log p_prior and, with ``contact_terms``, V3 and V4 of every sample in the
+            object's frame)
         """
         from .handbp import belief_propagation, edge_log_compatibility, max_product
         from .handsampling import best_samples, level_scale, sample_around
