@@ -96,10 +96,23 @@ FINGER_RANGES = SamplingRanges(translation=(0.008, 0.006, 0.015),
                                rotation=tuple(np.radians((25.0, 8.0, 5.0))))
 THUMB_RANGES = SamplingRanges(translation=(0.012, 0.008, 0.012),
                               rotation=tuple(np.radians((20.0, 20.0, 10.0))))
+#: a finger's proximal phalanx turns about its knuckle, and the knuckle (its origin, the MCP)
+#: moves with the palm, whose motion the ICP and the palm's own samples carry: its proposal turns
+#: it as far as a finger's other phalanges but moves its origin at PROXIMAL_TRANSLATION of theirs.
+#: With the full translations the proximal phalanges slid to fit their data and pulled the palm
+#: along through the proximity constraints: on occlusion level 0, where the palm stays put, it
+#: drifted 2.5 mm and 2-4 degrees while the fingers spread. Measured, mean frame error at 320x240
+#: (docs/tracking.md, "The palm's drift"): occlusion levels 0-4 1.73 / 1.65 / 2.01 / 2.54 / 4.72 ->
+#: 1.19 / 1.20 / 1.96 / 1.71 / 3.75 mm; fist, seeds 0-5, mean 2.78 -> 2.69; phone / camera
+#: 4.92 (seeds 0-2) / 6.84 -> 4.34 / 5.18; cup 7.51 -> 8.07. 0.15 lost the phone, 0.5 the fist
+PROXIMAL_TRANSLATION = 0.3
+PROXIMAL_RANGES = SamplingRanges(translation=tuple(PROXIMAL_TRANSLATION * v for v in FINGER_RANGES.translation),
+                                 rotation=FINGER_RANGES.rotation)
 
 #: default first-level kernel per segment, in SEGMENT_NAMES order
 DEFAULT_RANGES = tuple(
-    PALM_RANGES if s == 0 else THUMB_RANGES if s in FINGER_SEGMENTS[0] else FINGER_RANGES
+    PALM_RANGES if s == 0 else THUMB_RANGES if s in FINGER_SEGMENTS[0]
+    else PROXIMAL_RANGES if s in FINGER_SEGMENTS[1:, 0] else FINGER_RANGES
     for s in range(N_SEGMENTS))
 
 

@@ -8,7 +8,8 @@ from core.anatomy import default_anatomy
 from core.errors import InvalidInputError
 from core.handmodel import FLEX, ABD, N_SEGMENTS
 from core.handsampling import (
-    DEFAULT_KEEP, DEFAULT_LEVELS, DEFAULT_RANGES, DEFAULT_SHRINK, FINGER_RANGES, SamplingRanges,
+    DEFAULT_KEEP, DEFAULT_LEVELS, DEFAULT_RANGES, DEFAULT_SHRINK, FINGER_RANGES, PROXIMAL_RANGES,
+    PROXIMAL_TRANSLATION, SamplingRanges,
     apply_global_motion, best_samples, default_ranges, level_scale, predict_constant_velocity, sample_around,
     segment_ranges,
 )
@@ -36,8 +37,11 @@ def test_ranges_validate_and_scale():
 
 def test_default_ranges_bend_faster_than_they_spread():
     assert len(DEFAULT_RANGES) == N_SEGMENTS
-    for s in range(4, N_SEGMENTS):  # the four fingers
-        assert DEFAULT_RANGES[s] is FINGER_RANGES
+    for s in range(4, N_SEGMENTS):  # the four fingers: the proximal phalanges turn about their knuckles
+        assert DEFAULT_RANGES[s] is (PROXIMAL_RANGES if s in (4, 7, 10, 13) else FINGER_RANGES)
+    assert PROXIMAL_RANGES.rotation == FINGER_RANGES.rotation
+    np.testing.assert_allclose(PROXIMAL_RANGES.translation, np.array(FINGER_RANGES.translation) * PROXIMAL_TRANSLATION)
+    assert PROXIMAL_TRANSLATION < 1
     assert FINGER_RANGES.rotation[FLEX] > 2 * FINGER_RANGES.rotation[ABD]
     scaled = segment_ranges(0.5)
     assert scaled[0].translation == pytest.approx(np.array(DEFAULT_RANGES[0].translation) * 0.5)
