@@ -29,7 +29,9 @@ Our choices beyond the thesis text:
 * The default half-ranges (:data:`DEFAULT_RANGES`, for the default 187 mm
   hand; :func:`default_ranges` scales their translations to an anatomy) are
   our first guess for a 30 Hz capture after the prediction, to be tuned on
-  recordings.
+  recordings. The four fingers' proximal phalanges turn as far as the other
+  phalanges but move their origins (the knuckles, which move with the palm)
+  less (:data:`PROXIMAL_RANGES`, measured).
 """
 
 from __future__ import annotations
