@@ -9,7 +9,9 @@ At run time the template is adapted to any anatomy and deformed by linear
 blend skinning with numpy alone (it runs inside Blender).
 
 Template (``python -m core.handmesh --build-template``; scipy, scikit-image and
-open3d are used there only, deterministic):
+open3d are used there only; deterministic on one machine, while another CPU rounds
+differently and gives the same surface with a few more or fewer vertices, so the
+committed template is what every machine loads):
 
 * Signed distance field in the palm frame of the rest pose. Each phalanx
   (and the thumb's metacarpal) is a tapered capsule along its segment's +Y
@@ -642,7 +644,8 @@ def limit_influences(weights: np.ndarray, max_influences: int = MAX_INFLUENCES,
 
 def build_template(anatomy: Anatomy | None = None, voxel: float = VOXEL,
                    target_vertices: int = TARGET_VERTICES, verbose: bool = False) -> dict:
-    """Generate the template (deterministic). Returns the arrays saved by :func:`save_template`."""
+    """Generate the template (deterministic on one machine; see the module docstring). Returns the
+    arrays saved by :func:`save_template`."""
     import open3d as o3d
     from skimage import measure
 

@@ -222,14 +222,39 @@ def test_other_anatomies_keep_the_skin_at_their_keypoints(right, make):
                                atol=1e-6)
 
 
-def test_template_regenerates_identically():
+def _surface_distance(points, vertices, faces):
+    """(P,) metres from points (P, 3) to the triangle mesh (open3d's RaycastingScene)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, dtype=np.float32)),
+                        o3d.core.Tensor(np.asarray(faces, dtype=np.uint32)))
+    return scene.compute_distance(o3d.core.Tensor(np.asarray(points, dtype=np.float32))).numpy()
+
+
+def test_template_regenerates_the_committed_hand():
+    """build_template makes the committed template again: the same surface, volume, size and skin
+    weights. Not bit for bit: marching cubes, open3d's smoothing and decimation and the remeshing
+    round differently on another CPU (the template was built on an Intel Xeon; on an AMD EPYC it
+    comes out with 8395 vertices instead of 8381, its surface within 0.01 mm of the committed one
+    on average, 0.95 mm at most)."""
     fresh = handmesh.build_template()
     template = load_template()
-    assert fresh["vertices"].shape == template["vertices"].shape
-    np.testing.assert_array_equal(fresh["faces"], template["faces"])
-    np.testing.assert_allclose(fresh["vertices"], template["vertices"], atol=1e-7)
+    v_new, f_new = fresh["vertices"].astype(np.float64), fresh["faces"]
+    v_old, f_old = template["vertices"], template["faces"]
+    assert abs(len(v_new) - len(v_old)) <= 0.01 * len(v_old)
+    for a, b, faces_b in ((v_new, v_old, f_old), (v_old, v_new, f_new)):
+        d = _surface_distance(a, b, faces_b)
+        assert d.mean() < 5e-5 and d.max() < 2e-3, (d.mean(), d.max())
+    volume = [trimesh.Trimesh(v, f, process=False).volume for v, f in ((v_new, f_new), (v_old, f_old))]
+    assert volume[0] == pytest.approx(volume[1], rel=5e-3)
+    # every fresh vertex's skin weights against the committed template's nearest vertex
+    from scipy.spatial import cKDTree
+
     idx = fresh["influence_index"].astype(int)
     w = np.zeros((len(idx), 16))
     np.add.at(w, (np.repeat(np.arange(len(idx)), 4), idx.ravel()), fresh["influence_weight"].ravel())
     w /= w.sum(axis=1, keepdims=True)
-    np.testing.assert_allclose(w, template["weights"], atol=1e-6)
+    _, nearest = cKDTree(v_old).query(v_new)
+    l1 = np.abs(w - template["weights"][nearest]).sum(axis=1)
+    assert l1.mean() < 0.05 and np.percentile(l1, 99) < 0.4, (l1.mean(), np.percentile(l1, 99))
