@@ -42,7 +42,7 @@ import numpy as np
 
 from .anatomy import DEFAULT_HAND_LENGTH
 from .errors import InvalidInputError
-from .handmodel import FINGER_SEGMENTS, N_SEGMENTS, SEGMENT_NAMES
+from .handmodel import FINGER_SEGMENTS, N_SEGMENTS, ROOT_SEGMENTS, SEGMENT_NAMES
 from .transforms import invert_transform, joint_rotation
 
 #: thesis 4.3.4: hierarchy levels per frame and kernels kept between levels (S')
@@ -114,7 +114,7 @@ PROXIMAL_RANGES = SamplingRanges(translation=tuple(PROXIMAL_TRANSLATION * v for 
 #: default first-level kernel per segment, in SEGMENT_NAMES order
 DEFAULT_RANGES = tuple(
     PALM_RANGES if s == 0 else THUMB_RANGES if s in FINGER_SEGMENTS[0]
-    else PROXIMAL_RANGES if s in FINGER_SEGMENTS[1:, 0] else FINGER_RANGES
+    else PROXIMAL_RANGES if s in ROOT_SEGMENTS[1:] else FINGER_RANGES
     for s in range(N_SEGMENTS))
 
 

@@ -222,16 +222,6 @@ def test_other_anatomies_keep_the_skin_at_their_keypoints(right, make):
                                atol=1e-6)
 
 
-def _surface_distance(points, vertices, faces):
-    """(P,) metres from points (P, 3) to the triangle mesh (open3d's RaycastingScene)."""
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, dtype=np.float32)),
-                        o3d.core.Tensor(np.asarray(faces, dtype=np.uint32)))
-    return scene.compute_distance(o3d.core.Tensor(np.asarray(points, dtype=np.float32))).numpy()
-
-
 def test_template_regenerates_the_committed_hand():
     """build_template makes the committed template again: the same surface, volume, size and skin
     weights. Not bit for bit: marching cubes, open3d's smoothing and decimation and the remeshing
@@ -243,8 +233,10 @@ def test_template_regenerates_the_committed_hand():
     v_new, f_new = fresh["vertices"].astype(np.float64), fresh["faces"]
     v_old, f_old = template["vertices"], template["faces"]
     assert abs(len(v_new) - len(v_old)) <= 0.01 * len(v_old)
+    from core.graspmetrics import ObjectSurface
+
     for a, b, faces_b in ((v_new, v_old, f_old), (v_old, v_new, f_new)):
-        d = _surface_distance(a, b, faces_b)
+        d = ObjectSurface(b, faces_b, what="hand template").unsigned_distance(a)
         assert d.mean() < 5e-5 and d.max() < 2e-3, (d.mean(), d.max())
     volume = [trimesh.Trimesh(v, f, process=False).volume for v, f in ((v_new, f_new), (v_old, f_old))]
     assert volume[0] == pytest.approx(volume[1], rel=5e-3)
