@@ -61,7 +61,7 @@ Choices the thesis leaves open, and why:
   ``/hand/segments`` with the recording's anatomy (``core.handstates.angles_from_recording``'s
   rule). The model's anatomy is the first demonstration's hand.
 * **The model file**: an ``.npz`` (format MODEL_FORMAT, version MODEL_VERSION) with a JSON
-  header (names, states, transitions' scalars, sources, anatomy) and arrays (mesh, priors,
+  header (names, states, transitions' scalars, sources and the SHA-256 of each source file, anatomy) and arrays (mesh, priors,
   replays), written to a temporary file in the target folder and moved over it with os.replace.
   The priors are stored field by field (the arrays of ``HandPrior.save``), so the model is one file.
 
@@ -73,6 +73,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -80,7 +81,7 @@ import numpy as np
 
 from .anatomy import Anatomy
 from .errors import FileFormatError, InvalidInputError
-from .files import open_versioned_npz, write_atomic
+from .files import file_sha256, open_versioned_npz, write_atomic
 from .handmodel import N_JOINTS
 from .transforms import invert_transform
 
@@ -228,6 +229,9 @@ class TrainedObject:
         header = {
             "format": MODEL_FORMAT, "version": MODEL_VERSION, "name": self.name, "fps": float(self.fps),
             "articulation_names": list(self.articulation_names), "sources": list(self.sources),
+            # what each demonstration file held when the model was trained: a copy or a checkout gives
+            # a file a new time, and only a change of content makes the model stale (the sidebar)
+            "source_digests": {str(s): file_sha256(s) for s in self.sources if os.path.isfile(str(s))},
             "anatomy": self.anatomy.to_dict(),
             "states": [{"index": s.index, "name": s.name,
                         "articulation": {k: float(v) for k, v in s.articulation.items()},

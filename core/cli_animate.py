@@ -42,6 +42,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
 from .errors import ExportError, FileFormatError, HoiError, InvalidInputError
@@ -176,6 +177,16 @@ def _tail(log, count: int = LOG_TAIL_LINES) -> str:
     return "\n".join(lines[-count:])
 
 
+DRAIN_SECONDS = 10.0  # how long the child's last output may take to arrive once it has ended
+
+
+def _copy_lines(source, log, lock) -> None:
+    """Copy a child's binary output into ``log`` line by line, each line one write under ``lock``."""
+    for line in iter(source.readline, b""):
+        with lock:
+            log.write(line)
+
+
 def run_child(job: dict, progress=None, verbose: bool = False, out=None, log=None, started=None,
               script=None) -> tuple[int, object]:
     """Run one shot in a child process. Returns (exit status, result dict | error message | traceback).
@@ -192,9 +203,18 @@ def run_child(job: dict, progress=None, verbose: bool = False, out=None, log=Non
     with contextlib.ExitStack() as stack:
         if log is None:
             log = stack.enter_context(tempfile.TemporaryFile())
-        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=None if verbose else log,
+        # Blender's output comes through a pipe and is written to the log a whole line at a time,
+        # under the same lock as the progress lines: with the child writing into the log itself,
+        # an unbuffered child (PYTHONUNBUFFERED, C's stderr) split its lines around ours
+        lock = threading.Lock()
+        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=None if verbose else subprocess.PIPE,
                                    stdin=subprocess.DEVNULL, text=True, encoding="utf-8", errors="replace",
                                    bufsize=1)
+        drain = None
+        if not verbose:
+            drain = threading.Thread(target=_copy_lines, args=(process.stderr.buffer, log, lock),
+                                     name="hoi-child-output", daemon=True)
+            drain.start()
         if started is not None:
             started(process)
         answer = {}
@@ -205,12 +225,11 @@ def run_child(job: dict, progress=None, verbose: bool = False, out=None, log=Non
                 except json.JSONDecodeError:
                     message = None
                 if not isinstance(message, dict):
-                    if progress is not None and line.strip():
-                        progress(line.rstrip("\n"))
-                    continue
+                    message = {"progress": line.rstrip("\n")} if line.strip() else {}
                 if "progress" in message:
                     if progress is not None:
-                        progress(str(message["progress"]))
+                        with lock:
+                            progress(str(message["progress"]))
                 else:
                     answer.update(message)
             status = process.wait()
@@ -219,6 +238,10 @@ def run_child(job: dict, progress=None, verbose: bool = False, out=None, log=Non
             raise
         finally:
             process.stdout.close()
+            if drain is not None:
+                drain.join(timeout=DRAIN_SECONDS)  # a grandchild may hold the pipe open: do not wait for it
+                if not drain.is_alive():
+                    process.stderr.close()
         if status == 0 and "result" in answer:
             return 0, answer["result"]
         if status == 2 and "error" in answer:

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import datetime
-import hashlib
 import json
 import os
 import shutil
@@ -52,7 +51,7 @@ from pathlib import Path
 
 from . import cli_animate
 from .errors import ExportError, FileFormatError, InvalidInputError
-from .files import write_atomic
+from .files import file_sha256, write_atomic
 
 MANIFEST_FORMAT = "hoi-batch-shot"
 MANIFEST_VERSION = 1
@@ -146,11 +145,7 @@ def plan(args) -> list[Shot]:
 # -- the manifest: what says a shot is complete ------------------------------------------------------------------
 def input_stamp(path) -> dict:
     """{"size" (bytes), "sha256"} of a shot's input file."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return {"size": os.path.getsize(path), "sha256": digest.hexdigest()}
+    return {"size": os.path.getsize(path), "sha256": file_sha256(path)}
 
 
 def output_stamp(path) -> dict | None:

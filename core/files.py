@@ -1,4 +1,5 @@
-"""Writing files atomically: a temporary file in the target's folder, then a rename.
+"""Writing files atomically: a temporary file in the target's folder, then a rename; and a
+file's content digest.
 
 Learned data (priors, object models, grasps) is written this way (design.md, issue #7's safety
 rules), so an interrupted write never leaves a half file under the user's name and an existing
@@ -7,6 +8,7 @@ file is replaced only by a complete one.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 from pathlib import Path
@@ -41,6 +43,15 @@ def write_atomic(path, write, mode: str = "wb") -> Path:
         if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
     return target
+
+
+def file_sha256(path) -> str:
+    """The SHA-256 of a file's bytes, as hex (read in 1 MiB blocks)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def open_versioned_npz(path, file_format: str, version: int, missing: str, not_ours: str, remedy: str):

@@ -13,7 +13,8 @@ What counts as what (``shared/spec/scene.md`` and the operators' own conventions
 * a hand is **tracked** when an Action ``HOI_<rig>_tracked_<n>`` (written by ``hoi.track_hand``)
   exists for it;
 * an object is **trained** when its ``hoi_model`` names an existing model file; the model is
-  **stale** when one of its demonstrations (the model's ``sources``) is newer than the file;
+  **stale** when one of its demonstrations (the model's ``sources``) is newer than the file and
+  its content differs from what the model recorded of it (``source_digests``);
 * a hand is **synthesized** when its Action carries ``hoi_synthesis_inputs`` (written by
   ``hoi.synthesize_hand``): the :func:`synthesis_fingerprint` of the inputs it was made from.
   It is **stale** when the fingerprint of the scene now differs: the object's keys, its
@@ -36,6 +37,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
+from ..core.files import file_sha256
 from .actions import ACTION_PREFIX
 from .grasping import PROP_GRASP_METRICS, PROP_PRIOR
 from .pointcloud import PROP_RECORDING, recording_for, resolve_path
@@ -85,6 +87,31 @@ def _mtime(path) -> float | None:
         return os.stat(path).st_mtime
     except (OSError, TypeError, ValueError):
         return None
+
+
+_digest_cache: dict = {}  # path -> ((mtime, size), SHA-256): a source is hashed once per change
+
+
+def _changed_since(source, stamp: float, recorded: str | None) -> bool:
+    """Whether the demonstration file ``source`` changed after a model written at ``stamp`` (s).
+
+    A file newer than the model changed if its content differs from the ``recorded`` SHA-256 (a
+    copy or a git checkout gives an unchanged file a new time); a model without digests (written
+    before they were recorded) has only the time to go by.
+    """
+    mtime = _mtime(source)
+    if mtime is None or mtime <= stamp:
+        return False
+    if recorded is None:
+        return True
+    try:
+        key = (mtime, os.path.getsize(source))
+        cached = _digest_cache.get(source)
+        if cached is None or cached[0] != key:
+            cached = _digest_cache[source] = (key, file_sha256(source))
+    except OSError:
+        return False  # gone or unreadable since the stat: nothing newer to train from
+    return cached[1] != recorded
 
 
 def _blend_dir() -> str | None:
@@ -205,7 +232,8 @@ def model_status(obj) -> tuple:
     if header is None:
         return "unreadable", f"{obj.name}: {os.path.basename(path)} is not a readable model"
     states = len(header.get("states", []))
-    newer = [s for s in header.get("sources", []) if (_mtime(s) or 0.0) > stamp]
+    digests = header.get("source_digests") or {}
+    newer = [s for s in header.get("sources", []) if _changed_since(s, stamp, digests.get(s))]
     if newer:
         return "stale", (f"{obj.name}: model older than {os.path.basename(newer[0])} (stale)")
     return "ok", f"{obj.name}: {os.path.basename(path)}, {states} state{'s' * (states != 1)}"

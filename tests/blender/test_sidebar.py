@@ -213,6 +213,37 @@ def test_trained(cup_scene):
     assert f"{obj.name}: model gone.hoimodel is missing" in panels["HOI_PT_animate"].labels()
 
 
+def test_a_model_is_stale_when_its_recording_changed_not_when_it_was_only_copied(cup_scene, tmp_path):
+    from core.animation import TrainedObject
+
+    rig, obj, blend = cup_scene
+    recording = tmp_path / "cup.mcap"
+    shutil.copyfile(SAMPLES / "recordings" / "cup.mcap", recording)
+    model = TrainedObject.load(SAMPLES / "models" / "cup_big.hoimodel")
+    model.sources = [str(recording)]
+    model_path = tmp_path / "cup_big.hoimodel"
+    model.save(model_path)
+    obj["hoi_model"] = str(model_path)
+    trained_at = os.stat(model_path).st_mtime
+
+    def status():
+        return hint(drawn()["HOI_PT_animate"])
+
+    assert status() == f"Key {obj.name}, then press Synthesize Hand"
+    # copied or checked out anew: a later time, the same bytes (git writes models/ before recordings/)
+    os.utime(recording, (trained_at + 10, trained_at + 10))
+    assert status() == f"Key {obj.name}, then press Synthesize Hand"
+    # recorded again: other bytes
+    with open(recording, "ab") as fh:
+        fh.write(b"\0")
+    os.utime(recording, (trained_at + 20, trained_at + 20))
+    assert status() == f"Train {obj.name} again: its model is older than its recording"
+    assert f"{obj.name}: model older than cup.mcap (stale)" in drawn()["HOI_PT_animate"].labels()
+    # trained again from it: current
+    model.save(model_path)
+    assert status() == f"Key {obj.name}, then press Synthesize Hand"
+
+
 def test_synthesized_then_stale(cup_scene):
     from hoi_animator.hoi_addon.scene_state import _curves_of
 

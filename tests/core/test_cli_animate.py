@@ -133,6 +133,25 @@ def test_progress_lines_pass_through_and_the_result_comes_back(tmp_path, monkeyp
     assert lines == ["hoi animate: open x.blend", "a line that is not JSON"]
 
 
+def test_blenders_output_and_the_progress_lines_share_the_log_a_whole_line_at_a_time(tmp_path, monkeypatch):
+    # an unbuffered child (PYTHONUNBUFFERED, as bpy's tests leave it, or C's stderr) writes a line in
+    # pieces; a progress line arriving between them must not land inside it
+    monkeypatch.setenv("PYTHONUNBUFFERED", "1")
+    stand_in(tmp_path, monkeypatch, "import time\n"
+                                    "sys.stderr.write('Blender says '); sys.stderr.flush()\n"
+                                    "send('progress', 'hoi animate: open x.blend')\n"
+                                    "time.sleep(0.3)\n"
+                                    "sys.stderr.write('line 0\\n'); sys.stderr.write('its last words')\n"
+                                    "send('result', {})\n")
+    log_path = tmp_path / "shot.log"
+    with open(log_path, "a+b", buffering=0) as log:
+        def note(line):
+            log.write((line + "\n").encode())
+        status, _ = cli_animate.run_child({}, progress=note, log=log)
+    assert status == 0
+    assert log_path.read_text().splitlines() == ["hoi animate: open x.blend", "Blender says line 0", "its last words"]
+
+
 def test_a_user_error_is_status_2_with_its_message(tmp_path, monkeypatch):
     stand_in(tmp_path, monkeypatch, "send('error', 'x.blend: the scene has no HOI hand')\nsys.exit(2)\n")
     assert cli_animate.run_child({}) == (2, "x.blend: the scene has no HOI hand")
