@@ -61,8 +61,10 @@ Choices the thesis leaves open, and why:
   ``/hand/segments`` with the recording's anatomy (``core.handstates.angles_from_recording``'s
   rule). The model's anatomy is the first demonstration's hand.
 * **The model file**: an ``.npz`` (format MODEL_FORMAT, version MODEL_VERSION) with a JSON
-  header (names, states, transitions' scalars, sources and the SHA-256 of each source file, anatomy) and arrays (mesh, priors,
-  replays), written to a temporary file in the target folder and moved over it with os.replace.
+  header (names, states, transitions' scalars, sources and the SHA-256 of each source file, anatomy)
+  and arrays (mesh, priors, replays), written to a temporary file in the target folder and moved
+  over it with os.replace. A source file is named relative to the model's folder
+  (:func:`source_in_file`), so a model moves or is checked out with its recordings.
   The priors are stored field by field (the arrays of ``HandPrior.save``), so the model is one file.
 
 Units: metres, radians, seconds (``*_s``), frames where named; poses are 4x4 (object frame where
@@ -88,6 +90,7 @@ from .transforms import invert_transform
 MODEL_FORMAT = "hoi.objectmodel"
 MODEL_VERSION = 1
 MODEL_SUFFIX = ".hoimodel"
+SCENARIO_SOURCE = "scenario:"  # the prefix of a demonstration made from a core.scenarios script, not a file
 
 
 # =====================================================================================
@@ -226,12 +229,14 @@ class TrainedObject:
         folder = path.parent if str(path.parent) else Path(".")
         if not folder.is_dir():
             raise InvalidInputError(f"{path}: folder {folder} does not exist; create it or choose another path")
+        stored = [source_in_file(str(source), folder) for source in self.sources]
         header = {
             "format": MODEL_FORMAT, "version": MODEL_VERSION, "name": self.name, "fps": float(self.fps),
-            "articulation_names": list(self.articulation_names), "sources": list(self.sources),
+            "articulation_names": list(self.articulation_names), "sources": stored,
             # what each demonstration file held when the model was trained: a copy or a checkout gives
             # a file a new time, and only a change of content makes the model stale (the sidebar)
-            "source_digests": {str(s): file_sha256(s) for s in self.sources if os.path.isfile(str(s))},
+            "source_digests": {name: file_sha256(source) for name, source in zip(stored, self.sources)
+                               if os.path.isfile(str(source))},
             "anatomy": self.anatomy.to_dict(),
             "states": [{"index": s.index, "name": s.name,
                         "articulation": {k: float(v) for k, v in s.articulation.items()},
@@ -292,13 +297,34 @@ class TrainedObject:
                 model = cls(str(h["name"]), np.asarray(data["mesh_vertices"], float).reshape(-1, 3),
                             np.asarray(data["mesh_faces"], np.int64).reshape(-1, 3),
                             [str(n) for n in h["articulation_names"]], states, transitions, anatomy,
-                            float(h["fps"]), [str(s) for s in h["sources"]])
+                            float(h["fps"]), [source_from_file(str(s), path.parent) for s in h["sources"]])
             except FileFormatError:
                 raise
             except (KeyError, ValueError, TypeError, IndexError) as exc:
                 raise FileFormatError(f"{path}: corrupt object model ({type(exc).__name__}: {exc}); train the "
                                       "object again with 'hoi train'") from None
         return model
+
+
+def source_in_file(source: str, folder) -> str:
+    """How a model file in ``folder`` names the demonstration ``source``: an existing file by its
+    path relative to the folder (a model and its recordings can move or be checked out together),
+    a scenario name ("scenario:...") or a file elsewhere as it is (another drive: absolute)."""
+    if source.startswith(SCENARIO_SOURCE) or not os.path.isfile(source):
+        return source
+    try:
+        return Path(os.path.relpath(os.path.abspath(source), os.path.abspath(folder))).as_posix()
+    except ValueError:  # Windows: another drive has no relative path
+        return os.path.abspath(source)
+
+
+def source_from_file(stored: str, folder) -> str:
+    """The demonstration a model file in ``folder`` names by ``stored`` (:func:`source_in_file`):
+    a relative path is taken from the model's folder; absolute paths (models written before
+    sources were stored relative) and scenario names stay as they are."""
+    if stored.startswith(SCENARIO_SOURCE) or os.path.isabs(stored):
+        return stored
+    return os.path.normpath(os.path.join(os.path.abspath(folder), stored))
 
 
 def _prior_arrays(prior, prefix: str) -> dict:
@@ -516,7 +542,8 @@ def demonstration_from_scenario(scenario, frames=None, name: str | None = None) 
     times = np.round(idx / scenario.fps * 1e9).astype(np.int64)
     return Demonstration(name or scenario.name, float(scenario.fps), scenario.anatomy, cam,
                          np.asarray(scenario.object_pose, float)[idx], np.asarray(scenario.hand.angles, float)[idx],
-                         times, art, tuple(scenario.object.mesh()[:2]), None, int(idx[0]), f"scenario:{scenario.name}")
+                         times, art, tuple(scenario.object.mesh()[:2]), None, int(idx[0]),
+                         f"{SCENARIO_SOURCE}{scenario.name}")
 
 
 def states_from_arrays(object_pose, times_s, articulation=None, settings=None):
@@ -560,7 +587,7 @@ def _iter_analyse(demo: Demonstration, scans, state_settings, hand_options, star
     ostates = None
     if F < 3:
         state, names, trans, source, art = np.zeros(F, np.int64), ["single"], [], "single", demo.articulation
-    elif demo.path and not demo.path.startswith("scenario:"):
+    elif demo.path and not demo.path.startswith(SCENARIO_SOURCE):
         from .objectstates import iter_object_states
 
         job = iter_object_states(demo.path, demo.object_path, mesh=demo.mesh, start=start, stop=stop,

@@ -269,7 +269,7 @@ def _plot_folders(path: Path, plots) -> list:
 
 def training_section(path, pictures: Pictures, plots=()) -> Section:
     """An object model: states, transitions and offsets, the demonstrating hand; the training's pictures."""
-    from .animation import TrainedObject, plot_state_poses
+    from .animation import SCENARIO_SOURCE, TrainedObject, plot_state_poses
 
     path = Path(path)
     model = TrainedObject.load(path)
@@ -331,7 +331,7 @@ def training_section(path, pictures: Pictures, plots=()) -> Section:
                 "hand_states": "the hand's PCA state curve with its intervals (thesis figure 6.6)"}
     missing = []
     for source in model.sources:
-        stem = Path(source.split(":", 1)[1] if source.startswith("scenario:") else source).stem
+        stem = Path(source[len(SCENARIO_SOURCE):] if source.startswith(SCENARIO_SOURCE) else source).stem
         for plot in TRAINING_PLOTS:
             found = find(f"{stem}_{plot}.png")
             if found is not None:

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
+from ..core.animation import source_from_file
 from ..core.files import file_sha256
 from .actions import ACTION_PREFIX
 from .grasping import PROP_GRASP_METRICS, PROP_PRIOR
@@ -232,8 +233,9 @@ def model_status(obj) -> tuple:
     if header is None:
         return "unreadable", f"{obj.name}: {os.path.basename(path)} is not a readable model"
     states = len(header.get("states", []))
-    digests = header.get("source_digests") or {}
-    newer = [s for s in header.get("sources", []) if _changed_since(s, stamp, digests.get(s))]
+    digests, folder = header.get("source_digests") or {}, os.path.dirname(path)
+    newer = [source_from_file(str(s), folder) for s in header.get("sources", [])
+             if _changed_since(source_from_file(str(s), folder), stamp, digests.get(s))]
     if newer:
         return "stale", (f"{obj.name}: model older than {os.path.basename(newer[0])} (stale)")
     return "ok", f"{obj.name}: {os.path.basename(path)}, {states} state{'s' * (states != 1)}"

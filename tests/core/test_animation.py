@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from core.animation import (MODEL_FORMAT, MODEL_VERSION, TrainedObject, demonstration_from_scenario,
-                            plot_state_poses, plot_training, train_object)
+                            plot_state_poses, plot_training, source_from_file, train_object)
 from core.errors import FileFormatError, InvalidInputError
 from core.handmodel import SEGMENT_NAMES
 from core.scenarios import CAMERA_DELAY_FRAMES, CAMERA_LENS_FRAMES, make_scenario
@@ -189,6 +189,30 @@ def test_save_and_load_round_trip(tmp_path, camera_model):
     # a model read back has no training run: only its states' poses (figure 6.9) are plotted
     assert sorted(p.name for p in plot_training(back, tmp_path / "plots")) == [
         "camera_state0_poses.png", "camera_state1_poses.png"]
+
+
+def test_a_model_names_its_recordings_relative_to_itself_and_moves_with_them(tmp_path, camera_model):
+    import dataclasses
+    import json
+    import shutil
+
+    project = tmp_path / "shot"
+    (project / "recordings").mkdir(parents=True)
+    (project / "models").mkdir()
+    recording = project / "recordings" / "camera.mcap"
+    shutil.copyfile(REC / "camera.mcap", recording)
+    dataclasses.replace(camera_model, sources=[str(recording), "scenario:camera"]).save(
+        project / "models" / "camera.hoimodel")
+    with np.load(project / "models" / "camera.hoimodel") as data:
+        header = json.loads(str(data["header"]))
+    assert header["sources"] == ["../recordings/camera.mcap", "scenario:camera"]
+    assert list(header["source_digests"]) == ["../recordings/camera.mcap"]  # a scenario is no file
+    # the folder moved (another checkout): its model finds its recording where it now is
+    moved = shutil.move(str(project), str(tmp_path / "elsewhere"))
+    back = TrainedObject.load(Path(moved) / "models" / "camera.hoimodel")
+    assert back.sources == [str(Path(moved) / "recordings" / "camera.mcap"), "scenario:camera"]
+    # a model of before (absolute paths) reads as it was written
+    assert source_from_file("/data/takes/cup.mcap", tmp_path) == "/data/takes/cup.mcap"
 
 
 def test_load_refuses_other_files(tmp_path):
