@@ -234,7 +234,7 @@ def model_status(obj) -> tuple:
         return "unreadable", f"{obj.name}: {os.path.basename(path)} is not a readable model"
     states = len(header.get("states", []))
     digests, folder = header.get("source_digests") or {}, os.path.dirname(path)
-    newer = [source_from_file(str(s), folder) for s in header.get("sources", [])
+    newer = [s for s in header.get("sources", [])
              if _changed_since(source_from_file(str(s), folder), stamp, digests.get(s))]
     if newer:
         return "stale", (f"{obj.name}: model older than {os.path.basename(newer[0])} (stale)")
