@@ -49,6 +49,39 @@ def _track(path, settings, stop=None, out=None):
     return result, evaluation, elapsed
 
 
+def _one_frame(path, frames, settings, shift_m=0.0, axis=1):
+    """One frame tracked from the true poses of the two frames before, moved rigidly by
+    ``shift_m`` along the true palm's ``axis`` (1: along the hand): (mean frame error (m), mean
+    residual of that shift over the palm and the four fingers' proximal phalanges (m)) over
+    ``frames``. The tracker's palm template is the first frame's, as in tracking."""
+    import numpy as np
+
+    from core.handmetrics import segment_endpoints, segment_errors
+    from core.handtracking import HandTracker, frame_skin, initial_state
+    from core.recording import open_recording
+
+    with open_recording(path) as rec:
+        first = rec.frame(0)
+        anatomy, initial = initial_state(first.hand_keypoints, rec.hand_side)
+        tracker = HandTracker(anatomy, initial, rec.calibration.K, rec.calibration.shape, settings)
+        tracker.step(np.asarray(first.depth, dtype=float), frame_skin(first, settings.skin_theta, color_first=True))
+        errors, residuals = [], []
+        for f in frames:
+            before, last, frame = rec.frame(f - 2), rec.frame(f - 1), rec.frame(f)
+            move = np.eye(4)
+            move[:3, 3] = last.hand_segments[0][:3, axis] * shift_m
+            tracker.resume(move @ before.hand_segments, move @ last.hand_segments, np.asarray(last.depth, dtype=float),
+                           frame_skin(last, settings.skin_theta, color_first=True))
+            estimate, _ = tracker.step(np.asarray(frame.depth, dtype=float),
+                                       frame_skin(frame, settings.skin_theta, color_first=True))
+            truth = frame.hand_segments
+            errors.append(segment_errors(segment_endpoints(estimate, anatomy.segment_lengths),
+                                         segment_endpoints(truth, anatomy.segment_lengths)).mean())
+            roots = [0, 4, 7, 10, 13]
+            residuals.append(np.mean((estimate[roots, :3, 3] - truth[roots, :3, 3]) @ truth[0][:3, axis]))
+    return float(np.mean(errors)), float(np.mean(residuals))
+
+
 def _mm(values):
     import numpy as np
     v = 1e3 * np.asarray(values)
@@ -102,6 +135,21 @@ def run():
             means.append(1e3 * evaluation.errors.mean())
         rows.append((f"`fist` {fist_frames} frames at 320x240, sampling seeds 0 / 1 / 2: mean frame error",
                      "(the spread of single runs)", " / ".join(f"{m:.2f}" for m in means) + " mm"))
+
+        # where the sequence's error comes from: a single frame from the true past (the error one
+        # frame makes) and from a past moved 3 mm along the hand (whether the tracker comes back)
+        capture = tmp / "fist_320x240.mcap"
+        single, _ = _one_frame(capture, range(4, min(fist_frames, 101), 8), settings)
+        rows.append(("`fist` 320x240: one frame from the true poses of the two before (every 8th frame, 4-100)",
+                     "(the thesis's sequence: mean 1.04 mm)", f"mean frame error {1e3 * single:.2f} mm"))
+        if fist_frames >= 90:
+            capture = tmp / "fist_640x480.mcap"
+            for shift in (0.003, -0.003):
+                error, residual = _one_frame(capture, range(70, 90, 4), settings, shift_m=shift)
+                rows.append((f"`fist` 640x480, open hand (frames 70-86): one frame from a past moved {1e3 * shift:+.0f} mm "
+                             "along the hand", "the hand comes back (residual 0 mm)",
+                             f"residual {1e3 * residual:+.2f} mm (palm and proximal phalanges), frame error "
+                             f"{1e3 * error:.2f} mm"))
 
         # occlusion levels 0-6 (figures 4.11, 4.12)
         levels = {}

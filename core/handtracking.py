@@ -571,6 +571,38 @@ class HandTracker:
             except InvalidInputError as exc:
                 self.warnings.append(f"{exc}; tracking goes on without the intersection term V4")
 
+    def resume(self, previous: np.ndarray, current: np.ndarray, depth: np.ndarray | None = None,
+               skin: np.ndarray | None = None) -> None:
+        """Go on from given poses of the last two frames (e.g. corrected ones, or a benchmark's
+        ground truth): the next ``step`` predicts from them as if the tracker had found them.
+
+        previous, current : (16, 4, 4) segment -> camera poses, metres, of the frames before the
+            next one (their difference is the velocity of the prediction)
+        depth, skin : (H, W) the last frame's depth (metres) and skin mask, for the next frame's
+            data-to-data ICP; without them that step of the prediction is left out once
+        The palm template (``palm_template``) stays the one of the tracker's first frame; a
+        tracker that has not stepped yet makes it on its next step, from ``current``.
+        """
+        poses = []
+        for name, value in (("previous", previous), ("current", current)):
+            value = np.asarray(value, dtype=float)
+            if value.shape != (N_SEGMENTS, 4, 4) or not np.all(np.isfinite(value)):
+                raise InvalidInputError(f"the {name} segment poses to resume from must be finite (16, 4, 4), "
+                                        f"not {value.shape}" + ("" if value.shape != (N_SEGMENTS, 4, 4)
+                                                                else " with NaN or infinite values"))
+            poses.append(value.copy())
+        self.previous, self.current = poses
+        self.last_data = None
+        if depth is not None and skin is not None:
+            depth = np.asarray(depth, dtype=float)
+            if depth.shape != self.image_shape or np.shape(skin) != self.image_shape:
+                raise InvalidInputError(f"depth and skin to resume from must be {self.image_shape}, not "
+                                        f"{depth.shape} and {np.shape(skin)}")
+            observation = self.observe(depth, self._region(depth, skin, self.current))
+            self.last_data = self._hand_data(observation, self.current[0])
+        if self.first:
+            self.previous = None    # the first step makes the template and keeps ``current``
+
     # -- dynamics ------------------------------------------------------------
     def predict(self, observation) -> np.ndarray:
         """(16, 4, 4) prediction for the new frame: constant velocity, then global ICP."""

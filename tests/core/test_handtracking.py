@@ -720,3 +720,44 @@ def test_a_prior_acting_replaces_the_hold(hidden_fingers, tmp_path):
     assert all(tracks[hold, "prior"].prior_used for hold in (False, True))
     np.testing.assert_array_equal(tracks[False, "prior"].segment_array(), tracks[True, "prior"].segment_array())
     assert not np.allclose(tracks[False, "none"], tracks[True, "none"])
+
+
+def test_resuming_from_the_true_past_tracks_the_next_frame_near_the_truth(fist):
+    """``HandTracker.resume`` hands the tracker the poses of the last two frames (here the
+    capture's ground truth, which the tracker never read) and the last frame's data: it goes on
+    from exactly those, and the next frame lands near the truth."""
+    from core.handtracking import HandTracker, initial_state
+
+    with open_recording(fist) as rec:
+        first = rec.frame(0)
+        anatomy, initial = initial_state(first.hand_keypoints, rec.hand_side)
+        tracker = HandTracker(anatomy, initial, rec.calibration.K, rec.calibration.shape, FAST)
+        tracker.step(np.asarray(first.depth, dtype=float), frame_skin(first, 0.15, color_first=True))
+        before, last, frame = rec.frame(4), rec.frame(5), rec.frame(6)
+        given = last.hand_segments.copy()
+        tracker.resume(before.hand_segments, given, np.asarray(last.depth, dtype=float),
+                       frame_skin(last, 0.15, color_first=True))
+        given[:, :3, 3] += 1.0                                  # the tracker keeps its own copy
+        assert np.allclose(tracker.current, last.hand_segments) and np.allclose(tracker.previous, before.hand_segments)
+        assert len(tracker.last_data) > 300                     # the last frame's hand points, for the ICP
+        estimate, _ = tracker.step(np.asarray(frame.depth, dtype=float), frame_skin(frame, 0.15, color_first=True))
+    error = segment_errors(segment_endpoints(estimate, anatomy.segment_lengths),
+                           segment_endpoints(frame.hand_segments, anatomy.segment_lengths)).mean()
+    assert error < 0.0015, error        # measured 0.63 mm (the benchmark's frames: about 1.1 mm)
+
+
+def test_resume_checks_its_poses(fist):
+    from core.handtracking import HandTracker, initial_state
+
+    with open_recording(fist) as rec:
+        first = rec.frame(0)
+        anatomy, initial = initial_state(first.hand_keypoints, rec.hand_side)
+        tracker = HandTracker(anatomy, initial, rec.calibration.K, rec.calibration.shape, FAST)
+        with pytest.raises(InvalidInputError, match="previous segment poses .* \\(16, 4, 4\\), not \\(15, 4, 4\\)"):
+            tracker.resume(initial[:15], initial)
+        bad = initial.copy()
+        bad[3, 0, 3] = np.nan
+        with pytest.raises(InvalidInputError, match="current segment poses .*NaN"):
+            tracker.resume(initial, bad)
+        with pytest.raises(InvalidInputError, match="depth and skin to resume from must be"):
+            tracker.resume(initial, initial, np.zeros((10, 10)), np.zeros((10, 10), dtype=bool))
