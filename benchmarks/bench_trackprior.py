@@ -50,9 +50,11 @@ def _track(path, start, stop, prior):
     result = run(track_recording(path, HandTrackSettings(), start=start, stop=stop, prior=prior))
     with open_recording(path) as recording:
         truth = np.array([recording.frame(i).hand_keypoints for i in range(start, stop)])
-    errors = segment_errors(segment_endpoints(result.segment_array(), result.anatomy.segment_lengths),
-                            keypoint_endpoints(truth))
-    return 1e3 * errors, result
+    ends = segment_endpoints(result.segment_array(), result.anatomy.segment_lengths)
+    errors = segment_errors(ends, keypoint_endpoints(truth))
+    # each end's own error (F, 16, 2): where along the finger a segment's error comes from
+    end_errors = np.linalg.norm(ends - keypoint_endpoints(truth), axis=-1)
+    return 1e3 * errors, result, 1e3 * end_errors
 
 
 def run():
@@ -84,7 +86,7 @@ def run():
             path = Path(folder) / f"cup_occluded_{level}.mcap"
             run_job(synth_capture("cup", path, resolution=(320, 240), noise="default", occlusion_level=level,
                                   person=PERSON_TRACKED, options={"cup": "cup_big", "color": "blue"}))
-            plain, _ = _track(path, start, stop, None)
+            plain, _, _ = _track(path, start, stop, None)
             curves[(level, "no prior")] = plain[:, middle]
             lost = plain[:, middle].max()
             rows.append((f"occlusion level {level}, no prior: middle_dp error (mean / max)",
@@ -92,7 +94,7 @@ def run():
                          f"{plain[:, middle].mean():.1f} / {lost:.1f} mm, frame error {plain.mean():.1f} mm "
                          f"({'lost' if lost > LOST_MM else 'NOT lost'})"))
             for name, prior in priors.items():
-                errors, result = _track(path, start, stop, prior)
+                errors, result, ends = _track(path, start, stop, prior)
                 curves[(level, name)] = errors[:, middle]
                 worst = errors[:, middle].max()
                 cross = "cup_medium" in name
@@ -100,7 +102,8 @@ def run():
                 verdict = (" (met)" if worst < GOAL_MM else " (MISSED)") if cross else ""
                 rows.append((f"occlusion level {level}, prior {name}: middle_dp error (mean / max)", goal,
                              f"{errors[:, middle].mean():.1f} / {worst:.1f} mm, frame error {errors.mean():.1f} mm, "
-                             f"palm {errors[:, 0].mean():.1f} mm, prior on {sum(result.prior_used)} of "
+                             f"palm {errors[:, 0].mean():.1f} mm, middle_dp's DIP end {ends[:, middle, 0].mean():.1f} "
+                             f"and tip {ends[:, middle, 1].mean():.1f} mm, prior on {sum(result.prior_used)} of "
                              f"{len(result)} frames{verdict}"))
     plt = pyplot()
     fig, axes = plt.subplots(1, len(LEVELS), figsize=(4.2 * len(LEVELS), 3.4), sharey=True)
