@@ -586,10 +586,10 @@ class HandTracker:
         poses = []
         for name, value in (("previous", previous), ("current", current)):
             value = np.asarray(value, dtype=float)
-            if value.shape != (N_SEGMENTS, 4, 4) or not np.all(np.isfinite(value)):
-                raise InvalidInputError(f"the {name} segment poses to resume from must be finite (16, 4, 4), "
-                                        f"not {value.shape}" + ("" if value.shape != (N_SEGMENTS, 4, 4)
-                                                                else " with NaN or infinite values"))
+            if value.shape != (N_SEGMENTS, 4, 4):
+                raise InvalidInputError(f"the {name} segment poses to resume from must be (16, 4, 4), not {value.shape}")
+            if not np.all(np.isfinite(value)):
+                raise InvalidInputError(f"the {name} segment poses to resume from hold NaN or infinite values")
             poses.append(value.copy())
         self.previous, self.current = poses
         self.last_data = None
