@@ -591,15 +591,17 @@ class HandTracker:
             if not np.all(np.isfinite(value)):
                 raise InvalidInputError(f"the {name} segment poses to resume from hold NaN or infinite values")
             poses.append(value.copy())
-        self.previous, self.current = poses
-        self.last_data = None
+        last_data = None
         if depth is not None and skin is not None:
             depth = np.asarray(depth, dtype=float)
             if depth.shape != self.image_shape or np.shape(skin) != self.image_shape:
                 raise InvalidInputError(f"depth and skin to resume from must be {self.image_shape}, not "
                                         f"{depth.shape} and {np.shape(skin)}")
-            observation = self.observe(depth, self._region(depth, skin, self.current))
-            self.last_data = self._hand_data(observation, self.current[0])
+            observation = self.observe(depth, self._region(depth, skin, poses[1]))
+            last_data = self._hand_data(observation, poses[1][0])
+        # nothing changes until every input is accepted
+        self.previous, self.current = poses
+        self.last_data = last_data
         if self.first:
             self.previous = None    # the first step makes the template and keeps ``current``
 

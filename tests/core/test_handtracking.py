@@ -760,4 +760,6 @@ def test_resume_checks_its_poses(fist):
         with pytest.raises(InvalidInputError, match="current segment poses .*NaN"):
             tracker.resume(initial, bad)
         with pytest.raises(InvalidInputError, match="depth and skin to resume from must be"):
-            tracker.resume(initial, initial, np.zeros((10, 10)), np.zeros((10, 10), dtype=bool))
+            tracker.resume(2 * initial, initial, np.zeros((10, 10)), np.zeros((10, 10), dtype=bool))
+        # a refused resume leaves the tracker as it was
+        assert tracker.previous is None and np.array_equal(tracker.current, initial)
