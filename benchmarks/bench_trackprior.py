@@ -63,6 +63,7 @@ def run():
     import numpy as np
 
     from core.handmodel import SEGMENT_NAMES
+    from core.handtracking import HandTrackSettings
     from core.jobs import run as run_job
     from core.plots import pyplot
     from core.prior import build_prior, training_sequences
@@ -123,7 +124,7 @@ def run():
     fig.savefig(PLOT, dpi=110)
     plt.close(fig)
     notes.append(f"cup_big, person {PERSON_TRACKED}, blue, 320x240, default sensor noise, frames "
-                 f"{start}-{end} (the held frames), N 64, 10 levels; priors from the scripts' ground truth "
+                 f"{start}-{end} (the held frames), N {HandTrackSettings.samples}, {HandTrackSettings.levels} levels; priors from the scripts' ground truth "
                  f"of person {PERSON_PRIOR}; curves: {PLOT.relative_to(ROOT)}")
     return {"title": "Tracking with the prior (thesis figures 5.10, 5.11)", "rows": rows, "notes": notes}
 

@@ -24,8 +24,9 @@ Our choices beyond the thesis text:
 * Each centre is kept as the first of its samples, so the best pose of a
   level is never lost by resampling.
 * The shrinking schedule is geometric, a factor ``shrink`` (0.75) per level,
-  so the last of 10 levels samples at 7.5 % of the first level's ranges; the
-  thesis says only "first large, then smaller".
+  so the last of the thesis's 10 levels samples at 7.5 % of the first level's
+  ranges (of the tracker's 15, at 1.8 %); the thesis says only "first large,
+  then smaller".
 * The default half-ranges (:data:`DEFAULT_RANGES`, for the default 187 mm
   hand; :func:`default_ranges` scales their translations to an anatomy) are
   our first guess for a 30 Hz capture after the prediction, to be tuned on

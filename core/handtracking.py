@@ -170,7 +170,13 @@ class HandTrackSettings:
     """The tracker's parameters (units: metres, radians; thesis values where it gives them).
 
     samples : N, samples per segment and level
-    levels : hierarchy levels per frame (thesis 10)
+    levels : hierarchy levels per frame (thesis 10; 15 here: the kernels end at 0.75^14 = 1.8 % of
+        the first level's ranges instead of 7.5 %. Measured against 10, mean frame error, mm,
+        320x240: fist seeds 0-2 2.73 / 2.60 / 2.54 -> 2.53 / 2.49 / 2.54, fist 640x480 3.08 ->
+        2.95, occlusion levels 0-3 1.19 / 1.20 / 1.96 / 1.71 -> 1.00 / 1.05 / 1.77 / 1.59, level
+        4 seeds 0-2 3.75 / 4.38 / 3.28 -> 3.06 / 3.11 / 3.28, cup 7.97 -> 7.56, phone 4.55 -> 3.64,
+        camera 5.18 -> 5.66; about 1.5 times the time. 20 levels, or 15 shrinking by 0.83 to end
+        where 10 did: occlusion level 0 slid to 1.70-1.72 mm; docs/tracking.md)
     keep : S', the best samples that carry kernels into the next level (thesis 5)
     shrink : kernel size factor from one level to the next
     sigma_obs : the observation's accuracy (thesis: a user parameter), metres
@@ -274,7 +280,7 @@ class HandTrackSettings:
     """
 
     samples: int = 64
-    levels: int = 10
+    levels: int = 15
     keep: int = 5
     shrink: float = 0.75
     sigma_obs: float = 0.004

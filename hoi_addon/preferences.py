@@ -2,8 +2,9 @@
 
 - **Quality** (DRAFT / FINAL): the defaults of the costly settings an operator takes when the
   user did not set them (:data:`QUALITY_PRESETS`; docs/workflow.md lists the values). FINAL is
-  the thesis's settings (hand tracking, thesis 4.3.4: 10 levels of sampling and inference);
-  DRAFT tracks about twice as fast (measured in docs/workflow.md) for a first look.
+  the tracker's own settings (hand tracking: 15 levels of sampling and inference, the thesis's
+  4.3.4 had 10);
+  DRAFT tracks about three times as fast (measured in docs/workflow.md) for a first look.
 - **Threads** (0 = automatic): applied when a job starts (:func:`apply_threads`) to the OpenBLAS
   libraries loaded in Blender's process (numpy's and scipy's; ``core.threads``: their own
   ``*_set_num_threads`` calls, as threadpoolctl does, which Blender does not ship) and, through
@@ -38,12 +39,12 @@ ADDON_FOLDER = Path(__file__).resolve().parents[1]
 #: preset -> setting -> value. FINAL equals the settings' own defaults (core.handtracking's
 #: HandTrackSettings, core.objectstates' StateSettings; a test checks it).
 #: track_samples, track_levels : Track Hand's pose samples per segment and level, and levels per
-#:     frame (thesis 4.3.4: 10 levels); time per frame grows with their product
+#:     frame (thesis 4.3.4: 10 levels; the tracker's default 15); time per frame grows with their product
 #: train_scan_points, train_icp_iterations : Train Object's query points per depth scan and ICP
 #:     iterations per scan pair in the object-state distance matrix (thesis 6.2.2, equation 6.1)
 QUALITY_PRESETS = {
     "DRAFT": {"track_samples": 32, "track_levels": 5, "train_scan_points": 100, "train_icp_iterations": 5},
-    "FINAL": {"track_samples": 64, "track_levels": 10, "train_scan_points": 200, "train_icp_iterations": 10},
+    "FINAL": {"track_samples": 64, "track_levels": 15, "train_scan_points": 200, "train_icp_iterations": 10},
 }
 DEFAULT_QUALITY = "FINAL"
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -68,8 +69,8 @@ class HOI_AddonPreferences(bpy.types.AddonPreferences):
         description="Defaults of the costly settings (tracking samples and levels, training scan "
                     "points and ICP iterations) where an operator's own value is not set",
         items=(('DRAFT', "Draft", "32 samples and 5 levels per tracked frame, 100 scan points and 5 ICP "
-                                  "iterations in training: tracking about twice as fast, for a first look"),
-               ('FINAL', "Final", "The thesis's settings: 64 samples and 10 levels per tracked frame, "
+                                  "iterations in training: tracking about three times as fast, for a first look"),
+               ('FINAL', "Final", "The tracker's own settings: 64 samples and 15 levels per tracked frame, "
                                   "200 scan points and 10 ICP iterations in training")),
         default=DEFAULT_QUALITY,
     )

@@ -85,7 +85,7 @@ def test_without_preferences_the_defaults_apply(fresh_file):
 
     assert preferences.get_preferences() is None      # registered by script: no preferences entry
     assert preferences.quality() == "FINAL"
-    assert preferences.preset_value("track_samples") == 64 and preferences.preset_value("track_levels") == 10
+    assert preferences.preset_value("track_samples") == 64 and preferences.preset_value("track_levels") == 15
     assert preferences.cache_folder() is None          # an unsaved .blend outside an extension
 
 
