@@ -646,20 +646,29 @@ def hidden_fingers(tmp_path_factory):
     return path
 
 
-def test_hidden_fingers_keep_their_joints(hidden_fingers):
+@pytest.fixture(scope="module")
+def hidden_fingers_longer(tmp_path_factory):
+    """The first 16 frames of the same sequence (the spreading goes on behind the occluder)."""
+    path = tmp_path_factory.mktemp("hold16") / "occlusion4.mcap"
+    run(synth_capture("occlusion", path, frames=45, stop=16, resolution=(320, 240), occlusion_level=4))
+    return path
+
+
+def test_hidden_fingers_keep_their_joints(hidden_fingers_longer):
     """Behind the occluder the thesis's constraints leave the fingers' middle and distal
     phalanges free within their soft ranges; the hold keeps them at their predicted joint
-    rotations. Over frames 4-7 of the spreading hand (ground truth: straight fingers) their
-    error stays under three quarters of what it is without it (measured: 2.5 against 4.0 mm; the
-    gap grows with time: over frames 4-15 4.0 against 7.6, and over the whole sequence the level's
-    mean frame error is 3.75 against 6.73 mm)."""
+    rotations. Over frames 4-15 of the spreading hand (ground truth: straight fingers) their
+    error stays under half of what it is without it (measured with 15 levels: 4.1 against
+    10.7 mm; over the whole sequence the level's mean frame error is 3.06 against 8.49 mm. With
+    10 levels: 4.0 against 7.6 and 3.75 against 6.73; over frames 4-7 alone the two are closer,
+    3.6 against 4.3 mm with 15 levels, as the fingers have not curled yet)."""
     errors = {}
     for hold in (False, True):
-        result = run(track_recording(hidden_fingers, HandTrackSettings(hold=hold)))
+        result = run(track_recording(hidden_fingers_longer, HandTrackSettings(hold=hold)))
         est = segment_endpoints(result.segment_array(), result.anatomy.segment_lengths)
-        e = segment_errors(est, keypoint_endpoints(truth(hidden_fingers, len(result))))
+        e = segment_errors(est, keypoint_endpoints(truth(hidden_fingers_longer, len(result))))
         errors[hold] = float(e[4:, [5, 6, 8, 9, 11, 12]].mean())          # index, middle, ring ip and dp
-    assert errors[True] < 0.75 * errors[False], errors
+    assert errors[True] < 0.5 * errors[False], errors
 
 
 def test_a_held_phalanx_keeps_the_predicted_joint_exactly(hidden_fingers, monkeypatch):
