@@ -57,6 +57,7 @@ def _one_frame(path, frames, settings, shift_m=0.0, axis=1):
     import numpy as np
 
     from core.handmetrics import segment_endpoints, segment_errors
+    from core.handmodel import ROOT_SEGMENTS
     from core.handtracking import HandTracker, frame_skin, initial_state
     from core.recording import open_recording
 
@@ -66,6 +67,7 @@ def _one_frame(path, frames, settings, shift_m=0.0, axis=1):
         tracker = HandTracker(anatomy, initial, rec.calibration.K, rec.calibration.shape, settings)
         tracker.step(np.asarray(first.depth, dtype=float), frame_skin(first, settings.skin_theta, color_first=True))
         errors, residuals = [], []
+        roots = [0, *ROOT_SEGMENTS[1:]]       # the palm and the four fingers' proximal phalanges
         for f in frames:
             before, last, frame = rec.frame(f - 2), rec.frame(f - 1), rec.frame(f)
             move = np.eye(4)
@@ -77,7 +79,6 @@ def _one_frame(path, frames, settings, shift_m=0.0, axis=1):
             truth = frame.hand_segments
             errors.append(segment_errors(segment_endpoints(estimate, anatomy.segment_lengths),
                                          segment_endpoints(truth, anatomy.segment_lengths)).mean())
-            roots = [0, 4, 7, 10, 13]
             residuals.append(np.mean((estimate[roots, :3, 3] - truth[roots, :3, 3]) @ truth[0][:3, axis]))
     return float(np.mean(errors)), float(np.mean(residuals))
 

@@ -51,9 +51,10 @@ def _track(path, start, stop, prior):
     with open_recording(path) as recording:
         truth = np.array([recording.frame(i).hand_keypoints for i in range(start, stop)])
     ends = segment_endpoints(result.segment_array(), result.anatomy.segment_lengths)
-    errors = segment_errors(ends, keypoint_endpoints(truth))
+    true_ends = keypoint_endpoints(truth)
+    errors = segment_errors(ends, true_ends)
     # each end's own error (F, 16, 2): where along the finger a segment's error comes from
-    end_errors = np.linalg.norm(ends - keypoint_endpoints(truth), axis=-1)
+    end_errors = np.linalg.norm(ends - true_ends, axis=-1)
     return 1e3 * errors, result, 1e3 * end_errors
 
 

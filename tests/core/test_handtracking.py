@@ -639,22 +639,14 @@ def test_a_hidden_phalanx_owns_no_data(fist):
 
 @pytest.fixture(scope="module")
 def hidden_fingers(tmp_path_factory):
-    """The first 8 frames of the occlusion sequence at level 4 (two thirds of every finger behind
+    """The first 16 frames of the occlusion sequence at level 4 (two thirds of every finger behind
     an occluder while the hand spreads), 320x240."""
     path = tmp_path_factory.mktemp("hold") / "occlusion4.mcap"
-    run(synth_capture("occlusion", path, frames=45, stop=8, resolution=(320, 240), occlusion_level=4))
-    return path
-
-
-@pytest.fixture(scope="module")
-def hidden_fingers_longer(tmp_path_factory):
-    """The first 16 frames of the same sequence (the spreading goes on behind the occluder)."""
-    path = tmp_path_factory.mktemp("hold16") / "occlusion4.mcap"
     run(synth_capture("occlusion", path, frames=45, stop=16, resolution=(320, 240), occlusion_level=4))
     return path
 
 
-def test_hidden_fingers_keep_their_joints(hidden_fingers_longer):
+def test_hidden_fingers_keep_their_joints(hidden_fingers):
     """Behind the occluder the thesis's constraints leave the fingers' middle and distal
     phalanges free within their soft ranges; the hold keeps them at their predicted joint
     rotations. Over frames 4-15 of the spreading hand (ground truth: straight fingers) their
@@ -664,9 +656,9 @@ def test_hidden_fingers_keep_their_joints(hidden_fingers_longer):
     3.6 against 4.3 mm with 15 levels, as the fingers have not curled yet)."""
     errors = {}
     for hold in (False, True):
-        result = run(track_recording(hidden_fingers_longer, HandTrackSettings(hold=hold)))
+        result = run(track_recording(hidden_fingers, HandTrackSettings(hold=hold)))
         est = segment_endpoints(result.segment_array(), result.anatomy.segment_lengths)
-        e = segment_errors(est, keypoint_endpoints(truth(hidden_fingers_longer, len(result))))
+        e = segment_errors(est, keypoint_endpoints(truth(hidden_fingers, len(result))))
         errors[hold] = float(e[4:, [5, 6, 8, 9, 11, 12]].mean())          # index, middle, ring ip and dp
     assert errors[True] < 0.5 * errors[False], errors
 
