@@ -55,9 +55,9 @@ class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
     samples: IntProperty(name="Samples", default=64, min=1, soft_max=512,
                          description="Pose samples per hand segment and level (more: slower, steadier); "
                                      "unless set, the quality preset's (Final 64, Draft 32)")
-    levels: IntProperty(name="Levels", default=10, min=1, soft_max=20,
+    levels: IntProperty(name="Levels", default=15, min=1, soft_max=20,
                         description="Levels of sampling and inference per frame (the thesis uses 10); "
-                                    "unless set, the quality preset's (Final 10, Draft 5)")
+                                    "unless set, the quality preset's (Final 15, Draft 5)")
     start_frame: IntProperty(name="Start", default=0, min=0,
                              description="First recording frame to track (0 is the recording's first "
                                          "frame); it needs /hand/keypoints to start from")

@@ -97,8 +97,9 @@ def test_final_is_the_settings_own_defaults_and_draft_is_cheaper(addon):
     assert (final["track_samples"], final["track_levels"]) == (HandTrackSettings.samples, HandTrackSettings.levels)
     assert (final["train_scan_points"], final["train_icp_iterations"]) == (StateSettings.max_points,
                                                                           StateSettings.icp_iterations)
+    # the operator's own defaults (shown before the preset fills them in) are Final's
     defaults = bpy.ops.hoi.track_hand.get_rna_type().properties
-    assert (defaults["samples"].default, defaults["levels"].default) == (64, 10)
+    assert (defaults["samples"].default, defaults["levels"].default) == (final["track_samples"], final["track_levels"])
     assert (draft["track_samples"], draft["track_levels"]) == (32, 5)
     assert all(draft[k] < final[k] for k in final)
 
