@@ -30,14 +30,25 @@ def _exists(path: str, what: str) -> None:
 
 
 def cmd_track(args) -> int:
-    from .handtracking import HandTrackSettings, read_init_keypoints, track_recording
+    from .handtracking import HandTrackSettings, read_init_keypoints, read_resume, track_recording
 
     _exists(args.recording, "recording")
     if not args.output.lower().endswith(".mcap"):
         raise InvalidInputError(f"{args.output}: choose a .mcap file name for the tracking result")
     start, stop = parse_frames(args.frames)
+    if args.init and args.resume:
+        raise InvalidInputError("--init starts from keypoints, --resume from an earlier track's poses: give one")
     init = read_init_keypoints(args.init) if args.init else None
-    options = {"samples": args.samples, "levels": args.levels, "stride": args.stride}
+    resume = None
+    if args.resume:
+        _exists(args.resume, "tracking result to resume from")
+        if Path(args.resume).resolve() == Path(args.output).resolve():
+            raise InvalidInputError(f"{args.output}: would overwrite the track it resumes from; choose "
+                                    f"another -o")
+        resume = read_resume(args.resume, args.recording, start)
+    options = {"samples": args.samples, "stride": args.stride}
+    if args.levels is not None:
+        options["levels"] = args.levels
     if args.sigma_obs is not None:
         options["sigma_obs"] = args.sigma_obs / 1000.0
     settings = HandTrackSettings(**options)
@@ -47,7 +58,7 @@ def cmd_track(args) -> int:
     if args.object:
         _exists(args.object, "object tracking result")
     result = drive(track_recording(args.recording, settings, init, start, stop, out_path=args.output,
-                                   prior=prior, object_path=args.object),
+                                   prior=prior, object_path=args.object, resume=resume),
                    None if args.quiet else Progress("track"))
     seconds = sum(result.seconds) / max(len(result.seconds), 1)
     gaps = result.gaps()
@@ -123,7 +134,8 @@ def add_commands(sub) -> None:
                                    "rendered model patches against the depth through an extended "
                                    "distance transform, an occlusion model, belief propagation over "
                                    "the hand tree, hierarchical sampling. Initialised from the first "
-                                   "frame's /hand/keypoints or --init. Writes /hand/segments, "
+                                   "frame's /hand/keypoints or --init, or going on from an earlier "
+                                   "track with --resume. Writes /hand/segments, "
                                    "/hand/keypoints, /hand/joints and /hand/tracking per frame.")
     p.add_argument("recording", metavar="REC.mcap")
     p.add_argument("-o", "--output", metavar="TRACK.mcap", required=True)
@@ -131,8 +143,13 @@ def add_commands(sub) -> None:
                    help="the 21 keypoints of the first tracked frame (list of [x, y, z], metres, camera "
                         "frame, hand-model.md order); default: the recording's /hand/keypoints")
     p.add_argument("--frames", metavar="A:B", help="track frames A to B-1 (default: all)")
+    p.add_argument("--resume", metavar="TRACK.mcap",
+                   help="go on from an earlier tracking result (hoi track's output, maybe corrected): "
+                        "its hand and its poses on the two frames before --frames' start, instead of "
+                        "keypoints; the new result holds the frames tracked now")
     p.add_argument("--samples", type=int, default=64, help="samples per segment and level (default 64)")
-    p.add_argument("--levels", type=int, default=10, help="hierarchy levels per frame (default 10)")
+    p.add_argument("--levels", type=int, default=None,
+                   help="hierarchy levels per frame (default 15; the thesis uses 10)")
     p.add_argument("--stride", type=int, default=1, help="pixel stride of the model patches (default 1)")
     p.add_argument("--sigma-obs", type=float, default=None, metavar="MM",
                    help="accuracy of the range data in mm (the likelihood's sigma_obs)")

@@ -586,8 +586,10 @@ class HandTracker:
             next one (their difference is the velocity of the prediction)
         depth, skin : (H, W) the last frame's depth (metres) and skin mask, for the next frame's
             data-to-data ICP; without them that step of the prediction is left out once
-        The palm template (``palm_template``) stays the one of the tracker's first frame; a
-        tracker that has not stepped yet makes it on its next step, from ``current``.
+        The palm template (``palm_template``) stays the one of the tracker's first frame. A
+        tracker that has not stepped yet makes it here, from ``depth`` and ``skin`` at
+        ``current`` (the frame those poses belong to); without them its next step makes it from
+        its own frame at ``current`` and predicts no motion.
         """
         poses = []
         for name, value in (("previous", previous), ("current", current)):
@@ -609,7 +611,11 @@ class HandTracker:
         self.previous, self.current = poses
         self.last_data = last_data
         if self.first:
-            self.previous = None    # the first step makes the template and keeps ``current``
+            if last_data is None:
+                self.previous = None    # the first step makes the template and keeps ``current``
+            else:
+                self._make_template(last_data)
+                self.first = False
 
     # -- dynamics ------------------------------------------------------------
     def predict(self, observation) -> np.ndarray:
@@ -620,11 +626,7 @@ class HandTracker:
         data = self._hand_data(observation, self.current[0])
         last, self.last_data = self.last_data, data
         if self.first:
-            if s.icp and s.palm_template:
-                template = palm_template(self.palm_plate, self._off_the_fingers(data, self.current),
-                                         self.current[0], float(self.anatomy.thickness[0]))
-                if template is not None:
-                    self.palm_plate = template
+            self._make_template(data)
             return self.current.copy()
         if self.previous is None:
             predicted = self.current.copy()
@@ -641,6 +643,15 @@ class HandTracker:
             if motion is not None:
                 predicted = apply_global_motion(motion, predicted)
         return predicted
+
+    def _make_template(self, data: np.ndarray) -> None:
+        """The palm's ICP surface from the hand's skin points ``data`` (P, 3) of the frame whose
+        pose is ``current`` (``palm_template``; the plate stays where it is refused)."""
+        if self.settings.icp and self.settings.palm_template:
+            template = palm_template(self.palm_plate, self._off_the_fingers(data, self.current),
+                                     self.current[0], float(self.anatomy.thickness[0]))
+            if template is not None:
+                self.palm_plate = template
 
     def _predict_chain(self) -> np.ndarray:
         """(16, 4, 4): the palm where it was (its motion comes from the ICP), every other
@@ -1030,9 +1041,90 @@ def _object_poses_by_time(path) -> dict:
         return {f.timestamp_ns: f.object_pose for f in recording.iter_frames() if f.object_pose is not None}
 
 
+@dataclass
+class TrackResume:
+    """Where ``track_recording`` goes on from instead of a frame's keypoints: the hand and its
+    poses on the two frames before the first tracked one (a corrected track, a rig's keys).
+
+    anatomy : the tracked hand (``core.anatomy.Anatomy``)
+    previous : (16, 4, 4) segment -> camera poses, metres, of frame start - 2, or None (start 1,
+        or no velocity wanted: the first prediction is then ``current``)
+    current : (16, 4, 4) the same of frame start - 1
+    """
+
+    anatomy: Anatomy
+    previous: np.ndarray | None
+    current: np.ndarray
+
+    def check(self, path, start: int) -> None:
+        """Raise InvalidInputError unless these poses can start ``path`` (a recording) at ``start``."""
+        if not isinstance(self.anatomy, Anatomy):
+            raise InvalidInputError(f"the hand to resume with must be an Anatomy, not {type(self.anatomy).__name__}")
+        if start < 1:
+            raise InvalidInputError(f"{path}: resuming needs the frame before the first tracked one; frame "
+                                    f"{start} has none (start at frame 1 or later)")
+        for name, value in (("previous", self.previous), ("current", self.current)):
+            if value is None and name == "previous":
+                continue
+            value = np.asarray(value, dtype=float)
+            if value.shape != (N_SEGMENTS, 4, 4) or not np.all(np.isfinite(value)):
+                raise InvalidInputError(f"{path}: the {name} segment poses to resume from (frame "
+                                        f"{start - 2 if name == 'previous' else start - 1}) must be finite "
+                                        f"(16, 4, 4), not {value.shape}")
+
+
+def read_resume(track_path, recording_path, start: int) -> TrackResume:
+    """The :class:`TrackResume` of a tracking result (``hoi track``'s output, maybe corrected and
+    written again) for tracking ``recording_path`` on from frame ``start``: its hand (the
+    "hand_anatomy.json" attachment) and its /hand/segments on the recording's frames start - 2
+    and start - 1, paired by timestamp (without frame start - 2 there is no velocity)."""
+    from .recording import ANATOMY_ATTACHMENT, open_recording
+
+    if start < 1:
+        raise InvalidInputError(f"{track_path}: resuming needs the frame before the first tracked one; "
+                                f"give --frames A:B with A >= 1")
+    with open_recording(recording_path) as recording:
+        if start >= recording.frame_count:
+            raise InvalidInputError(f"{recording_path}: frame {start} to resume at does not exist; the "
+                                    f"recording has frames 0-{recording.frame_count - 1}")
+        stamps = [int(recording.timestamps_ns[i]) for i in (start - 2, start - 1) if i >= 0]
+    wanted = {t: k for k, t in enumerate(stamps)}
+    found = {}
+    with open_recording(track_path) as track:
+        data = track.attachment(ANATOMY_ATTACHMENT)
+        if not data:
+            raise InvalidInputError(f"{track_path}: has no {ANATOMY_ATTACHMENT} attachment, so not the hand "
+                                    f"it tracked; resume from a result of hoi track")
+        anatomy = Anatomy.from_json(data.decode(), source=f"{track_path}: {ANATOMY_ATTACHMENT}")
+        covered = []
+        for frame in track.iter_frames():
+            if frame.hand_segments is None:
+                continue
+            covered.append(frame.index)
+            k = wanted.get(int(frame.timestamp_ns))
+            if k is not None:
+                found[k] = np.asarray(frame.hand_segments, dtype=float)
+    last = len(stamps) - 1
+    if last not in found:
+        span = f"its {len(covered)} frames with a hand" if covered else "no frame with a hand"
+        raise InvalidInputError(f"{track_path}: has no hand pose on frame {start - 1} of {recording_path} "
+                                f"(the frame before {start}, paired by timestamp; it has {span}); track "
+                                f"that frame first or resume where the track ends")
+    previous = found.get(0) if last == 1 else None
+    return TrackResume(anatomy, previous, found[last])
+
+
+def _frame_depth(frame) -> np.ndarray:
+    """(H, W) float64 metres of a recording frame, NaN where there is no data (inf too)."""
+    depth = np.asarray(frame.depth, dtype=np.float64)
+    bad = ~np.isfinite(depth)
+    return np.where(bad, np.nan, depth) if bad.any() else depth
+
+
 def track_recording(path, settings: HandTrackSettings | None = None, init_keypoints=None,
                     start: int = 0, stop: int | None = None, out_path=None,
-                    sink: HandTrackResult | None = None, prior=None, object_path=None):
+                    sink: HandTrackResult | None = None, prior=None, object_path=None,
+                    resume: TrackResume | None = None):
     """Track the hand of a recording; a generator yielding (step, total, label), returning a
     :class:`HandTrackResult`.
 
@@ -1045,10 +1137,15 @@ def track_recording(path, settings: HandTrackSettings | None = None, init_keypoi
         first if it was learned on another object); it is retargeted to the fitted hand here
     object_path : where the object's poses come from with a prior: None = the recording's own
         /object/pose, else a recording (``hoi track-object``) paired by timestamp
+    resume : None, or a :class:`TrackResume`: go on from given poses of the two frames before
+        ``start`` (e.g. corrected ones) with their hand, instead of fitting keypoints of
+        ``start`` (``HandTracker.resume``; the palm template is made from frame ``start`` - 1)
     """
     from .recording import open_recording
 
     settings = settings or HandTrackSettings()
+    if resume is not None and init_keypoints is not None:
+        raise InvalidInputError("give the keypoints to start from or the poses to resume from, not both")
     result = sink if sink is not None else HandTrackResult()
     with open_recording(path) as recording:
         n = recording.frame_count
@@ -1059,7 +1156,9 @@ def track_recording(path, settings: HandTrackSettings | None = None, init_keypoi
         if end <= start:
             raise InvalidInputError(f"{path}: no frame to track in {start}:{stop}")
         first = recording.frame(start)
-        if init_keypoints is None:
+        if resume is not None:
+            resume.check(path, start)
+        elif init_keypoints is None:
             if first.hand_keypoints is None:
                 raise InvalidInputError(
                     f"{path}: frame {start} has no /hand/keypoints to initialise the tracker from; give "
@@ -1068,8 +1167,12 @@ def track_recording(path, settings: HandTrackSettings | None = None, init_keypoi
                     f"little_tip)")
             init_keypoints = first.hand_keypoints
         # a first step before the fit and the first frame: a modal caller shows progress at once
-        yield 0, end - start, f"initialising from frame {start}"
-        anatomy, initial = initial_state(init_keypoints, recording.hand_side, source=f"{path} frame {start}")
+        if resume is None:
+            yield 0, end - start, f"initialising from frame {start}"
+            anatomy, initial = initial_state(init_keypoints, recording.hand_side, source=f"{path} frame {start}")
+        else:
+            yield 0, end - start, f"resuming from frame {start - 1}"
+            anatomy, initial = resume.anatomy, resume.current
         object_poses = None
         if prior is not None:
             prior = prior.retargeted(anatomy)
@@ -1077,16 +1180,18 @@ def track_recording(path, settings: HandTrackSettings | None = None, init_keypoi
                 object_poses = _object_poses_by_time(object_path)
         tracker = HandTracker(anatomy, initial, recording.calibration.K, recording.calibration.shape, settings,
                               prior=prior)
+        if resume is not None:
+            before = recording.frame(start - 1)
+            previous = resume.current if resume.previous is None else resume.previous
+            tracker.resume(previous, resume.current, _frame_depth(before),
+                           frame_skin(before, settings.skin_theta, color_first=True))
         result.anatomy = anatomy
         result.warnings.extend(recording.warnings)
         result.warnings.extend(tracker.warnings)
         total = end - start
         for i, frame in enumerate(recording.iter_frames(start, end)):
             began = time.perf_counter()
-            depth = np.asarray(frame.depth, dtype=np.float64)
-            bad = ~np.isfinite(depth)
-            if bad.any():
-                depth = np.where(bad, np.nan, depth)   # inf is missing data too
+            depth = _frame_depth(frame)
             object_pose = None
             if prior is not None:
                 object_pose = frame.object_pose if object_poses is None else object_poses.get(frame.timestamp_ns)
@@ -1192,5 +1297,5 @@ def evaluate_track(track_path, truth_path) -> Evaluation:
     return Evaluation(np.array(frames), per_segment.mean(axis=1), per_segment, gaps)
 
 
-__all__ = ["HandTrackSettings", "HandTrackResult", "HandTracker", "track_recording", "write_track",
+__all__ = ["HandTrackSettings", "HandTrackResult", "HandTracker", "track_recording", "TrackResume", "read_resume", "write_track",
            "read_init_keypoints", "initial_state", "evaluate_track", "Evaluation", "frame_skin"]

@@ -764,3 +764,84 @@ def test_resume_checks_its_poses(fist):
             tracker.resume(2 * initial, initial, np.zeros((10, 10)), np.zeros((10, 10), dtype=bool))
         # a refused resume leaves the tracker as it was
         assert tracker.previous is None and np.array_equal(tracker.current, initial)
+
+
+def test_a_fresh_tracker_resumed_with_the_last_frame_makes_its_palm_template_there(fist):
+    """Resumed before its first step, the tracker makes the palm's ICP surface from the frame the
+    given poses belong to (not from the next frame at the last frame's pose)."""
+    from core.handtracking import HandTracker, initial_state
+
+    with open_recording(fist) as rec:
+        anatomy, _ = initial_state(rec.frame(0).hand_keypoints, rec.hand_side)
+        last = rec.frame(3)
+        tracker = HandTracker(anatomy, last.hand_segments, rec.calibration.K, rec.calibration.shape, FAST)
+        plate = tracker.palm_plate[0].copy()
+        tracker.resume(rec.frame(2).hand_segments, last.hand_segments)      # no data: nothing made yet
+        assert tracker.first and tracker.previous is None and np.array_equal(tracker.palm_plate[0], plate)
+        before = rec.frame(2).hand_segments
+        tracker.resume(before, last.hand_segments, np.asarray(last.depth, dtype=float),
+                       frame_skin(last, 0.15, color_first=True))
+    assert not tracker.first and np.allclose(tracker.previous, before)
+    assert tracker.palm_plate[0].shape != plate.shape or not np.allclose(tracker.palm_plate[0], plate)
+
+
+def test_track_recording_resumes_from_given_poses_instead_of_keypoints(fist, tmp_path):
+    """``resume``: the hand and the true poses of frames 3 and 4 (read from the capture's ground
+    truth, which the tracker never sees) start the tracking at frame 5, which needs no keypoints;
+    the frames land near the truth and the result holds frames 5-6 only."""
+    from core.anatomy import default_anatomy
+    from core.handtracking import TrackResume, initial_state
+
+    bare = tmp_path / "no_keypoints.mcap"
+    rewrite(fist, bare, lambda i, fields: fields.update(hand_keypoints=None))
+    with open_recording(fist) as rec:
+        anatomy, _ = initial_state(rec.frame(0).hand_keypoints, rec.hand_side)
+        before, last = rec.frame(3).hand_segments, rec.frame(4).hand_segments
+        true = [rec.frame(i).hand_keypoints for i in (5, 6)]
+    result = run(track_recording(bare, FAST, start=5, stop=7, resume=TrackResume(anatomy, before, last)))
+    assert result.frames == [5, 6] and result.anatomy is anatomy
+    errors = segment_errors(segment_endpoints(result.segment_array(), anatomy.segment_lengths),
+                            keypoint_endpoints(np.array(true))).mean(axis=1)
+    assert errors.max() < 0.0015, errors        # measured 0.31 and 0.63 mm
+    with pytest.raises(InvalidInputError, match="frame 0 has none"):
+        run(track_recording(bare, FAST, start=0, resume=TrackResume(anatomy, None, last)))
+    with pytest.raises(InvalidInputError, match="keypoints to start from or the poses to resume from"):
+        run(track_recording(fist, FAST, init_keypoints=true[0], start=5, resume=TrackResume(anatomy, None, last)))
+    with pytest.raises(InvalidInputError, match=r"current segment poses .*frame 4.*\(15, 4, 4\)"):
+        run(track_recording(bare, FAST, start=5, resume=TrackResume(anatomy, None, last[:15])))
+    with pytest.raises(InvalidInputError, match="must be an Anatomy"):
+        run(track_recording(bare, FAST, start=5, resume=TrackResume(default_anatomy("right").to_json(), None, last)))
+
+
+def test_hoi_track_resume_goes_on_from_an_earlier_track(fist, tmp_path):
+    """``hoi track --resume TRACK.mcap --frames A:B``: the earlier track's hand and its poses on
+    frames A-2 and A-1 (paired by timestamp) start the new one; refusals name what is missing."""
+    from core.handtracking import read_resume
+
+    first = tmp_path / "first.mcap"
+    done = hoi("track", fist, "-o", first, "--frames", "0:4", "--samples", "16", "--levels", "2", "-q")
+    assert done.returncode == 0, done.stderr
+    resume = read_resume(first, fist, 4)
+    with open_recording(first) as track:
+        poses = [track.frame(i).hand_segments for i in (2, 3)]
+        anatomy = track.attachment("hand_anatomy.json").decode()
+    assert np.allclose(resume.previous, poses[0]) and np.allclose(resume.current, poses[1])
+    assert resume.anatomy.to_json() == anatomy
+    assert read_resume(first, fist, 1).previous is None        # frame 0 has no frame before it
+    second = tmp_path / "second.mcap"
+    done = hoi("track", fist, "--resume", first, "--frames", "4:6", "-o", second, "--samples", "16",
+               "--levels", "2", "-q")
+    assert done.returncode == 0, done.stderr
+    with open_recording(second) as track, open_recording(fist) as rec:
+        assert track.frame_count == 2
+        assert [int(t) for t in track.timestamps_ns] == [int(rec.timestamps_ns[i]) for i in (4, 5)]
+    # refusals: the frame before is not in the track; no frame before; the track overwritten
+    refused = hoi("track", fist, "--resume", first, "--frames", "6:8", "-o", tmp_path / "x.mcap")
+    assert refused.returncode != 0 and "has no hand pose on frame 5" in refused.stderr
+    refused = hoi("track", fist, "--resume", first, "--frames", "0:2", "-o", tmp_path / "x.mcap")
+    assert refused.returncode != 0 and "A >= 1" in refused.stderr
+    refused = hoi("track", fist, "--resume", first, "--frames", "4:6", "-o", first)
+    assert refused.returncode != 0 and "would overwrite the track it resumes from" in refused.stderr
+    refused = hoi("track", fist, "--resume", fist, "--frames", "4:6", "-o", tmp_path / "x.mcap")
+    assert refused.returncode != 0 and "has no hand_anatomy.json" in refused.stderr
+    assert not (tmp_path / "x.mcap").exists()
