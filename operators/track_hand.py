@@ -20,13 +20,21 @@ roots; the tracker's per-segment gaps are not shown). The pose is keyed as
 a NEW Action, recording frame i on scene frame
 ``hoi_recording_frame_start + i``; the rig's previous Action is kept (fake
 user). A tracker error is reported and changes nothing.
+
+Start From: the recording's /hand/keypoints of the Start frame (a first
+tracking), or the rig's pose: its Action's poses on the two scene frames
+before Start with the rig's anatomy (``hoi_addon.tracking.rig_resume``,
+``core.handtracking.TrackResume``), to go on after the animator corrected
+the frames where tracking went wrong. Then the new Action also keeps the
+old Action's frames before Start and after End (``merged_pose``), so it is
+the whole corrected motion, and the old Action is kept as well.
 """
 
 import os
 
 import bpy
 import numpy as np
-from bpy.props import IntProperty
+from bpy.props import EnumProperty, IntProperty
 
 from ..core.errors import InvalidInputError, SceneError
 from ..hoi_addon.actions import ACTION_PREFIX, free_action_name, write_pose_action
@@ -35,7 +43,8 @@ from ..hoi_addon.preferences import apply_thread_preference, fill_from_preset
 from ..hoi_addon.rig import anatomy_of, is_hoi_hand
 from ..hoi_addon.step_pictures import report_pictures, write_tracking_error
 from ..hoi_addon.runner import DialogJobMixin
-from ..hoi_addon.tracking import DEFAULT_FRAME_START, recording_frame_start, trackable_problem, tracked_pose
+from ..hoi_addon.tracking import (DEFAULT_FRAME_START, merged_pose, recording_frame_start, rig_resume,
+                                  trackable_problem, tracked_pose)
 from .polls import mode_and_problem
 
 #: the properties whose defaults come from the quality preset (Edit > Preferences > Add-ons)
@@ -64,11 +73,20 @@ class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
     end_frame: IntProperty(name="End", default=-1, min=-1,
                            description="Last recording frame to track (included); -1: the recording's "
                                        "last frame")
+    start_from: EnumProperty(
+        name="Start From",
+        items=(('KEYPOINTS', "Recording's Keypoints",
+                "Fit the hand to the recording's /hand/keypoints of the Start frame (a first tracking)"),
+               ('RIG', "Rig's Pose",
+                "Go on from the rig's pose on the two frames before Start (e.g. after correcting a frame "
+                "where tracking went wrong); the new Action keeps the rig's keys before Start and after End")),
+        default='KEYPOINTS')
     stride: IntProperty(name="Pixel Stride", default=1, min=1, max=8,
                         description="Compare every n-th depth pixel in x and y (2 is about four times "
                                     "faster)")
 
     _sink = None
+    _resumed_action = None
     _rig_name = None
     _path = None
     _frame0 = DEFAULT_FRAME_START
@@ -91,6 +109,7 @@ class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
         col = layout.column(align=True)
         col.prop(self, "start_frame", text="Recording Frames Start")
         col.prop(self, "end_frame", text="End")
+        layout.prop(self, "start_from")
         layout.prop(self, "stride")
 
     # -- the job ---------------------------------------------------------------------------
@@ -106,6 +125,11 @@ class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
         if 0 <= self.end_frame < self.start_frame:
             raise InvalidInputError(f"recording frames {self.start_frame}-{self.end_frame}: the end "
                                     "comes before the start")
+        resume = None
+        self._resumed_action = None
+        if self.start_from == 'RIG':
+            resume = rig_resume(rig, int(self.start_frame), self._frame0)
+            self._resumed_action = rig.animation_data.action.name
         fill_from_preset(self, PRESET_PROPERTIES, context)
         apply_thread_preference(context)
         samples = int(self.samples)
@@ -117,7 +141,7 @@ class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
         self._sink = handtracking.HandTrackResult()
         stop = None if self.end_frame < 0 else int(self.end_frame) + 1
         return handtracking.track_recording(self._path, settings, start=int(self.start_frame), stop=stop,
-                                            sink=self._sink)
+                                            sink=self._sink, resume=resume)
 
     def finish(self, context, result):
         return self._apply(context, result, cancelled=False)
@@ -130,6 +154,7 @@ class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
 
     def cleanup(self, context):
         self._sink = None
+        self._resumed_action = None
 
     def _apply(self, context, result, cancelled):
         rig = bpy.data.objects.get(self._rig_name) if self._rig_name else None
@@ -145,7 +170,14 @@ class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
         anim = rig.animation_data
         previous = anim.action.name if anim is not None and anim.action is not None else None
         first = self._frame0 + int(frames[0])
-        action = write_pose_action(rig, pose, frame_start=first,
+        keyed_from, merged = first, ""
+        source = bpy.data.actions.get(self._resumed_action) if self._resumed_action else None
+        if source is not None:          # going on from the rig's pose: keep its other frames
+            pose, keyed_from = merged_pose(rig, source, pose, first)
+            extra = len(pose) - len(frames)
+            if extra:
+                merged = f" (with {extra} frame{'s' * (extra != 1)} of {source.name!r} around them)"
+        action = write_pose_action(rig, pose, frame_start=keyed_from,
                                    name=free_action_name(f"{ACTION_PREFIX}{rig.name}_tracked"))
         seconds = [float(s) for s in getattr(result, "seconds", None) or ()]
         per_frame = f"{np.mean(seconds):.2f} s a frame" if seconds else "time per frame unknown"
@@ -156,7 +188,7 @@ class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
         self.report({'INFO'}, f"{what} (recording frames {frames[0]}-{frames[-1]} of "
                               f"{os.path.basename(self._path)}, {per_frame}): new action "
                               f"{action.name!r} on {rig.name!r}, scene frames {first}-{first + count - 1}"
-                              f"{kept}")
+                              f"{merged}{kept}")
         if bpy.data.filepath:
             report_pictures(self, "Tracking error curve", write_tracking_error, anatomy_of(rig), self._path, result)
         return {'FINISHED'}

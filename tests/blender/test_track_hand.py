@@ -332,6 +332,66 @@ def test_an_end_before_the_start_is_refused(rig):
     assert fingerprint() == before
 
 
+# -- going on from the rig's pose (after a correction) ---------------------------------------------
+def test_going_on_from_the_rig_s_pose_starts_there_and_keeps_the_frames_before(rig, spy, capfd):
+    """Start From = Rig's Pose: the tracker starts from the rig's Action on the two scene frames
+    before Start (here the imported recording's own motion, as a corrected track would be), with
+    the rig's anatomy; the new Action holds those earlier frames unchanged and the tracked ones
+    after them, and the old Action is kept."""
+    from hoi_animator.core.kinematics import forward_kinematics
+    from hoi_animator.hoi_addon.actions import action_frames, read_pose_action
+    from hoi_animator.hoi_addon.rig import anatomy_of
+
+    old = rig.animation_data.action
+    before = read_pose_action(rig, old, frames=[1, 2])
+    assert bpy.ops.hoi.track_hand(**FAST, start_frame=2, start_from='RIG') == {'FINISHED'}
+    (call,) = spy
+    resume = call.kwargs["resume"]
+    expected = forward_kinematics(anatomy_of(rig), before)
+    np.testing.assert_allclose(resume.previous, expected[0], atol=1e-9)
+    np.testing.assert_allclose(resume.current, expected[1], atol=1e-9)
+    assert resume.anatomy.to_json() == anatomy_of(rig).to_json()
+    assert call.kwargs["start"] == 2 and call.result.frames == [2, 3]
+
+    new = rig.animation_data.action
+    assert new.name == "HOI_HOI Hand.R_tracked_1" and old.name in bpy.data.actions and old.use_fake_user
+    assert action_frames(rig).tolist() == [1.0, 2.0, 3.0, 4.0]
+    kept = read_pose_action(rig, new, frames=[1, 2])
+    np.testing.assert_allclose(kept.palm, before.palm, atol=1e-5)
+    np.testing.assert_allclose(kept.angles, before.angles, atol=1e-5)
+    tracked = read_pose_action(rig, new, frames=[3, 4])
+    np.testing.assert_allclose(tracked.palm, call.result.segment_array()[:, 0], atol=1e-5)
+    info = next(line for line in capfd.readouterr().out.splitlines() if line.startswith("Info: Tracked"))
+    assert "scene frames 3-4 (with 2 frames of 'HOI_HOI Hand.R_recording' around them)" in info
+
+
+def test_going_on_from_the_rig_s_pose_needs_no_keypoints(fresh_file, segments_only_recording, spy):
+    """A recording without /hand/keypoints cannot start the tracker, but its rig's pose can."""
+    from hoi_animator.hoi_addon.actions import action_frames
+
+    _import(segments_only_recording)
+    assert bpy.ops.hoi.track_hand(**FAST, start_frame=1, start_from='RIG') == {'FINISHED'}
+    (call,) = spy
+    assert call.kwargs["resume"].previous is None          # start 1: one frame before, no velocity
+    assert call.result.frames == [1, 2]
+    assert action_frames(bpy.context.active_object).tolist() == [1.0, 2.0, 3.0]
+
+
+def test_going_on_from_the_rig_s_pose_refuses_what_it_cannot_start_from(rig):
+    before = fingerprint()
+    with pytest.raises(RuntimeError, match=r"needs the frame before Start; set Start to recording frame 1"):
+        bpy.ops.hoi.track_hand(**FAST, start_frame=0, start_from='RIG')
+    # the rig's Action keys scene frames 1-4: recording frame 5 (scene frame 6) is not among them
+    with pytest.raises(RuntimeError, match=r"keys scene frames 1-4, not scene frame 5 \(recording frame 4"):
+        bpy.ops.hoi.track_hand(**FAST, start_frame=5, start_from='RIG')
+    assert fingerprint() == before
+    rig.animation_data.action = None
+    before = fingerprint()
+    with pytest.raises(RuntimeError, match=r"has no Action to go on from"):
+        bpy.ops.hoi.track_hand(**FAST, start_frame=2, start_from='RIG')
+    assert fingerprint() == before
+
+
 def test_a_tracker_error_after_some_frames_changes_nothing(rig, monkeypatch):
     from hoi_animator.core import handtracking
     from hoi_animator.core.errors import InvalidInputError
@@ -374,11 +434,11 @@ def _modal_track(**settings):
         job_name = Op.job_name
         make_job, finish, finish_cancelled = Op.make_job, Op.finish, Op.finish_cancelled
         cleanup, _apply = Op.cleanup, Op._apply
-        _sink, _rig_name, _path, _frame0 = None, None, None, 1
+        _sink, _rig_name, _path, _frame0, _resumed_action = None, None, None, 1, None
 
         def __init__(self):
             self.samples, self.levels, self.stride = FAST["samples"], FAST["levels"], 1
-            self.start_frame, self.end_frame = 0, -1
+            self.start_frame, self.end_frame, self.start_from = 0, -1, 'KEYPOINTS'
             self.__dict__.update(settings)
             self.reports = []
 
