@@ -12,6 +12,9 @@
 * Speed on this 2-core machine: at most 0.5 s per frame at 320x240 with the settings that meet
   the accuracy above, aim 0.1 s (thesis 6.2 s per frame on a GPU, 4.4); how time and error change
   with N samples and with the number of levels.
+* Ours, beyond the issue: where the sequence's error comes from (one frame from the true past,
+  from a past moved along the hand) and what an animator's corrections buy (the fist set right on
+  two frames every 40 or 20 frames and tracked on from there, ``core.handtracking.TrackResume``).
 
 Captures are made by ``core.synth.synth_capture`` into a temporary folder. The tracker reads
 depth, colour, calibration and the first frame's /hand/keypoints only; the ground truth of the
@@ -83,6 +86,39 @@ def _one_frame(path, frames, settings, shift_m=0.0, axis=1):
     return float(np.mean(errors)), float(np.mean(residuals))
 
 
+def _corrected(path, settings, every):
+    """The capture tracked as an animator would with corrections (Track Hand, Start From: Rig's
+    Pose): every ``every`` frames the hand is set right on two frames (here the ground truth) and
+    tracked on from the next one. Returns (frame errors (F,) m, with the corrected frames' 0,
+    the number of corrected frames)."""
+    import numpy as np
+
+    from core.handmetrics import keypoint_endpoints, segment_endpoints, segment_errors
+    from core.handtracking import TrackResume, initial_state, track_recording
+    from core.jobs import run
+    from core.recording import open_recording
+
+    with open_recording(path) as rec:
+        count = rec.frame_count
+        truth = np.array([rec.frame(i).hand_segments for i in range(count)])
+        keypoints = np.array([rec.frame(i).hand_keypoints for i in range(count)])
+        anatomy, _ = initial_state(keypoints[0], rec.hand_side)
+    estimate = np.empty_like(truth)
+    corrected = 0
+    start = 0
+    while start < count:
+        stop = min(start + every, count)
+        resume = None if start == 0 else TrackResume(anatomy, truth[start - 2], truth[start - 1])
+        result = run(track_recording(path, settings, start=start, stop=stop, resume=resume))
+        estimate[start:stop] = result.segment_array()
+        if stop < count:                       # the two frames before the next start, set right
+            estimate[stop - 2:stop] = truth[stop - 2:stop]
+            corrected += 2
+        start = stop
+    errors = segment_errors(segment_endpoints(estimate, anatomy.segment_lengths), keypoint_endpoints(keypoints))
+    return errors.mean(axis=1), corrected
+
+
 def _mm(values):
     import numpy as np
     v = 1e3 * np.asarray(values)
@@ -151,6 +187,15 @@ def run():
                              "along the hand", "the hand comes back (residual 0 mm)",
                              f"residual {1e3 * residual:+.2f} mm (palm and proximal phalanges), frame error "
                              f"{1e3 * error:.2f} mm"))
+
+        # what corrections buy (the tracker's error is carried, so a corrected hand stays right for
+        # a while): the 320x240 fist set right on two frames every 40 / 20 frames
+        capture = tmp / "fist_320x240.mcap"
+        for every in ((40, 20) if fist_frames >= 80 else (20,)):
+            errors, corrected = _corrected(capture, settings, every)
+            rows.append((f"`fist` {fist_frames} frames at 320x240, the hand set right on two frames every {every} "
+                         f"({corrected} frames corrected) and tracked on from them (Start From: Rig's Pose)",
+                         "(the thesis's sequence: mean 1.04 mm)", _mm(errors)))
 
         # occlusion levels 0-6 (figures 4.11, 4.12)
         levels = {}
