@@ -364,6 +364,18 @@ def test_going_on_from_the_rig_s_pose_starts_there_and_keeps_the_frames_before(r
     info = next(line for line in capfd.readouterr().out.splitlines() if line.startswith("Info: Tracked"))
     assert "scene frames 3-4 (with 2 frames of 'HOI_HOI Hand.R_recording' around them)" in info
 
+    # again, on one frame in the middle: the frames before Start and after End both stay
+    earlier = read_pose_action(rig, new, frames=[1, 2, 3, 4])
+    assert bpy.ops.hoi.track_hand(**FAST, start_frame=1, end_frame=1, start_from='RIG') == {'FINISHED'}
+    newest = rig.animation_data.action
+    assert newest.name == "HOI_HOI Hand.R_tracked_2" and new.use_fake_user
+    assert action_frames(rig).tolist() == [1.0, 2.0, 3.0, 4.0]
+    now = read_pose_action(rig, newest, frames=[1, 2, 3, 4])
+    for k in (0, 2, 3):
+        np.testing.assert_allclose(now.palm[k], earlier.palm[k], atol=1e-5)
+        np.testing.assert_allclose(now.angles[k], earlier.angles[k], atol=1e-5)
+    np.testing.assert_allclose(now.palm[1], spy[-1].result.segment_array()[0, 0], atol=1e-5)
+
 
 def test_going_on_from_the_rig_s_pose_needs_no_keypoints(fresh_file, segments_only_recording, spy):
     """A recording without /hand/keypoints cannot start the tracker, but its rig's pose can."""
