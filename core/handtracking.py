@@ -1063,14 +1063,14 @@ class TrackResume:
         if start < 1:
             raise InvalidInputError(f"{path}: resuming needs the frame before the first tracked one; frame "
                                     f"{start} has none (start at frame 1 or later)")
-        for name, value in (("previous", self.previous), ("current", self.current)):
-            if value is None and name == "previous":
-                continue
+        given = [("current", self.current, start - 1)]
+        if self.previous is not None:
+            given.append(("previous", self.previous, start - 2))
+        for name, value, frame in given:
             value = np.asarray(value, dtype=float)
             if value.shape != (N_SEGMENTS, 4, 4) or not np.all(np.isfinite(value)):
-                raise InvalidInputError(f"{path}: the {name} segment poses to resume from (frame "
-                                        f"{start - 2 if name == 'previous' else start - 1}) must be finite "
-                                        f"(16, 4, 4), not {value.shape}")
+                raise InvalidInputError(f"{path}: the {name} segment poses to resume from (frame {frame}) "
+                                        f"must be finite (16, 4, 4), not {value.shape}")
 
 
 def read_resume(track_path, recording_path, start: int) -> TrackResume:
@@ -1096,17 +1096,17 @@ def read_resume(track_path, recording_path, start: int) -> TrackResume:
             raise InvalidInputError(f"{track_path}: has no {ANATOMY_ATTACHMENT} attachment, so not the hand "
                                     f"it tracked; resume from a result of hoi track")
         anatomy = Anatomy.from_json(data.decode(), source=f"{track_path}: {ANATOMY_ATTACHMENT}")
-        covered = []
+        with_hand = 0
         for frame in track.iter_frames():
             if frame.hand_segments is None:
                 continue
-            covered.append(frame.index)
+            with_hand += 1
             k = wanted.get(int(frame.timestamp_ns))
             if k is not None:
                 found[k] = np.asarray(frame.hand_segments, dtype=float)
     last = len(stamps) - 1
     if last not in found:
-        span = f"its {len(covered)} frames with a hand" if covered else "no frame with a hand"
+        span = f"its {with_hand} frames with a hand" if with_hand else "no frame with a hand"
         raise InvalidInputError(f"{track_path}: has no hand pose on frame {start - 1} of {recording_path} "
                                 f"(the frame before {start}, paired by timestamp; it has {span}); track "
                                 f"that frame first or resume where the track ends")

@@ -54,16 +54,18 @@ def tracked_pose(anatomy, result):
     return HandPose(ik.palm, ik.angles), frames
 
 
-def _keyed_range(rig, action, frames, what: str) -> None:
-    """Raise SceneError unless ``action`` keys ``rig``'s palm on or around every scene frame of ``frames``."""
+def _keyed_range(rig, action, frames, frame0: int) -> None:
+    """Raise SceneError unless ``action`` keys ``rig``'s palm on or around every scene frame of
+    ``frames`` (``frame0``: the scene frame of recording frame 0, for the message)."""
     from .actions import action_frames
 
     keyed = action_frames(rig, action)
     outside = [f for f in frames if not keyed[0] <= f <= keyed[-1]]
     if outside:
         raise SceneError(f"hand {rig.name!r}: its action {action.name!r} keys scene frames "
-                         f"{keyed[0]:g}-{keyed[-1]:g}, not scene frame {outside[0]} ({what}); key the "
-                         f"hand's pose there or start where its keys are")
+                         f"{keyed[0]:g}-{keyed[-1]:g}, not scene frame {outside[0]} (recording frame "
+                         f"{outside[0] - frame0}, before Start); key the hand's pose there or start "
+                         f"where its keys are")
 
 
 def rig_resume(rig, start: int, frame0: int):
@@ -86,7 +88,7 @@ def rig_resume(rig, start: int, frame0: int):
                          f"pose on the two frames before Start")
     recording_frames = [f for f in (start - 2, start - 1) if f >= 0]
     scene_frames = [frame0 + f for f in recording_frames]
-    _keyed_range(rig, action, scene_frames, f"recording frame {recording_frames[-1]}, before Start")
+    _keyed_range(rig, action, scene_frames, frame0)
     anatomy = anatomy_of(rig)
     segments = forward_kinematics(anatomy, read_pose_action(rig, action, frames=scene_frames))
     previous = segments[0] if len(scene_frames) == 2 else None
