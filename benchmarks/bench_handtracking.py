@@ -197,6 +197,16 @@ def run():
                          f"({corrected} frames corrected) and tracked on from them (Start From: Rig's Pose)",
                          "(the thesis's sequence: mean 1.04 mm)", _mm(errors)))
 
+        # a second pass back over the frames (HandTrackSettings.passes = 2, ours): each frame
+        # predicted from the middle of its neighbours instead of the velocity
+        two_passes = HandTrackSettings(passes=2)
+        for name in ("640x480", "320x240"):
+            capture = tmp / f"fist_{name}.mcap"
+            _, evaluation, seconds = _track(capture, two_passes, out=tmp / "two_passes.mcap")
+            rows.append((f"`fist` {fist_frames} frames at {name}, a second pass backward (`--passes 2`)",
+                         "(the thesis's sequence: mean 1.04 mm; one pass above)",
+                         _mm(evaluation.errors) + f"; {seconds:.3f} s a frame"))
+
         # occlusion levels 0-6 (figures 4.11, 4.12)
         levels = {}
         for level in range(7):
@@ -215,6 +225,10 @@ def run():
                          _mm(e)))
         rows.append(("`occlusion`: worst median of levels 0-4 / level 0", "<= 1.2",
                      f"{worst / base:.2f}" + (", met" if met else ", MISSED")))
+        capture = tmp / "occlusion_4.mcap"
+        _, evaluation, _ = _track(capture, two_passes, out=tmp / "two_passes.mcap")
+        rows.append(("`occlusion` level 4, a second pass backward (`--passes 2`)", "(one pass above)",
+                     _mm(evaluation.errors)))
 
         # the object samples, with the settings tuned on fist only
         for sample in ("cup", "phone", "camera"):

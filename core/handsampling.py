@@ -257,6 +257,23 @@ def predict_constant_velocity(previous: np.ndarray, current: np.ndarray, damping
     return predicted
 
 
+def halfway_poses(first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """(S, 4, 4): the poses halfway between two sets of poses (S, 4, 4), each segment's rigid
+    step from ``first`` to ``second`` taken half (half the rotation angle about its own axis,
+    half the translation, in the segment's own frame): the middle of a frame's two neighbours,
+    the prediction of a second pass (``HandTrackSettings.passes``)."""
+    first = _check_poses(first, "first segment poses")
+    second = _check_poses(second, "second segment poses", len(first))
+    from scipy.spatial.transform import Rotation
+
+    step = invert_transform(first) @ second
+    step[:, :3, :3] = Rotation.from_rotvec(Rotation.from_matrix(step[:, :3, :3]).as_rotvec() / 2).as_matrix()
+    step[:, :3, 3] /= 2
+    middle = first @ step
+    middle[:, :3, :3] = Rotation.from_matrix(middle[:, :3, :3]).as_matrix()
+    return middle
+
+
 def apply_global_motion(motion: np.ndarray, poses: np.ndarray) -> np.ndarray:
     """Move segment poses rigidly by a camera-frame motion (e.g. the hand's ICP).
 

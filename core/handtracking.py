@@ -276,6 +276,19 @@ class HandTrackSettings:
         5.6.1; bench_trackprior's cross-cup prior with V2 alone, occluded middle_dp mean at levels 1
         / 2 / 3: 7.4 / 7.9 / 8.6 mm free, 7.5 / 11.2 / 10.4 held). The versions measured on the way
         are in docs/tracking.md
+    passes : 1, or 2 for a second pass back over the frames (ours; offline tracking can look
+        ahead). The first pass predicts every frame from the two before (``velocity``); the second
+        goes from the last frame back to the first, and its prediction of a frame is the middle
+        (``core.handsampling.halfway_poses``: along the hand tree, the palm as a whole) of its own
+        estimate of the frame after and the first pass's estimate of the frame before; the ICP
+        and the levels then run as usual. Extrapolating the last step carries its noise on
+        amplified and lags a closing hand; the middle of the two neighbours does neither. The
+        result is the second pass's, in twice the time. Measured, 320x240, mean frame error,
+        mm (docs/tracking.md): fist seeds 0 / 1 / 2 2.53 / 2.49 / 2.54 -> 2.17 / 2.08 / 2.15,
+        occlusion level 0 1.00 -> 0.95, cup / phone / camera 7.56 / 3.64 / 5.66 -> 7.36 / 3.57 /
+        5.65; but occlusion level 4 (seeds 0-2) 3.06 / 3.11 / 3.28 -> 3.30 / 3.43 / 3.54: the
+        second pass starts where the first ended, and a palm that slid along its hidden fingers
+        stays slid. So 1 is the default
     seed : the random generator's seed (results are reproducible)
     """
 
@@ -310,6 +323,7 @@ class HandTrackSettings:
     coverage_weight: float = 2.0
     coverage_radius: float = 0.02
     hold: bool = True
+    passes: int = 1
     seed: int = 0
 
     def __post_init__(self):
@@ -317,6 +331,9 @@ class HandTrackSettings:
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or value < 1:
                 raise InvalidInputError(f"tracker setting {name} must be a whole number >= 1, not {value!r}")
+        if self.passes not in (1, 2) or isinstance(self.passes, bool):
+            raise InvalidInputError(f"tracker setting passes must be 1 or 2 (a second pass back over the "
+                                    f"frames), not {self.passes!r}")
         if self.keep > self.samples:
             raise InvalidInputError(f"tracker setting keep ({self.keep}) cannot exceed samples ({self.samples})")
         if not 0.0 < self.skin_theta < 1.0:
@@ -618,9 +635,14 @@ class HandTracker:
                 self.first = False
 
     # -- dynamics ------------------------------------------------------------
-    def predict(self, observation) -> np.ndarray:
-        """(16, 4, 4) prediction for the new frame: constant velocity, then global ICP."""
-        from .handsampling import apply_global_motion, predict_constant_velocity
+    def predict(self, observation, beyond: np.ndarray | None = None) -> np.ndarray:
+        """(16, 4, 4) prediction for the new frame: constant velocity, then global ICP.
+
+        beyond : None, or (16, 4, 4) an earlier pass's estimate of the frame on the other side of
+            the new one (``HandTrackSettings.passes``): the prediction is then the middle of it
+            and the last estimate instead of the velocity's, before the ICP
+        """
+        from .handsampling import apply_global_motion, halfway_poses, predict_constant_velocity
 
         s = self.settings
         data = self._hand_data(observation, self.current[0])
@@ -628,7 +650,12 @@ class HandTracker:
         if self.first:
             self._make_template(data)
             return self.current.copy()
-        if self.previous is None:
+        if beyond is not None:
+            beyond = np.asarray(beyond, dtype=float)
+            if beyond.shape != (N_SEGMENTS, 4, 4) or not np.all(np.isfinite(beyond)):
+                raise InvalidInputError(f"the poses of the frame beyond must be finite (16, 4, 4), not {beyond.shape}")
+            predicted = self._halfway_chain(beyond) if s.prediction == "chain" else halfway_poses(self.current, beyond)
+        elif self.previous is None:
             predicted = self.current.copy()
         elif s.prediction == "chain":
             predicted = self._predict_chain()
@@ -669,6 +696,32 @@ class HandTracker:
         for i in range(1, N_SEGMENTS):          # parents come first in SEGMENT_NAMES order
             out[i] = out[SEGMENT_PARENT[i]] @ relative[i - 1]
         return out
+
+    def _halfway_chain(self, beyond: np.ndarray) -> np.ndarray:
+        """(16, 4, 4): the middle of the last estimate and ``beyond`` (16, 4, 4) along the hand
+        tree: the palm halfway between the two palms, every other segment at the halfway pose
+        in its parent's frame (so that the middle of two bent fingers is bent, not cut short)."""
+        from .handsampling import halfway_poses
+        from .transforms import invert_transform
+
+        parent = SEGMENT_PARENT[1:]
+        relative = halfway_poses(invert_transform(self.current[parent]) @ self.current[1:],
+                                 invert_transform(beyond[parent]) @ beyond[1:])
+        out = np.empty_like(self.current)
+        out[0] = halfway_poses(self.current[:1], beyond[:1])[0]
+        for i in range(1, N_SEGMENTS):          # parents come first in SEGMENT_NAMES order
+            out[i] = out[SEGMENT_PARENT[i]] @ relative[i - 1]
+        return out
+
+    def backward_tracker(self, depth: np.ndarray, skin: np.ndarray) -> "HandTracker":
+        """A tracker for the second pass (``HandTrackSettings.passes``): it goes back over the
+        frames from this one's last estimate, whose frame's ``depth`` (H, W) metres and ``skin``
+        (H, W) bool these are, with this tracker's hand, settings, prior and palm template (made
+        on the first frame, where the pose is best known)."""
+        back = HandTracker(self.anatomy, self.current, self.K, self.image_shape, self.settings, prior=self.prior)
+        back.palm_plate, back.first = self.palm_plate, False
+        back.resume(self.current, self.current, depth, skin)
+        return back
 
     @staticmethod
     def _hand_data(observation, palm_pose: np.ndarray) -> np.ndarray:
@@ -812,14 +865,16 @@ class HandTracker:
         return DepthObservation(depth, skin, self.K, self_occlusion_m=self.settings.self_occlusion,
                                 max_distance_m=self.settings.max_distance)
 
-    def step(self, depth: np.ndarray, skin: np.ndarray, object_pose: np.ndarray | None = None
-             ) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, depth: np.ndarray, skin: np.ndarray, object_pose: np.ndarray | None = None,
+             beyond: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Track one frame: (16, 4, 4) segment poses, (16,) occluded fraction per segment.
 
         depth : (H, W) metres, NaN or 0 = no data; skin : (H, W) bool skin pixels
         object_pose : (4, 4) object -> camera, needed with a prior (thesis 5.5: phi carries
             V2 = -log p_prior and, with ``contact_terms``, V3 and V4 of every sample in the
             object's frame)
+        beyond : None, or (16, 4, 4) an earlier pass's estimate of the frame on the other side
+            (``predict``; the second pass of ``HandTrackSettings.passes``)
         """
         from .handbp import belief_propagation, edge_log_compatibility, max_product
         from .handsampling import best_samples, level_scale, sample_around
@@ -829,7 +884,7 @@ class HandTracker:
         s = self.settings
         skin = self._region(depth, skin, self.current)
         observation = self.observe(depth, skin)
-        predicted = self.predict(observation)
+        predicted = self.predict(observation, beyond)
 
         # alpha: the unoccluded fraction of every phalanx at its predicted pose (thesis 4.3.2)
         segments = PHALANGES
@@ -1156,6 +1211,8 @@ def track_recording(path, settings: HandTrackSettings | None = None, init_keypoi
         if end <= start:
             raise InvalidInputError(f"{path}: no frame to track in {start}:{stop}")
         first = recording.frame(start)
+        second = settings.passes == 2 and end - start > 1       # the second pass (``passes``)
+        total = 2 * (end - start) - 1 if second else end - start
         if resume is not None:
             resume.check(path, start)
         elif init_keypoints is None:
@@ -1168,10 +1225,10 @@ def track_recording(path, settings: HandTrackSettings | None = None, init_keypoi
             init_keypoints = first.hand_keypoints
         # a first step before the fit and the first frame: a modal caller shows progress at once
         if resume is None:
-            yield 0, end - start, f"initialising from frame {start}"
+            yield 0, total, f"initialising from frame {start}"
             anatomy, initial = initial_state(init_keypoints, recording.hand_side, source=f"{path} frame {start}")
         else:
-            yield 0, end - start, f"resuming from frame {start - 1}"
+            yield 0, total, f"resuming from frame {start - 1}"
             anatomy, initial = resume.anatomy, resume.current
         object_poses = None
         if prior is not None:
@@ -1188,7 +1245,7 @@ def track_recording(path, settings: HandTrackSettings | None = None, init_keypoi
         result.anatomy = anatomy
         result.warnings.extend(recording.warnings)
         result.warnings.extend(tracker.warnings)
-        total = end - start
+        object_pose_of = {}             # frame index -> the object's pose, for the second pass
         for i, frame in enumerate(recording.iter_frames(start, end)):
             began = time.perf_counter()
             depth = _frame_depth(frame)
@@ -1210,10 +1267,43 @@ def track_recording(path, settings: HandTrackSettings | None = None, init_keypoi
             result.seconds.append(time.perf_counter() - began)
             if prior is not None:
                 result.prior_used.append(tracker.prior_used[-1])
+                object_pose_of[frame.index] = object_pose
             yield i + 1, total, f"frame {frame.index}"
+        if second:
+            yield from _second_pass(recording, tracker, result, settings, start, end, total,
+                                    None if resume is None else resume.current, object_pose_of)
     if out_path is not None:
         yield from write_track(path, out_path, result, start=start)
     return result
+
+
+def _second_pass(recording, tracker: HandTracker, result: HandTrackResult, settings: HandTrackSettings,
+                 start: int, end: int, total: int, before_start, object_pose_of: dict):
+    """Track frames end-2 .. start again, backward, predicting each from the middle of its
+    neighbours' estimates (``HandTrackSettings.passes``); the last frame keeps the first pass's
+    estimate. ``result`` (the first pass's, frames start..end-1) takes the second pass's poses only
+    once all are done, so a job stopped in between keeps the whole first pass. ``before_start``:
+    the poses of frame start-1 when resumed, else None. A generator (progress)."""
+    first_pass = list(result.segments)
+    last = recording.frame(end - 1)
+    back = tracker.backward_tracker(_frame_depth(last), frame_skin(last, settings.skin_theta, color_first=True))
+    segments, occluded, seconds, used = {}, {}, {}, {}
+    for done, index in enumerate(range(end - 2, start - 1, -1), start=1):
+        began = time.perf_counter()
+        frame = recording.frame(index)
+        k = index - start
+        beyond = first_pass[k - 1] if k > 0 else before_start
+        segments[k], occluded[k] = back.step(_frame_depth(frame), frame_skin(frame, settings.skin_theta, color_first=True),
+                                             object_pose_of.get(index), beyond=beyond)
+        seconds[k] = time.perf_counter() - began
+        if back.prior is not None:
+            used[k] = back.prior_used[-1]
+        yield end - start + done, total, f"frame {index} (second pass, backward)"
+    for k, poses in segments.items():
+        result.segments[k], result.occluded[k] = poses, occluded[k]
+        result.seconds[k] += seconds[k]
+        if k in used:
+            result.prior_used[k] = used[k]
 
 
 def write_track(in_path, out_path, result: HandTrackResult, start: int = 0, keep_color: bool = False):

@@ -34,7 +34,7 @@ import os
 
 import bpy
 import numpy as np
-from bpy.props import EnumProperty, IntProperty
+from bpy.props import BoolProperty, EnumProperty, IntProperty
 
 from ..core.errors import InvalidInputError, SceneError
 from ..hoi_addon.actions import ACTION_PREFIX, free_action_name, write_pose_action
@@ -81,6 +81,11 @@ class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
                 "Go on from the rig's pose on the two frames before Start (e.g. after correcting a frame "
                 "where tracking went wrong); the new Action keeps the rig's keys before Start and after End")),
         default='KEYPOINTS')
+    backward_pass: BoolProperty(name="Second Pass Backward", default=False,
+                                description="Track the frames once more from the last to the first, "
+                                            "each predicted from the middle of its neighbours: less lag "
+                                            "and jitter on fast motion, twice the time (Esc during it "
+                                            "keeps the whole first pass)")
     stride: IntProperty(name="Pixel Stride", default=1, min=1, max=8,
                         description="Compare every n-th depth pixel in x and y (2 is about four times "
                                     "faster)")
@@ -110,6 +115,7 @@ class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
         col.prop(self, "start_frame", text="Recording Frames Start")
         col.prop(self, "end_frame", text="End")
         layout.prop(self, "start_from")
+        layout.prop(self, "backward_pass")
         layout.prop(self, "stride")
 
     # -- the job ---------------------------------------------------------------------------
@@ -135,6 +141,7 @@ class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
         samples = int(self.samples)
         settings = handtracking.HandTrackSettings(
             samples=samples, levels=int(self.levels), stride=int(self.stride),
+            passes=2 if self.backward_pass else 1,
             keep=min(handtracking.HandTrackSettings.keep, samples))
         self._rig_name = rig.name
         self._path = resolve_path(rig[PROP_RECORDING])

@@ -158,6 +158,16 @@ def test_background_run_writes_a_new_action_and_keeps_the_old_one(rig, spy, caps
     assert action_frames(rig).tolist() == [1.0, 2.0]
 
 
+def test_a_second_pass_backward_is_asked_for_and_counted(rig, spy, capsys):
+    from hoi_animator.hoi_addon.actions import action_frames
+
+    assert bpy.ops.hoi.track_hand(**FAST, backward_pass=True) == {'FINISHED'}
+    (call,) = spy
+    assert call.args[1].passes == 2 and call.result.frames == [0, 1, 2, 3]
+    assert action_frames(rig).tolist() == [1.0, 2.0, 3.0, 4.0]
+    assert "HOI track: [7/7] 100% frame 0 (second pass, backward)" in capsys.readouterr().out
+
+
 def test_invoke_in_the_background_runs_synchronously(rig, capsys):
     from hoi_animator.hoi_addon.actions import action_frames
 
@@ -451,6 +461,7 @@ def _modal_track(**settings):
         def __init__(self):
             self.samples, self.levels, self.stride = FAST["samples"], FAST["levels"], 1
             self.start_frame, self.end_frame, self.start_from = 0, -1, 'KEYPOINTS'
+            self.backward_pass = False
             self.__dict__.update(settings)
             self.reports = []
 
@@ -507,6 +518,21 @@ def test_modal_escape_keeps_the_frames_tracked_so_far(rig, spy, done):
     assert op.reports[-1][0] == {'INFO'}
     assert op.reports[-1][1].startswith(f"Kept the {done} frame{'s' * (done != 1)} tracked before cancelling")
     assert ("progress_end",) in context.window_manager.calls
+
+
+def test_modal_escape_during_the_second_pass_keeps_the_whole_first_pass(rig, spy):
+    from hoi_animator.hoi_addon.actions import action_frames, read_pose_action
+
+    op, context = _modal_track(backward_pass=True)
+    op.start_job(context)
+    while not spy or len(spy[0].sink) < FRAMES:
+        assert op.step(context, budget=0.0) == {'RUNNING_MODAL'}
+    first_pass = spy[0].sink.segment_array().copy()
+    assert op.step(context, budget=0.0) == {'RUNNING_MODAL'}     # a frame of the second pass
+    assert op.modal(context, types.SimpleNamespace(type='ESC', value='PRESS')) == {'FINISHED'}
+    assert action_frames(rig).tolist() == [1.0, 2.0, 3.0, 4.0]
+    np.testing.assert_allclose(read_pose_action(rig).palm, first_pass[:, 0], atol=1e-5)
+    assert op.reports[-1][1].startswith(f"Kept the {FRAMES} frames tracked before cancelling")
 
 
 def test_modal_escape_before_any_frame_changes_nothing(rig):

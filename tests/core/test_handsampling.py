@@ -10,7 +10,8 @@ from core.handmodel import FLEX, ABD, N_SEGMENTS
 from core.handsampling import (
     DEFAULT_KEEP, DEFAULT_LEVELS, DEFAULT_RANGES, DEFAULT_SHRINK, FINGER_RANGES, PROXIMAL_RANGES,
     PROXIMAL_TRANSLATION, SamplingRanges,
-    apply_global_motion, best_samples, default_ranges, level_scale, predict_constant_velocity, sample_around,
+    apply_global_motion, best_samples, default_ranges, halfway_poses, level_scale, predict_constant_velocity,
+    sample_around,
     segment_ranges,
 )
 from core.kinematics import forward_kinematics
@@ -137,6 +138,24 @@ def test_constant_velocity_is_exact_for_constant_velocity(rng, random_pose):
     np.testing.assert_allclose(predicted, motion @ motion @ hand, atol=1e-12)
     # at rest it stays
     np.testing.assert_allclose(predict_constant_velocity(hand, hand), hand, atol=1e-12)
+
+
+def test_halfway_poses_are_the_middle_of_two_equal_steps(rng):
+    """Halfway between two poses: the rotation of the middle frame of two equal turns (any
+    size below a half turn, either way round) at the middle of the two origins; from a pose to
+    itself it stays."""
+    start = random_rigid(rng, N_SEGMENTS)
+    for spread, angle in ((0.02, 0.1), (0.05, 1.4)):
+        axis = Rotation.random(N_SEGMENTS, random_state=int(rng.integers(1 << 30))).as_rotvec()
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        step = make_transform(Rotation.from_rotvec(angle * axis).as_matrix(), rng.uniform(-spread, spread, (N_SEGMENTS, 3)))
+        end = start @ step @ step
+        for middle in (halfway_poses(start, end), halfway_poses(end, start)):
+            np.testing.assert_allclose(middle[:, :3, :3], (start @ step)[:, :3, :3], atol=1e-12)
+            np.testing.assert_allclose(middle[:, :3, 3], (start[:, :3, 3] + end[:, :3, 3]) / 2, atol=1e-12)
+    np.testing.assert_allclose(halfway_poses(start, start), start, atol=1e-12)
+    with pytest.raises(InvalidInputError, match="second segment poses"):
+        halfway_poses(start, start[:3])
 
 
 def test_constant_velocity_stays_rigid_when_fed_its_own_predictions():

@@ -112,6 +112,24 @@ def test_hoi_track_and_eval_commands(fist, tmp_path):
     assert plot.read_bytes()[:4] == b"\x89PNG"
 
 
+def test_hoi_track_passes(fist, tmp_path):
+    """``hoi track --passes 2`` tracks the frames a second time, backward; the track holds the
+    same frames, and its poses differ from one pass's except on the last frame."""
+    tracks = {}
+    for passes in (1, 2):
+        tracks[passes] = tmp_path / f"passes{passes}.mcap"
+        done = hoi("track", fist, "-o", tracks[passes], "--frames", "0:3", "--samples", "16", "--levels", "2",
+                   "--passes", passes, "-q")
+        assert done.returncode == 0, done.stderr
+        assert "3 frames tracked" in done.stdout
+    with open_recording(tracks[1]) as one, open_recording(tracks[2]) as two:
+        assert one.frame_count == two.frame_count == 3
+        assert not np.allclose(one.frame(0).hand_segments, two.frame(0).hand_segments)
+        np.testing.assert_allclose(one.frame(2).hand_segments, two.frame(2).hand_segments)
+    done = hoi("track", fist, "-o", tmp_path / "never.mcap", "--passes", "3")
+    assert done.returncode == 2 and "--passes" in done.stderr
+
+
 def test_no_initial_keypoints_says_how_to_give_them(fist, tmp_path):
     bare = rewrite(fist, tmp_path / "bare.mcap", lambda i, f: f.update(hand_keypoints=None))
     with pytest.raises(InvalidInputError, match=r"frame 0 has no /hand/keypoints.*--init KEYPOINTS\.json"):
@@ -227,6 +245,60 @@ def test_the_chain_prediction_carries_joint_motion_on():
                               HandTrackSettings(velocity=velocity, icp=False))
         tracker.previous, tracker.first = poses[0], False
         np.testing.assert_allclose(tracker._predict_chain(), expected, atol=1e-9)
+
+
+def test_the_second_pass_predicts_the_middle_of_the_neighbours():
+    """``passes=2``: going back, a frame is predicted from the estimate of the frame after it and
+    the first pass's of the frame before: halfway along the hand tree, so that a hand that moves
+    and curls at constant speeds is predicted exactly (the velocity plays no part)."""
+    from core.anatomy import default_anatomy
+    from core.handtracking import HandTracker
+    from core.kinematics import HandPose, forward_kinematics
+    from core.transforms import make_transform, rot_z
+
+    anatomy = default_anatomy("right")
+    step = np.zeros((15, 3))
+    step[:, 0] = np.radians(12.0)                   # every joint flexes 12 degrees a frame
+    palms = [make_transform(rot_z(np.radians(4.0 * k)), [0.01 * k, 0.0, 0.7]) for k in range(3)]
+    poses = [forward_kinematics(anatomy, HandPose(palms[k], k * step)) for k in range(3)]
+    K = np.array([[525.0, 0, 160], [0, 525.0, 120], [0, 0, 1]])
+    back = HandTracker(anatomy, poses[2], K, (240, 320), HandTrackSettings(icp=False, passes=2))
+    # the frame after was reached from one further on: the velocity would predict poses[3]
+    back.previous = forward_kinematics(anatomy, HandPose(palms[1], 3 * step))
+    back.first = False
+    empty = back.observe(np.zeros((240, 320)), np.zeros((240, 320), dtype=bool))
+    np.testing.assert_allclose(back.predict(empty, beyond=poses[0]), poses[1], atol=1e-9)
+    with pytest.raises(InvalidInputError, match="frame beyond"):
+        back.predict(empty, beyond=poses[0][:15])
+
+
+def test_a_second_pass_goes_back_over_the_frames(fist):
+    """``passes=2`` tracks every frame again from the last to the first: the result holds the
+    same frames near the truth, the last frame is the first pass's, progress counts both passes,
+    and a job stopped during the second pass keeps the whole first pass."""
+    one = run(track_recording(fist, FAST, stop=6))
+    two_passes = HandTrackSettings(samples=FAST.samples, levels=FAST.levels, passes=2)
+    steps = []
+    job = track_recording(fist, two_passes, stop=6)
+    try:
+        while True:
+            steps.append(next(job))
+    except StopIteration as done:
+        two = done.value
+    assert [s[:2] for s in steps] == [(k, 11) for k in range(12)]
+    assert steps[-1][2] == "frame 0 (second pass, backward)"
+    assert two.frames == one.frames == list(range(6))
+    np.testing.assert_array_equal(two.segments[-1], one.segments[-1])
+    assert not np.allclose(two.segment_array()[:-1], one.segment_array()[:-1])
+    assert frame_errors_of(two, fist).max() < 0.004
+    sink = HandTrackResult()
+    job = track_recording(fist, two_passes, stop=6, sink=sink)
+    for _ in range(9):                              # the first pass and three frames of the second
+        next(job)
+    job.close()
+    np.testing.assert_array_equal(sink.segment_array(), one.segment_array())
+    with pytest.raises(InvalidInputError, match="passes must be 1 or 2"):
+        HandTrackSettings(passes=3)
 
 
 # ---------------------------------------------------------------------------
@@ -680,8 +752,8 @@ def test_a_held_phalanx_keeps_the_predicted_joint_exactly(hidden_fingers, monkey
         predictions = []
         original = HandTracker.predict
 
-        def predict(self, observation):
-            predictions.append(original(self, observation))
+        def predict(self, observation, beyond=None):
+            predictions.append(original(self, observation, beyond))
             return predictions[-1]
         monkeypatch.setattr(HandTracker, "predict", predict)
         result = run(track_recording(hidden_fingers, HandTrackSettings(hold=hold), stop=4))
