@@ -875,6 +875,14 @@ def test_track_recording_resumes_from_given_poses_instead_of_keypoints(fist, tmp
     errors = segment_errors(segment_endpoints(result.segment_array(), anatomy.segment_lengths),
                             keypoint_endpoints(np.array(true))).mean(axis=1)
     assert errors.max() < 0.0015, errors        # measured 0.31 and 0.63 mm
+    # with a second pass, frame 5 is predicted from the given frame 4 and the first pass's frame 6
+    two = run(track_recording(bare, HandTrackSettings(samples=FAST.samples, levels=FAST.levels, passes=2), start=5,
+                              stop=7, resume=TrackResume(anatomy, before, last)))
+    assert two.frames == [5, 6]
+    np.testing.assert_array_equal(two.segments[1], result.segments[1])
+    errors = segment_errors(segment_endpoints(two.segment_array(), anatomy.segment_lengths),
+                            keypoint_endpoints(np.array(true))).mean(axis=1)
+    assert errors.max() < 0.0015, errors
     with pytest.raises(InvalidInputError, match="frame 0 has none"):
         run(track_recording(bare, FAST, start=0, resume=TrackResume(anatomy, None, last)))
     with pytest.raises(InvalidInputError, match="keypoints to start from or the poses to resume from"):
