@@ -528,6 +528,22 @@ def palm_template(plate: tuple[np.ndarray, np.ndarray], skin_points: np.ndarray,
 # ---------------------------------------------------------------------------
 # the tracker
 
+def _relative_to_parents(segments: np.ndarray) -> np.ndarray:
+    """(15, 4, 4): every segment but the palm in its parent's frame, of (16, 4, 4) poses."""
+    from .transforms import invert_transform
+
+    return invert_transform(segments[SEGMENT_PARENT[1:]]) @ segments[1:]
+
+
+def _down_the_tree(palm: np.ndarray, relative: np.ndarray) -> np.ndarray:
+    """(16, 4, 4) poses from the palm's (4, 4) and the others' in their parents' frames (15, 4, 4)."""
+    out = np.empty((N_SEGMENTS, 4, 4))
+    out[0] = palm
+    for i in range(1, N_SEGMENTS):          # parents come first in SEGMENT_NAMES order
+        out[i] = out[SEGMENT_PARENT[i]] @ relative[i - 1]
+    return out
+
+
 class HandTracker:
     """Track one hand frame by frame (see the module docstring).
 
@@ -685,33 +701,19 @@ class HandTracker:
         segment's pose in its parent's frame carried on at ``velocity`` (damped constant
         velocity of the joint motion) and composed down the tree."""
         from .handsampling import predict_constant_velocity
-        from .transforms import invert_transform
 
-        parent = SEGMENT_PARENT[1:]
-        relative_before = invert_transform(self.previous[parent]) @ self.previous[1:]
-        relative_now = invert_transform(self.current[parent]) @ self.current[1:]
-        relative = predict_constant_velocity(relative_before, relative_now, self.settings.velocity)
-        out = np.empty_like(self.current)
-        out[0] = self.current[0]
-        for i in range(1, N_SEGMENTS):          # parents come first in SEGMENT_NAMES order
-            out[i] = out[SEGMENT_PARENT[i]] @ relative[i - 1]
-        return out
+        relative = predict_constant_velocity(_relative_to_parents(self.previous), _relative_to_parents(self.current),
+                                             self.settings.velocity)
+        return _down_the_tree(self.current[0], relative)
 
     def _halfway_chain(self, beyond: np.ndarray) -> np.ndarray:
         """(16, 4, 4): the middle of the last estimate and ``beyond`` (16, 4, 4) along the hand
         tree: the palm halfway between the two palms, every other segment at the halfway pose
         in its parent's frame (so that the middle of two bent fingers is bent, not cut short)."""
         from .handsampling import halfway_poses
-        from .transforms import invert_transform
 
-        parent = SEGMENT_PARENT[1:]
-        relative = halfway_poses(invert_transform(self.current[parent]) @ self.current[1:],
-                                 invert_transform(beyond[parent]) @ beyond[1:])
-        out = np.empty_like(self.current)
-        out[0] = halfway_poses(self.current[:1], beyond[:1])[0]
-        for i in range(1, N_SEGMENTS):          # parents come first in SEGMENT_NAMES order
-            out[i] = out[SEGMENT_PARENT[i]] @ relative[i - 1]
-        return out
+        relative = halfway_poses(_relative_to_parents(self.current), _relative_to_parents(beyond))
+        return _down_the_tree(halfway_poses(self.current[:1], beyond[:1])[0], relative)
 
     def backward_tracker(self, depth: np.ndarray, skin: np.ndarray) -> "HandTracker":
         """A tracker for the second pass (``HandTrackSettings.passes``): it goes back over the
