@@ -719,9 +719,14 @@ class HandTracker:
         """A tracker for the second pass (``HandTrackSettings.passes``): it goes back over the
         frames from this one's last estimate, whose frame's ``depth`` (H, W) metres and ``skin``
         (H, W) bool these are, with this tracker's hand, settings, prior and palm template (made
-        on the first frame, where the pose is best known)."""
-        back = HandTracker(self.anatomy, self.current, self.K, self.image_shape, self.settings, prior=self.prior)
-        back.palm_plate, back.first = self.palm_plate, False
+        on the first frame, where the pose is best known). What depends only on those (the
+        primitives, the proposal ranges, the pixel rays, the prior's mesh and surface) is shared,
+        not built again; the sampling starts afresh from the settings' seed."""
+        import copy
+
+        back = copy.copy(self)
+        back.rng = np.random.default_rng(self.settings.seed)
+        back.prior_used, back.warnings = [], []
         back.resume(self.current, self.current, depth, skin)
         return back
 
