@@ -4,7 +4,8 @@
   initialised from the first frame's ground truth as in the thesis (4.4.1): mean frame error
   <= 1.04 mm, median <= 0.92 mm (thesis: mean 1.04, median 0.92, range 0.24-2.77 mm); also at
   320x240.
-* ``occlusion`` levels 0-6 (45 frames each, 320x240): a table and a box plot like figure 4.12;
+* ``occlusion`` levels 0-6 (45 frames each, 320x240 and the thesis's 640x480): a table and a box
+  plot like figure 4.12 for each;
   levels 0-4 at most 20 % above level 0.
 * Mean gap between adjacent segments <= 1.0 mm (thesis 1.0042 mm, 4.4.2).
 * The ``cup``, ``phone`` and ``camera`` samples (sample_scenes/recordings) tracked with the
@@ -207,25 +208,27 @@ def run():
                          "(the thesis's sequence: mean 1.04 mm; one pass above)",
                          _mm(evaluation.errors) + f"; {seconds:.3f} s a frame"))
 
-        # occlusion levels 0-6 (figures 4.11, 4.12)
-        levels = {}
-        for level in range(7):
-            capture = tmp / f"occlusion_{level}.mcap"
-            run_job(synth_capture("occlusion", capture, occlusion_level=level, resolution=(320, 240)))
-            _, evaluation, _ = _track(capture, settings, out=tmp / f"occlusion_{level}_track.mcap")
-            levels[level] = evaluation.errors
-        base = float(np.median(levels[0]))
-        worst = max(float(np.median(levels[k])) for k in range(5))
-        met = worst <= 1.2 * base
-        ok &= bool(met)
-        box_plot(levels, IMAGES / "track_occlusion_levels.png", "Occlusion levels 0-6 (fig. 4.12)")
-        for level, e in levels.items():
-            rows.append((f"`occlusion` level {level} (45 frames, 320x240)",
-                         "levels 0-4 <= 1.2 x level 0" if level <= 4 else "(fingers hidden: hallucinated)",
-                         _mm(e)))
-        rows.append(("`occlusion`: worst median of levels 0-4 / level 0", "<= 1.2",
-                     f"{worst / base:.2f}" + (", met" if met else ", MISSED")))
-        capture = tmp / "occlusion_4.mcap"
+        # occlusion levels 0-6 (figures 4.11, 4.12), at 320x240 and at the thesis's 640x480
+        for name, resolution, plot in (("320x240", (320, 240), "track_occlusion_levels.png"),
+                                       ("640x480", (640, 480), "track_occlusion_levels_640.png")):
+            levels = {}
+            for level in range(7):
+                capture = tmp / f"occlusion_{level}_{name}.mcap"
+                run_job(synth_capture("occlusion", capture, occlusion_level=level, resolution=resolution))
+                _, evaluation, _ = _track(capture, settings, out=tmp / f"occlusion_{level}_track.mcap")
+                levels[level] = evaluation.errors
+            base = float(np.median(levels[0]))
+            worst = max(float(np.median(levels[k])) for k in range(5))
+            met = worst <= 1.2 * base
+            ok &= bool(met)
+            box_plot(levels, IMAGES / plot, f"Occlusion levels 0-6, {name} (fig. 4.12)")
+            for level, e in levels.items():
+                rows.append((f"`occlusion` level {level} (45 frames, {name})",
+                             "levels 0-4 <= 1.2 x level 0" if level <= 4 else "(fingers hidden: hallucinated)",
+                             _mm(e)))
+            rows.append((f"`occlusion` {name}: worst median of levels 0-4 / level 0", "<= 1.2",
+                         f"{worst / base:.2f}" + (", met" if met else ", MISSED")))
+        capture = tmp / "occlusion_4_320x240.mcap"
         _, evaluation, _ = _track(capture, two_passes, out=tmp / "two_passes.mcap")
         rows.append(("`occlusion` level 4, a second pass backward (`--passes 2`)", "(one pass above)",
                      _mm(evaluation.errors)))
@@ -246,7 +249,8 @@ def run():
             rows.append((f"N = {samples}, {level_count} levels (fist 320x240, 40 frames)", "-",
                          f"{seconds:.3f} s a frame; " + _mm(evaluation.errors)))
     notes.append(f"Settings: {settings}. Captures: core.synth.synth_capture (default sensor model, seed 0). "
-                 f"Plots: docs/images/track_fist_error.png, docs/images/track_occlusion_levels.png.")
+                 f"Plots: docs/images/track_fist_error.png, docs/images/track_occlusion_levels.png, "
+                 f"docs/images/track_occlusion_levels_640.png.")
     return {"title": "Hand tracking (thesis chapter 4)", "rows": rows, "notes": notes, "ok": bool(ok)}
 
 

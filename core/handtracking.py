@@ -157,6 +157,9 @@ FINGERTIP_KEYPOINTS = np.array([4, 8, 12, 16, 20])
 MIN_COVERAGE_POINTS = 5
 #: at most about this many of a phalanx's skin points enter its data-to-model term (evenly strided)
 MAX_COVERAGE_POINTS = 64
+#: the ICP's and the data-to-model term's skin points of a frame: at most about this many (a
+#: pixel grid thins them, ``HandTracker._hand_data``)
+MAX_HAND_POINTS = 3000
 #: the hold (``HandTrackSettings.hold``) acts on a phalanx at least this share of which an
 #: object hides at its prediction. Misclassified skin and the structured-light spill of fast
 #: fingers count as small object occlusions too: held from every share on (with the soft hold
@@ -733,11 +736,21 @@ class HandTracker:
     @staticmethod
     def _hand_data(observation, palm_pose: np.ndarray) -> np.ndarray:
         """(P, 3) camera-frame skin points on the fingers' side of the wrist (the forearm would
-        drag the hand along it), at most about 3000 (every n-th: the fits need no more)."""
-        data = np.asarray(observation.points[observation.skin], dtype=float)
-        data = data[(data - palm_pose[:3, 3]) @ palm_pose[:3, 1] >= 0.0]
-        if len(data) > 3000:
-            data = data[:: len(data) // 3000 + 1]
+        drag the hand along it), at most about ``MAX_HAND_POINTS``: above that, those of every
+        k-th pixel row and column (the fits need no more).
+
+        The grid thins the image alike in both directions, and it is the same grid in every
+        frame. Taking every n-th point of the row-major list instead (as before 2026-12-24)
+        keeps every row and thins only along it, and two frames' lists start their strides at
+        different columns: at 640x480 the data-to-data step between two frames of a still hand
+        erred by up to 1.5 mm across it (docs/tracking.md, "The ICP's data at 640x480")."""
+        rows, cols = np.nonzero(observation.skin)
+        data = np.asarray(observation.points[rows, cols], dtype=float)
+        front = (data - palm_pose[:3, 3]) @ palm_pose[:3, 1] >= 0.0
+        data, rows, cols = data[front], rows[front], cols[front]
+        if len(data) > MAX_HAND_POINTS:
+            k = int(np.ceil(np.sqrt(len(data) / MAX_HAND_POINTS)))
+            data = data[(rows % k == 0) & (cols % k == 0)]
         return data
 
     def _data_motion(self, old: np.ndarray, new: np.ndarray):

@@ -503,6 +503,39 @@ def test_a_still_palm_stays_put_while_the_fingers_spread(tmp_path):
     assert palm.max() < 0.002, palm
 
 
+def test_the_data_to_data_step_holds_a_still_palm_at_640x480(tmp_path):
+    """Occlusion level 0 at 640x480 (the palm stays put while the fingers spread): the data-to-data
+    ICP between two frames' skin points, applied to the true palm of the first, lands on the true
+    palm of the second. Above ``MAX_HAND_POINTS`` the points are thinned on a pixel grid; every
+    n-th point of the row-major list (before) thinned them along the rows only, with a different
+    start in each frame. Measured over frames 1-7: 0.05-0.30 mm (mean 0.19), before 0.30-1.47 mm
+    (mean 0.97)."""
+    from core.handtracking import MAX_HAND_POINTS, HandTracker, initial_state
+
+    path = tmp_path / "occlusion0_640.mcap"
+    run(synth_capture("occlusion", path, frames=45, stop=8, resolution=(640, 480), occlusion_level=0))
+    errors = []
+    with open_recording(path) as rec:
+        first = rec.frame(0)
+        anatomy, initial = initial_state(first.hand_keypoints, rec.hand_side)
+        tracker = HandTracker(anatomy, initial, rec.calibration.K, rec.calibration.shape, HandTrackSettings())
+        points = []
+        for i in range(8):
+            frame = rec.frame(i)
+            depth = np.asarray(frame.depth, dtype=float)
+            segments = np.asarray(frame.hand_segments)
+            observation = tracker.observe(depth, tracker._region(depth, frame_skin(frame, 0.15, color_first=True), segments))
+            points.append(tracker._hand_data(observation, segments[0]))
+            assert len(points[-1]) <= MAX_HAND_POINTS
+            assert observation.skin.sum() > 2 * MAX_HAND_POINTS     # the premise: the grid thins them
+        for i in range(1, 8):
+            before, after = (np.asarray(rec.frame(j).hand_segments) for j in (i - 1, i))
+            tracker.current = before
+            palm = tracker._data_motion(points[i - 1], points[i]) @ before[0]
+            errors.append(1e3 * np.linalg.norm(palm[:3, 3] - after[0, :3, 3]))
+    assert np.mean(errors) < 0.4 and np.max(errors) < 0.6, errors
+
+
 def test_the_palm_proposal_is_narrowed():
     """palm_range_scale shrinks only the palm's kernel (the palm has no observation, thesis 4.3.1)."""
     from core.anatomy import default_anatomy
