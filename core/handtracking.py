@@ -126,13 +126,12 @@ What remains: with the default sensor model the closure of ``fist`` (frames
 16-25) and its openings (50-59, 130-149) still lose the distal phalanges for
 a while: the structured-light artefacts leave their true pixels 0-30 % skin,
 50-77 % without depth. Occlusion level 4 (two thirds of every finger hidden)
-is still 4.5 mm off: only a stub of each proximal phalanx is seen, and the
-index's (under half hidden, so not held) wanders. One frame tracked from the
-true poses of the two before (320x240, every 8th frame, the palm template
-from frame 0) is 1.23
-mm off on average, the palm 0.89 mm, against 0.91 mm for its prediction
-alone: a single frame is near the thesis's 1.04 mm, the sequence's error
-accumulates (the palm drifts 3-5 mm along the curling fingers and returns
+is still 3.1 mm off at 320x240 and 3.4 mm at 640x480 (level 0: 1.0 and 0.9):
+only a stub of each proximal phalanx is seen, and the index's and ring's,
+about half hidden, are held spread when the fingers join again. One frame
+tracked from the true poses of the two before (320x240, every 8th frame, the
+palm template from frame 0) is 1.05 mm off on average: a single frame is
+near the thesis's 1.04 mm, the sequence's error accumulates (the palm drifts 3-5 mm along the curling fingers and returns
 when the hand opens). docs/tracking.md has the measurements, including an
 articulated ICP that was tried and not kept.
 """
