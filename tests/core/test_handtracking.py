@@ -503,6 +503,12 @@ def test_a_still_palm_stays_put_while_the_fingers_spread(tmp_path):
     assert palm.max() < 0.002, palm
 
 
+def _observation(tracker, frame, segments):
+    """The tracker's observation of ``frame`` within the region around the hand at ``segments``."""
+    depth = np.asarray(frame.depth, dtype=float)
+    return tracker.observe(depth, tracker._region(depth, frame_skin(frame, 0.15, color_first=True), segments))
+
+
 def test_the_data_to_data_step_holds_a_still_palm_at_640x480(tmp_path):
     """Occlusion level 0 at 640x480 (the palm stays put while the fingers spread): the data-to-data
     ICP between two frames' skin points, applied to the true palm of the first, lands on the true
@@ -522,9 +528,8 @@ def test_the_data_to_data_step_holds_a_still_palm_at_640x480(tmp_path):
         points = []
         for i in range(8):
             frame = rec.frame(i)
-            depth = np.asarray(frame.depth, dtype=float)
             segments = np.asarray(frame.hand_segments)
-            observation = tracker.observe(depth, tracker._region(depth, frame_skin(frame, 0.15, color_first=True), segments))
+            observation = _observation(tracker, frame, segments)
             points.append(tracker._hand_data(observation, segments[0]))
             assert len(points[-1]) <= MAX_HAND_POINTS
             assert observation.skin.sum() > 2 * MAX_HAND_POINTS     # the premise: the grid thins them
@@ -586,8 +591,7 @@ def _palm_motion(tracker, frame, segments):
     """(mm, degrees) the global ICP moves the palm from ``segments`` on ``frame``."""
     from core.handsampling import apply_global_motion
 
-    depth = np.asarray(frame.depth, dtype=float)
-    observation = tracker.observe(depth, tracker._region(depth, frame_skin(frame, 0.15, color_first=True), segments))
+    observation = _observation(tracker, frame, segments)
     moved = apply_global_motion(tracker._global_motion(segments, observation), segments)
     rotation = segments[0, :3, :3].T @ moved[0, :3, :3]
     angle = np.degrees(np.arccos(np.clip((np.trace(rotation) - 1.0) / 2.0, -1.0, 1.0)))
@@ -695,8 +699,8 @@ def test_the_coverage_term_charges_a_finger_that_leaves_its_data(fist):
         first, frame = rec.frame(0), rec.frame(4)
         anatomy, initial = initial_state(first.hand_keypoints, rec.hand_side)
         tracker = HandTracker(anatomy, initial, rec.calibration.K, rec.calibration.shape, HandTrackSettings())
-        depth, segments = np.asarray(frame.depth, dtype=float), np.asarray(frame.hand_segments)
-    observation = tracker.observe(depth, tracker._region(depth, frame_skin(frame, 0.15, color_first=True), segments))
+        segments = np.asarray(frame.hand_segments)
+    observation = _observation(tracker, frame, segments)
     points = tracker._hand_data(observation, segments[0])
     owner = tracker._owners(points, segments, observation)
     middle = [7, 8, 9]
