@@ -215,7 +215,7 @@ def run():
             for level in range(7):
                 capture = tmp / f"occlusion_{level}_{name}.mcap"
                 run_job(synth_capture("occlusion", capture, occlusion_level=level, resolution=resolution))
-                _, evaluation, _ = _track(capture, settings, out=tmp / f"occlusion_{level}_track.mcap")
+                _, evaluation, _ = _track(capture, settings, out=tmp / f"occlusion_{level}_{name}_track.mcap")
                 levels[level] = evaluation.errors
             base = float(np.median(levels[0]))
             worst = max(float(np.median(levels[k])) for k in range(5))

@@ -131,8 +131,10 @@ only a stub of each proximal phalanx is seen, and the index's and ring's,
 about half hidden, are held spread when the fingers join again. One frame
 tracked from the true poses of the two before (320x240, every 8th frame, the
 palm template from frame 0) is 1.05 mm off on average: a single frame is
-near the thesis's 1.04 mm, the sequence's error accumulates (the palm drifts
-3-5 mm along the curling fingers and returns when the hand opens). docs/tracking.md has the measurements, including an
+near the thesis's 1.04 mm, the sequence's error accumulates: the palm slides
+up to 3-4 mm along the fingers while they curl or open, and 2-3 mm across the
+hand in the closed fist, whose distal phalanges sit in a second optimum that
+the likelihood prefers. docs/tracking.md has the measurements, including an
 articulated ICP that was tried and not kept.
 """
 
