@@ -16,6 +16,15 @@ initialised from the first of them. The priors come from the scripts' ground tru
   tracked hand when tracking starts (core.prior);
 * "another person, same cup" (informative): person 5 on the big cup.
 
+Three references (informative, no goal), to read the goal by:
+
+* nothing hidden (occlusion level 0), no prior: the tracker's own error on the seen phalanx on
+  this grip, the best a prior can hope to keep a hidden one at;
+* the tracked hand's own grip as the prior (person 2 on the big cup, the script that made the
+  sequence): what the prior's machinery gives when the prior is right;
+* the other persons' grips on the medium cup, warped (1, 3, 4, 6, 7; the thesis took person 5):
+  how much the result depends on whose grip the prior holds.
+
 Tracked with the tracker's defaults: while the prior acts, phi carries V2, the contact attraction V3
 of the distal phalanges and the intersection term V4 (eq. 5.5, ``HandTrackSettings.contact_terms``).
 
@@ -34,6 +43,7 @@ from common import ROOT, bench_main  # noqa: E402
 LEVELS = (1, 2, 3)
 PERSON_TRACKED = 2
 PERSON_PRIOR = 5
+OTHER_PERSONS = (1, 3, 4, 6, 7)
 LOST_MM = 10.0
 GOAL_MM = 3.0
 PLOT = ROOT / "docs" / "images" / "trackprior_middle_dp.png"
@@ -75,19 +85,33 @@ def run():
     middle = SEGMENT_NAMES.index("middle_dp")
     meshes = ROOT / "sample_scenes" / "meshes"
     pairs = ROOT / "sample_scenes" / "correspondences" / "cup_medium_to_cup_big.json"
+    medium_to_big = fit_from_files(meshes / "cup_medium.ply", meshes / "cup_big.ply", pairs)
     priors = {
         "person 5, cup_medium (warped)": build_prior(training_sequences("cup_medium", [PERSON_PRIOR])).warped(
-            fit_from_files(meshes / "cup_medium.ply", meshes / "cup_big.ply", pairs)),
+            medium_to_big),
         "person 5, cup_big": build_prior(training_sequences("cup_big", [PERSON_PRIOR])),
     }
     start, end = make_scenario("cup", anatomy=person_anatomy(PERSON_TRACKED)).events["grasp"]
     stop = end + 1
     rows, notes, curves = [], [], {}
+
+    def capture(folder, level):
+        path = Path(folder) / f"cup_occluded_{level}.mcap"
+        run_job(synth_capture("cup", path, resolution=(320, 240), noise="default", occlusion_level=level,
+                              person=PERSON_TRACKED, options={"cup": "cup_big", "color": "blue"}))
+        return path
+
+    def mean_max(errors):
+        return f"{errors[:, middle].mean():.1f} / {errors[:, middle].max():.1f}"
+
     with tempfile.TemporaryDirectory() as folder:
+        seen, _, _ = _track(capture(folder, 0), start, stop, None)
+        curves[(0, "nothing hidden, no prior")] = seen[:, middle]
+        rows.append(("occlusion level 0 (nothing hidden), no prior: middle_dp error (mean / max)",
+                     "- (reference: the seen phalanx)",
+                     f"{mean_max(seen)} mm, frame error {seen.mean():.1f} mm"))
         for level in LEVELS:
-            path = Path(folder) / f"cup_occluded_{level}.mcap"
-            run_job(synth_capture("cup", path, resolution=(320, 240), noise="default", occlusion_level=level,
-                                  person=PERSON_TRACKED, options={"cup": "cup_big", "color": "blue"}))
+            path = capture(folder, level)
             plain, _, _ = _track(path, start, stop, None)
             curves[(level, "no prior")] = plain[:, middle]
             lost = plain[:, middle].max()
@@ -107,6 +131,21 @@ def run():
                              f"palm {errors[:, 0].mean():.1f} mm, middle_dp's DIP end {ends[:, middle, 0].mean():.1f} "
                              f"and tip {ends[:, middle, 1].mean():.1f} mm, prior on {sum(result.prior_used)} of "
                              f"{len(result)} frames{verdict}"))
+            if level != LEVELS[0]:
+                continue
+            own = build_prior(training_sequences("cup_big", [PERSON_TRACKED]))
+            errors, _, _ = _track(path, start, stop, own)
+            rows.append((f"occlusion level {level}, prior person {PERSON_TRACKED} (the tracked hand's own grip), "
+                         "cup_big: middle_dp error (mean / max)", "- (reference: the prior right)",
+                         f"{mean_max(errors)} mm, frame error {errors.mean():.1f} mm, palm {errors[:, 0].mean():.1f} mm"))
+            others = []
+            for person in OTHER_PERSONS:
+                prior = build_prior(training_sequences("cup_medium", [person])).warped(medium_to_big)
+                errors, _, _ = _track(path, start, stop, prior)
+                others.append(f"{mean_max(errors)} (palm {errors[:, 0].mean():.1f})")
+            rows.append((f"occlusion level {level}, priors persons {' / '.join(map(str, OTHER_PERSONS))}, cup_medium "
+                         "(warped): middle_dp error (mean / max)", "- (reference: whose grip)",
+                         " ; ".join(others) + " mm"))
     plt = pyplot()
     fig, axes = plt.subplots(1, len(LEVELS), figsize=(4.2 * len(LEVELS), 3.4), sharey=True)
     frames = np.arange(start, stop)
@@ -114,6 +153,8 @@ def run():
         for (lv, name), curve in curves.items():
             if lv == level:
                 ax.plot(frames, curve, label=name)
+            elif lv == 0:
+                ax.plot(frames, curve, label=name, color="grey", lw=0.8, ls=":")
         ax.axhline(GOAL_MM, color="grey", lw=0.8, ls="--")
         ax.set_title(f"occlusion level {level}")
         ax.set_xlabel("frame")
@@ -126,7 +167,7 @@ def run():
     plt.close(fig)
     notes.append(f"cup_big, person {PERSON_TRACKED}, blue, 320x240, default sensor noise, frames "
                  f"{start}-{end} (the held frames), N {HandTrackSettings.samples}, {HandTrackSettings.levels} levels; priors from the scripts' ground truth "
-                 f"of person {PERSON_PRIOR}; curves: {PLOT.relative_to(ROOT)}")
+                 f"(one sequence each; person {PERSON_PRIOR} unless named); curves: {PLOT.relative_to(ROOT)}")
     return {"title": "Tracking with the prior (thesis figures 5.10, 5.11)", "rows": rows, "notes": notes}
 
 
