@@ -121,14 +121,19 @@ the cup sample.
   joint transform, and each goes only with the parent sample it came from.
   The thesis's soft ranges alone let the fingers behind an object curl frame
   by frame (docs/tracking.md, "Hidden phalanges").
+- The knuckles' band (the skin between the knuckles and the proximal
+  phalanges' primitives, which moves with the fingers) leaves the
+  data-to-model ICP while an object hides most of the fingers and the palm is
+  seen (``knuckle_release``): with the fingers' data ending at the occluder it
+  slid the palm along them.
 
 What remains: with the default sensor model the closure of ``fist`` (frames
 16-25) and its openings (50-59, 130-149) still lose the distal phalanges for
 a while: the structured-light artefacts leave their true pixels 0-30 % skin,
 50-77 % without depth. Occlusion level 4 (two thirds of every finger hidden)
-is still 3.1 mm off at 320x240 and 3.4 mm at 640x480 (level 0: 1.0 and 0.9):
-only a stub of each proximal phalanx is seen, and the index's and ring's,
-about half hidden, are held spread when the fingers join again. One frame
+is still 2.0 mm off at 320x240 and 1.6 mm at 640x480 (level 0: 1.0 and 0.9):
+only a stub of each proximal phalanx is seen, and the hidden phalanges follow
+its direction's error. One frame
 tracked from the true poses of the two before (320x240, every 8th frame, the
 palm template from frame 0) is 1.05 mm off on average: a single frame is
 near the thesis's 1.04 mm, the sequence's error accumulates: the palm slides
@@ -147,11 +152,13 @@ import numpy as np
 
 from .anatomy import Anatomy
 from .errors import InvalidInputError
-from .handmodel import N_SEGMENTS, SEGMENT_NAMES, SEGMENT_PARENT, angles_to_dict
+from .handmodel import N_SEGMENTS, ROOT_SEGMENTS, SEGMENT_NAMES, SEGMENT_PARENT, angles_to_dict
 from .kinematics import forward_kinematics, inverse_kinematics, keypoints_from_segments
 
 #: the segments with an observation model (all phalanges; the palm has none, thesis 4.3.1)
 PHALANGES = np.arange(1, N_SEGMENTS)
+#: the four fingers' twelve phalanges (index_pp ... little_dp)
+FINGER_PHALANGES = np.arange(4, N_SEGMENTS)
 #: the five fingertips' keypoints (hand-model.md order: thumb_tip, index_tip, ..., little_tip)
 FINGERTIP_KEYPOINTS = np.array([4, 8, 12, 16, 20])
 #: a phalanx given fewer skin points than this has no data-to-model term in that level
@@ -167,6 +174,16 @@ MAX_HAND_POINTS = 3000
 #: factor measured first), the fist's curling fingers were held back (640x480, seeds 0 / 1: 2.93 /
 #: 3.07 -> 3.93 / 3.47 mm); from half on, 3.01 mm (seed 0)
 HOLD_SHARE = 0.5
+#: the knuckles' band of the data-to-model ICP (``HandTrackSettings.knuckle_release``): from this
+#: far (metres) before the knuckles' line to the start of the proximal phalanges' primitives
+KNUCKLE_BAND_BELOW = 0.010
+#: the band is left out of the fit while an object hides at least this mean share of the four
+#: fingers' twelve phalanges at the last frame's prediction ...
+KNUCKLE_RELEASE_HIDDEN = 0.5
+#: ... and at least this share of the palm template's points outside the band has a skin point
+#: within KNUCKLE_SEEN_DISTANCE at the prediction (the palm itself holds the fit)
+KNUCKLE_RELEASE_PALM_SEEN = 0.9
+KNUCKLE_SEEN_DISTANCE = 0.005
 
 
 @dataclass(frozen=True)
@@ -280,6 +297,19 @@ class HandTrackSettings:
         5.6.1; bench_trackprior's cross-cup prior with V2 alone, occluded middle_dp mean at levels 1
         / 2 / 3: 7.4 / 7.9 / 8.6 mm free, 7.5 / 11.2 / 10.4 held). The versions measured on the way
         are in docs/tracking.md
+    knuckle_release : leave the knuckles' band (``KNUCKLE_BAND_BELOW`` before the knuckles' line to
+        the proximal primitives' start) out of the data-to-model ICP while an object hides most of
+        the fingers and the palm is seen (ours; ``KNUCKLE_RELEASE_HIDDEN``,
+        ``KNUCKLE_RELEASE_PALM_SEEN``). The skin there moves with the fingers, and neither the rigid
+        palm template nor a primitive describes it; while the fingers' own data hold the hand
+        along its length that does not matter, but with their data ending at an occluder the band
+        drags the palm along the fingers (occlusion level 4: palm 1.6-1.9 mm off against 0.6-0.7
+        without the band). Gated, because a hand gripping an object can show the camera little
+        but its knuckles (the phone: band left out always, 9.3 mm; the gate never opens there).
+        Measured, mean frame error, mm: occlusion level 4 at 320x240, seeds 0 / 1 / 2, 3.06 /
+        3.11 / 3.28 -> 2.00 / 2.09 / 1.97; level 3 1.59 -> 1.49; at 640x480 level 4, seeds 0 / 1 /
+        2, 3.43 / 3.49 / 3.19 -> 1.59 / 1.53 / 1.56; the fist, levels 0-2, the cup, phone and
+        camera samples unchanged (the gate stays shut there). docs/tracking.md
     passes : 1, or 2 for a second pass back over the frames (ours; offline tracking can look
         ahead). The first pass predicts every frame from the two before (``velocity``); the second
         goes from the last frame back to the first, and its prediction of a frame is the middle
@@ -327,6 +357,7 @@ class HandTrackSettings:
     coverage_weight: float = 2.0
     coverage_radius: float = 0.02
     hold: bool = True
+    knuckle_release: bool = True
     passes: int = 1
     seed: int = 0
 
@@ -351,7 +382,7 @@ class HandTrackSettings:
         if not (isinstance(self.coverage_weight, (int, float, np.floating)) and np.isfinite(self.coverage_weight)
                 and self.coverage_weight >= 0):
             raise InvalidInputError(f"tracker setting coverage_weight must be a number >= 0, not {self.coverage_weight!r}")
-        for name in ("hold", "contact_terms"):
+        for name in ("hold", "contact_terms", "knuckle_release"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise InvalidInputError(f"tracker setting {name} must be True or False, not {getattr(self, name)!r}")
         if not 0.0 <= self.velocity <= 1.0:
@@ -590,6 +621,7 @@ class HandTracker:
         self.ray_y = (rows - self.K[1, 2]) / self.K[1, 1]
         self.last_data = None           # the last frame's hand skin points (data-to-data ICP)
         self.first = True
+        self.fingers_behind_object = 0.0   # the last frame's (``knuckle_release``)
         self.prior = prior
         self.prior_used = []            # per step: whether the prior acted (the gate)
         self._prior_mesh = None         # KD-tree of the prior's object surface points (the gate)
@@ -775,10 +807,15 @@ class HandTracker:
             old, new = palm_region(old), palm_region(new)
         return self._icp(old, new, iterations=20)
 
-    def _icp(self, source: np.ndarray, target: np.ndarray, iterations: int):
+    def _icp(self, source: np.ndarray, target: np.ndarray, iterations: int, left_out=None):
         """(4, 4) rigid motion of ``source`` (P, 3) onto ``target`` (Q, 3): point-to-point ICP
         (scipy's KD-tree on the target, Kabsch), pairs within ``icp_distance`` for 5 iterations,
-        then half of it; None when either side or the pairs number under 30."""
+        then half of it; None when either side or the pairs number under 30.
+
+        left_out : None, or ((P,) bool, (Q,) bool): a pair with a flagged point on either side
+            does not pull (its weight is 0), but its points stay in the search, so that a point
+            does not pair with a farther one instead
+        """
         from scipy.spatial import cKDTree
 
         from .transforms import rigid_fit
@@ -794,7 +831,12 @@ class HandTracker:
             close = np.isfinite(distance)
             if close.sum() < 30:
                 return None
-            step = rigid_fit(moved[close], target[index[close]])
+            weights = None
+            if left_out is not None:
+                weights = np.where(left_out[0][close] | left_out[1][index[close]], 0.0, 1.0)
+                if weights.sum() < 30:
+                    return None
+            step = rigid_fit(moved[close], target[index[close]], weights)
             total = step @ total
             if np.linalg.norm(step[:3, 3]) < 1e-5 and iteration >= 5:
                 break
@@ -813,9 +855,16 @@ class HandTracker:
         """
         from .transforms import invert_transform
 
-        model = np.concatenate([self._visible_model_points(predicted), self._palm_points(predicted[0])])
-        data = self._hand_data(observation, predicted[0])
-        motion = self._icp(data, model, iterations=15)
+        palm = predicted[0]
+        template = self._palm_points(palm)
+        model = np.concatenate([self._visible_model_points(predicted), template])
+        data = self._hand_data(observation, palm)
+        left_out = None
+        if self._release_knuckles(palm, template, data):
+            in_band = np.zeros(len(model), dtype=bool)
+            in_band[len(model) - len(template):] = self._in_knuckle_band(palm, template)
+            left_out = (self._in_knuckle_band(palm, data), in_band)
+        motion = self._icp(data, model, iterations=15, left_out=left_out)
         if motion is None:
             return None
         total = invert_transform(motion)
@@ -824,6 +873,33 @@ class HandTracker:
         if np.max(np.linalg.norm(moved - model, axis=1)) > 2 * self.settings.icp_distance:
             return None
         return total
+
+    def _in_knuckle_band(self, palm_pose: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """(P,) bool: which camera-frame ``points`` (P, 3) lie in the knuckles' band of the palm at
+        ``palm_pose``: along the hand from ``KNUCKLE_BAND_BELOW`` before the nearest finger's
+        knuckle (across the hand) to where its proximal phalanx's primitive starts."""
+        from .handpatches import PROXIMAL_START
+
+        local = (points - palm_pose[:3, 3]) @ palm_pose[:3, :3]
+        proximal = ROOT_SEGMENTS[1:]                         # index, middle, ring, little
+        knuckles = self.anatomy.rest_keypoints[[5, 9, 13, 17], :2]
+        top = knuckles[:, 1] + np.array([PROXIMAL_START[s] for s in proximal]) * self.anatomy.segment_lengths[proximal]
+        finger = np.argmin(np.abs(local[:, :1] - knuckles[None, :, 0]), axis=1)
+        return (local[:, 1] > knuckles[finger, 1] - KNUCKLE_BAND_BELOW) & (local[:, 1] < top[finger])
+
+    def _release_knuckles(self, palm_pose: np.ndarray, template: np.ndarray, data: np.ndarray) -> bool:
+        """Whether the knuckles' band leaves this frame's data-to-model ICP
+        (``HandTrackSettings.knuckle_release``): an object hid most of the fingers at the last
+        frame's prediction and the palm's template outside the band is seen."""
+        if not self.settings.knuckle_release or self.fingers_behind_object < KNUCKLE_RELEASE_HIDDEN:
+            return False
+        outside = template[~self._in_knuckle_band(palm_pose, template)]
+        if len(outside) == 0 or len(data) == 0:
+            return False
+        from scipy.spatial import cKDTree
+
+        distance, _ = cKDTree(data).query(outside, distance_upper_bound=KNUCKLE_SEEN_DISTANCE)
+        return float(np.isfinite(distance).mean()) >= KNUCKLE_RELEASE_PALM_SEEN
 
     def _off_the_fingers(self, points: np.ndarray, segments: np.ndarray, margin_px: int = 1) -> np.ndarray:
         """The camera-frame points (P, 3) that no phalanx of the hand at ``segments`` covers in
@@ -915,6 +991,8 @@ class HandTracker:
         # the share of each phalanx an object hides at its prediction (the hold, ``hold``)
         behind_object = np.zeros(N_SEGMENTS)
         behind_object[segments] = object_occluded_fraction(scores)
+        # for the next frame's ICP (``knuckle_release``): how much of the fingers an object hides
+        self.fingers_behind_object = float(behind_object[FINGER_PHALANGES].mean())
 
         to_object = self._prior_frame(predicted, object_pose)
         self.prior_used.append(to_object is not None)

@@ -211,6 +211,7 @@ def test_the_sink_keeps_frames_of_a_stopped_job(fist):
     ({"velocity": 2.0}, "velocity"), ({"skin_theta": 1.5}, "skin_theta"), ({"prediction": "joint"}, "prediction"),
     ({"palm_range_scale": 0.0}, "palm_range_scale"), ({"coverage_weight": -1.0}, "coverage_weight"),
     ({"coverage_radius": 0.0}, "coverage_radius"), ({"hold": "yes"}, "hold"),
+    ({"knuckle_release": 1}, "knuckle_release"),
     ({"contact_terms": 1}, "contact_terms"),
 ])
 def test_settings_are_checked(options, message):
@@ -830,6 +831,78 @@ def test_a_prior_acting_replaces_the_hold(hidden_fingers, tmp_path):
     assert all(tracks[hold, "prior"].prior_used for hold in (False, True))
     np.testing.assert_array_equal(tracks[False, "prior"].segment_array(), tracks[True, "prior"].segment_array())
     assert not np.allclose(tracks[False, "none"], tracks[True, "none"])
+
+
+def _tracker_after_first_frame(path, **settings):
+    """A HandTracker on ``path`` that has tracked its first frame (initial keypoints, template)."""
+    from core.handtracking import HandTracker, initial_state
+
+    with open_recording(path) as rec:
+        first = rec.frame(0)
+        anatomy, initial = initial_state(first.hand_keypoints, rec.hand_side)
+        tracker = HandTracker(anatomy, initial, rec.calibration.K, rec.calibration.shape, HandTrackSettings(**settings))
+        tracker.step(np.asarray(first.depth, dtype=float), frame_skin(first, 0.15, color_first=True))
+    return tracker
+
+
+def test_the_knuckles_band_lies_between_the_knuckles_and_the_proximal_primitives(fist):
+    """``_in_knuckle_band``: in the palm's frame, from 10 mm before each finger's knuckle to where
+    its proximal phalanx's primitive starts; not the palm's middle, the wrist or the finger beyond."""
+    from core.handpatches import PROXIMAL_START
+    from core.handtracking import KNUCKLE_BAND_BELOW
+
+    tracker = _tracker_after_first_frame(fist)
+    anatomy, palm = tracker.anatomy, tracker.current[0]
+    knuckle = anatomy.rest_keypoints[9, :2]                 # the middle finger's MCP
+    start = PROXIMAL_START[7] * anatomy.segment_lengths[7]
+    along = {"knuckle": 0.0, "just below": -0.8 * KNUCKLE_BAND_BELOW, "primitive's start": 0.9 * start,
+             "palm's middle": -0.5 * knuckle[1], "beyond": 1.2 * start}
+    local = np.array([[knuckle[0], knuckle[1] + dy, 0.0] for dy in along.values()])
+    inside = tracker._in_knuckle_band(palm, local @ palm[:3, :3].T + palm[:3, 3])
+    assert dict(zip(along, inside)) == {"knuckle": True, "just below": True, "primitive's start": True,
+                                        "palm's middle": False, "beyond": False}
+
+
+def test_the_knuckles_are_released_only_with_hidden_fingers_and_a_seen_palm(fist):
+    """The gate of ``knuckle_release``: shut while the fingers are seen (the last frame's share
+    an object hides under ``KNUCKLE_RELEASE_HIDDEN``), while the palm's template has no skin
+    points over it, and when the setting is off; open with hidden fingers over a seen palm."""
+    from core.handtracking import KNUCKLE_RELEASE_HIDDEN
+
+    tracker = _tracker_after_first_frame(fist)
+    palm = tracker.current[0]
+    template = tracker._palm_points(palm)
+    seen = template + 0.001 * palm[:3, 2]                  # skin 1 mm over every template point
+    tracker.fingers_behind_object = KNUCKLE_RELEASE_HIDDEN - 0.01
+    assert not tracker._release_knuckles(palm, template, seen)
+    tracker.fingers_behind_object = 1.0
+    assert tracker._release_knuckles(palm, template, seen)
+    band_only = seen[tracker._in_knuckle_band(palm, template)]
+    assert not tracker._release_knuckles(palm, template, band_only)
+    off = _tracker_after_first_frame(fist, knuckle_release=False)
+    off.fingers_behind_object = 1.0
+    assert not off._release_knuckles(palm, template, seen)
+
+
+def test_released_knuckles_hold_the_palm_behind_hidden_fingers(hidden_fingers):
+    """Occlusion level 4 (two thirds of every finger hidden, the hand spreading): the data-to-model
+    ICP started at the true pose moves the palm less with the knuckles' band left out, whose skin
+    moves with the fingers. Measured over frames 2-14, mean 0.17 against 0.33 mm (the whole
+    sequence's 45 frames: 0.20 against 0.41; tracked, its palm stays within 1.0 mm against up to
+    3.0, and the level's mean frame error falls from 3.06 to 2.00 mm)."""
+    from core.handtracking import KNUCKLE_RELEASE_HIDDEN
+
+    moves = {}
+    for release in (False, True):
+        tracker = _tracker_after_first_frame(hidden_fingers, knuckle_release=release)
+        with open_recording(hidden_fingers) as rec:
+            second = rec.frame(1)
+            tracker.step(np.asarray(second.depth, dtype=float), frame_skin(second, 0.15, color_first=True))
+            # the gate's premise, as the tracker measures it (0.77 over the sequence)
+            assert tracker.fingers_behind_object >= KNUCKLE_RELEASE_HIDDEN, tracker.fingers_behind_object
+            moves[release] = np.array([_palm_motion(tracker, rec.frame(i), np.asarray(rec.frame(i).hand_segments))[0]
+                                       for i in range(2, 16, 2)])
+    assert moves[True].mean() < 0.7 * moves[False].mean(), moves
 
 
 def test_resuming_from_the_true_past_tracks_the_next_frame_near_the_truth(fist):
