@@ -857,13 +857,14 @@ class HandTracker:
 
         palm = predicted[0]
         template = self._palm_points(palm)
-        model = np.concatenate([self._visible_model_points(predicted), template])
+        phalanges = self._visible_model_points(predicted)
+        model = np.concatenate([phalanges, template])
         data = self._hand_data(observation, palm)
         left_out = None
-        if self._release_knuckles(palm, template, data):
-            in_band = np.zeros(len(model), dtype=bool)
-            in_band[len(model) - len(template):] = self._in_knuckle_band(palm, template)
-            left_out = (self._in_knuckle_band(palm, data), in_band)
+        released = self._released_knuckles(palm, template, data)
+        if released is not None:        # pairs with a point in the band do not pull
+            left_out = (self._in_knuckle_band(palm, data),
+                        np.concatenate([np.zeros(len(phalanges), dtype=bool), released]))
         motion = self._icp(data, model, iterations=15, left_out=left_out)
         if motion is None:
             return None
@@ -887,19 +888,21 @@ class HandTracker:
         finger = np.argmin(np.abs(local[:, :1] - knuckles[None, :, 0]), axis=1)
         return (local[:, 1] > knuckles[finger, 1] - KNUCKLE_BAND_BELOW) & (local[:, 1] < top[finger])
 
-    def _release_knuckles(self, palm_pose: np.ndarray, template: np.ndarray, data: np.ndarray) -> bool:
-        """Whether the knuckles' band leaves this frame's data-to-model ICP
-        (``HandTrackSettings.knuckle_release``): an object hid most of the fingers at the last
-        frame's prediction and the palm's template outside the band is seen."""
+    def _released_knuckles(self, palm_pose: np.ndarray, template: np.ndarray, data: np.ndarray):
+        """(T,) bool: the palm template's points (T, 3) in the knuckles' band, when the band
+        leaves this frame's data-to-model ICP (``HandTrackSettings.knuckle_release``: an object
+        hid most of the fingers at the last frame's prediction and the template outside the band
+        is seen in the skin points ``data`` (P, 3)); None when it stays."""
         if not self.settings.knuckle_release or self.fingers_behind_object < KNUCKLE_RELEASE_HIDDEN:
-            return False
-        outside = template[~self._in_knuckle_band(palm_pose, template)]
+            return None
+        in_band = self._in_knuckle_band(palm_pose, template)
+        outside = template[~in_band]
         if len(outside) == 0 or len(data) == 0:
-            return False
+            return None
         from scipy.spatial import cKDTree
 
         distance, _ = cKDTree(data).query(outside, distance_upper_bound=KNUCKLE_SEEN_DISTANCE)
-        return float(np.isfinite(distance).mean()) >= KNUCKLE_RELEASE_PALM_SEEN
+        return in_band if float(np.isfinite(distance).mean()) >= KNUCKLE_RELEASE_PALM_SEEN else None
 
     def _off_the_fingers(self, points: np.ndarray, segments: np.ndarray, margin_px: int = 1) -> np.ndarray:
         """The camera-frame points (P, 3) that no phalanx of the hand at ``segments`` covers in

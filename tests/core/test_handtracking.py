@@ -873,15 +873,16 @@ def test_the_knuckles_are_released_only_with_hidden_fingers_and_a_seen_palm(fist
     palm = tracker.current[0]
     template = tracker._palm_points(palm)
     seen = template + 0.001 * palm[:3, 2]                  # skin 1 mm over every template point
+    in_band = tracker._in_knuckle_band(palm, template)
     tracker.fingers_behind_object = KNUCKLE_RELEASE_HIDDEN - 0.01
-    assert not tracker._release_knuckles(palm, template, seen)
+    assert tracker._released_knuckles(palm, template, seen) is None
     tracker.fingers_behind_object = 1.0
-    assert tracker._release_knuckles(palm, template, seen)
-    band_only = seen[tracker._in_knuckle_band(palm, template)]
-    assert not tracker._release_knuckles(palm, template, band_only)
+    released = tracker._released_knuckles(palm, template, seen)
+    assert released is not None and np.array_equal(released, in_band) and 0 < released.sum() < len(template)
+    assert tracker._released_knuckles(palm, template, seen[in_band]) is None     # only the band seen
     off = _tracker_after_first_frame(fist, knuckle_release=False)
     off.fingers_behind_object = 1.0
-    assert not off._release_knuckles(palm, template, seen)
+    assert off._released_knuckles(palm, template, seen) is None
 
 
 def test_released_knuckles_hold_the_palm_behind_hidden_fingers(hidden_fingers):
