@@ -152,7 +152,9 @@ import numpy as np
 
 from .anatomy import Anatomy
 from .errors import InvalidInputError
-from .handmodel import N_SEGMENTS, ROOT_SEGMENTS, SEGMENT_NAMES, SEGMENT_PARENT, angles_to_dict
+from .handmodel import (
+    ATTACHMENT_KEYPOINTS, N_SEGMENTS, ROOT_SEGMENTS, SEGMENT_NAMES, SEGMENT_PARENT, angles_to_dict,
+)
 from .kinematics import forward_kinematics, inverse_kinematics, keypoints_from_segments
 
 #: the segments with an observation model (all phalanges; the palm has none, thesis 4.3.1)
@@ -798,7 +800,7 @@ class HandTracker:
         margin = self.settings.data_icp_margin
         if margin is not None:
             palm = self.current[0]
-            top = float(np.min(self.anatomy.rest_keypoints[[5, 9, 13, 17], 1])) + margin
+            top = float(np.min(self.anatomy.rest_keypoints[ATTACHMENT_KEYPOINTS[1:], 1])) + margin
 
             def palm_region(points):
                 y = (points - palm[:3, 3]) @ palm[:3, 1]
@@ -883,7 +885,7 @@ class HandTracker:
 
         local = (points - palm_pose[:3, 3]) @ palm_pose[:3, :3]
         proximal = ROOT_SEGMENTS[1:]                         # index, middle, ring, little
-        knuckles = self.anatomy.rest_keypoints[[5, 9, 13, 17], :2]
+        knuckles = self.anatomy.rest_keypoints[ATTACHMENT_KEYPOINTS[1:], :2]     # the four MCPs
         top = knuckles[:, 1] + np.array([PROXIMAL_START[s] for s in proximal]) * self.anatomy.segment_lengths[proximal]
         finger = np.argmin(np.abs(local[:, :1] - knuckles[None, :, 0]), axis=1)
         return (local[:, 1] > knuckles[finger, 1] - KNUCKLE_BAND_BELOW) & (local[:, 1] < top[finger])
