@@ -833,14 +833,14 @@ def test_a_prior_acting_replaces_the_hold(hidden_fingers, tmp_path):
     assert not np.allclose(tracks[False, "none"], tracks[True, "none"])
 
 
-def _tracker_after_first_frame(path, **settings):
+def _tracker_after_first_frame(path, settings=None):
     """A HandTracker on ``path`` that has tracked its first frame (initial keypoints, template)."""
     from core.handtracking import HandTracker, initial_state
 
     with open_recording(path) as rec:
         first = rec.frame(0)
         anatomy, initial = initial_state(first.hand_keypoints, rec.hand_side)
-        tracker = HandTracker(anatomy, initial, rec.calibration.K, rec.calibration.shape, HandTrackSettings(**settings))
+        tracker = HandTracker(anatomy, initial, rec.calibration.K, rec.calibration.shape, settings or HandTrackSettings())
         tracker.step(np.asarray(first.depth, dtype=float), frame_skin(first, 0.15, color_first=True))
     return tracker
 
@@ -880,7 +880,7 @@ def test_the_knuckles_are_released_only_with_hidden_fingers_and_a_seen_palm(fist
     released = tracker._released_knuckles(palm, template, seen)
     assert released is not None and np.array_equal(released, in_band) and 0 < released.sum() < len(template)
     assert tracker._released_knuckles(palm, template, seen[in_band]) is None     # only the band seen
-    off = _tracker_after_first_frame(fist, knuckle_release=False)
+    off = _tracker_after_first_frame(fist, HandTrackSettings(knuckle_release=False))
     off.fingers_behind_object = 1.0
     assert off._released_knuckles(palm, template, seen) is None
 
@@ -895,7 +895,7 @@ def test_released_knuckles_hold_the_palm_behind_hidden_fingers(hidden_fingers):
 
     moves = {}
     for release in (False, True):
-        tracker = _tracker_after_first_frame(hidden_fingers, knuckle_release=release)
+        tracker = _tracker_after_first_frame(hidden_fingers, HandTrackSettings(knuckle_release=release))
         with open_recording(hidden_fingers) as rec:
             second = rec.frame(1)
             tracker.step(np.asarray(second.depth, dtype=float), frame_skin(second, 0.15, color_first=True))
@@ -910,13 +910,9 @@ def test_resuming_from_the_true_past_tracks_the_next_frame_near_the_truth(fist):
     """``HandTracker.resume`` hands the tracker the poses of the last two frames (here the
     capture's ground truth, which the tracker never read) and the last frame's data: it goes on
     from exactly those, and the next frame lands near the truth."""
-    from core.handtracking import HandTracker, initial_state
-
+    tracker = _tracker_after_first_frame(fist, FAST)
+    anatomy = tracker.anatomy
     with open_recording(fist) as rec:
-        first = rec.frame(0)
-        anatomy, initial = initial_state(first.hand_keypoints, rec.hand_side)
-        tracker = HandTracker(anatomy, initial, rec.calibration.K, rec.calibration.shape, FAST)
-        tracker.step(np.asarray(first.depth, dtype=float), frame_skin(first, 0.15, color_first=True))
         before, last, frame = rec.frame(4), rec.frame(5), rec.frame(6)
         given = last.hand_segments.copy()
         tracker.resume(before.hand_segments, given, np.asarray(last.depth, dtype=float),
