@@ -46,7 +46,9 @@ def cmd_track(args) -> int:
             raise InvalidInputError(f"{args.output}: would overwrite the track it resumes from; choose "
                                     f"another -o")
         resume = read_resume(args.resume, args.recording, start)
-    options = {"samples": args.samples, "stride": args.stride, "passes": args.passes}
+    options = {"samples": args.samples, "stride": args.stride}
+    if args.passes is not None:
+        options["passes"] = args.passes
     if args.levels is not None:
         options["levels"] = args.levels
     if args.sigma_obs is not None:
@@ -151,9 +153,10 @@ def add_commands(sub) -> None:
     p.add_argument("--levels", type=int, default=None,
                    help="hierarchy levels per frame (default 15; the thesis uses 10)")
     p.add_argument("--stride", type=int, default=1, help="pixel stride of the model patches (default 1)")
-    p.add_argument("--passes", type=int, choices=(1, 2), default=1,
-                   help="2: a second pass back over the frames, each predicted from the middle of its "
-                        "neighbours (less lag and jitter on fast motion; twice the time; default 1)")
+    p.add_argument("--passes", type=int, choices=(1, 2), default=None,
+                   help="2 (the default): a second pass back over the frames, each predicted from the middle "
+                        "of its neighbours (less lag and jitter on fast motion, about 1.5 times the time); "
+                        "1: one pass forward")
     p.add_argument("--sigma-obs", type=float, default=None, metavar="MM",
                    help="accuracy of the range data in mm (the likelihood's sigma_obs)")
     p.add_argument("--prior", metavar="PRIOR.npz",

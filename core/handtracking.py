@@ -319,12 +319,28 @@ class HandTrackSettings:
         estimate of the frame after and the first pass's estimate of the frame before; the ICP
         and the levels then run as usual. Extrapolating the last step carries its noise on
         amplified and lags a closing hand; the middle of the two neighbours does neither. The
-        result is the second pass's, in twice the time. Measured, 320x240, mean frame error,
+        result is the second pass's. Measured, 320x240, mean frame error,
         mm (docs/tracking.md): fist seeds 0 / 1 / 2 2.53 / 2.49 / 2.54 -> 2.17 / 2.08 / 2.15,
         occlusion level 0 1.00 -> 0.95, cup / phone / camera 7.56 / 3.64 / 5.66 -> 7.36 / 3.57 /
         5.65; but occlusion level 4 (seeds 0-2) 3.06 / 3.11 / 3.28 -> 3.30 / 3.43 / 3.54: the
         second pass starts where the first ended, and a palm that slid along its hidden fingers
-        stays slid. So 1 is the default
+        stays slid (so 1 was the default). Measured again 2026-12-24 with the knuckles' release (``knuckle_release``),
+        that slide gone: the second pass gains on all ten sequences (level 4 2.00 / 2.09 / 1.97 ->
+        1.77 / 1.88 / 1.74). With ``backward_levels`` 7 it keeps that gain in about 1.5 times one
+        pass's time (all 15 levels: twice), so 2 is the default now
+    backward_levels : how many levels the second pass runs a frame (at most ``levels``): the last
+        ones of the schedule (the kernels start at ``shrink`` ** (levels - backward_levels) of the first
+        level's ranges; ours). Its prediction, the middle of two estimates, is nearer than the
+        first pass's extrapolation. Measured, 320x240, mean frame error, mm (ten sequences,
+        docs/tracking.md "A shorter second pass"): all 15: fist 2.17 / 2.08 / 2.15, level 4 1.77 /
+        1.88 / 1.74, cup / phone / camera 7.36 / 3.57 / 5.65; the last 7: 2.21 / 2.14 / 2.21, 1.76 /
+        1.89 / 1.75, 7.49 / 3.59 / 5.68; the last 4: 2.29 / 2.22 / 2.27, 1.77 / 1.92 / 1.76, 7.61 /
+        3.63 / 5.72
+    blas_threads : OpenBLAS threads while ``track_recording`` runs (``core.threads``; None: as the
+        caller has them). The tracker's matrix products are small (16 x 64 samples), and on this
+        2-core machine OpenBLAS's second thread only spins: 40 fist frames at 320x240, whole
+        process (farm-bench, medians of 3 runs), 17.5 s wall and 33.2 s CPU with 2 threads, 14.0 s
+        and 14.0 s with 1
     seed : the random generator's seed (results are reproducible)
     """
 
@@ -360,7 +376,9 @@ class HandTrackSettings:
     coverage_radius: float = 0.02
     hold: bool = True
     knuckle_release: bool = True
-    passes: int = 1
+    passes: int = 2
+    backward_levels: int = 7
+    blas_threads: int | None = 1
     seed: int = 0
 
     def __post_init__(self):
@@ -371,6 +389,15 @@ class HandTrackSettings:
         if self.passes not in (1, 2) or isinstance(self.passes, bool):
             raise InvalidInputError(f"tracker setting passes must be 1 or 2 (a second pass back over the "
                                     f"frames), not {self.passes!r}")
+        if (isinstance(self.backward_levels, bool) or not isinstance(self.backward_levels, (int, np.integer))
+                or self.backward_levels < 1):
+            raise InvalidInputError(f"tracker setting backward_levels must be a whole number >= 1, "
+                                    f"not {self.backward_levels!r}")
+        if self.blas_threads is not None and (isinstance(self.blas_threads, bool)
+                                              or not isinstance(self.blas_threads, (int, np.integer))
+                                              or self.blas_threads < 1):
+            raise InvalidInputError(f"tracker setting blas_threads must be a whole number >= 1 or None, "
+                                    f"not {self.blas_threads!r}")
         if self.keep > self.samples:
             raise InvalidInputError(f"tracker setting keep ({self.keep}) cannot exceed samples ({self.samples})")
         if not 0.0 < self.skin_theta < 1.0:
@@ -753,6 +780,9 @@ class HandTracker:
         relative = halfway_poses(_relative_to_parents(self.current), _relative_to_parents(beyond))
         return _down_the_tree(halfway_poses(self.current[:1], beyond[:1])[0], relative)
 
+    #: the first level of every frame's schedule (``level_scale``): 0, or the second pass's start
+    first_level = 0
+
     def backward_tracker(self, depth: np.ndarray, skin: np.ndarray) -> "HandTracker":
         """A tracker for the second pass (``HandTrackSettings.passes``): it goes back over the
         frames from this one's last estimate, whose frame's ``depth`` (H, W) metres and ``skin``
@@ -765,6 +795,9 @@ class HandTracker:
         back = copy.copy(self)
         back.rng = np.random.default_rng(self.settings.seed)
         back.prior_used, back.warnings = [], []
+        # the middle of two neighbours is a nearer prediction than the velocity's: the second
+        # pass samples only the finer end of the levels' schedule (``backward_levels``)
+        back.first_level = max(0, self.settings.levels - self.settings.backward_levels)
         back.resume(self.current, self.current, depth, skin)
         return back
 
@@ -1011,7 +1044,7 @@ class HandTracker:
         n = s.samples
         hand_points = self._hand_data(observation, predicted[0]) if s.coverage_weight > 0 else None
         current = predicted             # the estimate the data points are assigned by
-        for level in range(s.levels):
+        for level in range(self.first_level, s.levels):
             scale = level_scale(level, s.levels, s.shrink)
             samples = np.stack([sample_around(kernels[i], self.ranges[i].scaled(scale), n, self.rng)
                                 for i in range(N_SEGMENTS)])                    # (16, N, 4, 4)
@@ -1299,10 +1332,21 @@ def track_recording(path, settings: HandTrackSettings | None = None, init_keypoi
     resume : None, or a :class:`TrackResume`: go on from given poses of the two frames before
         ``start`` (e.g. corrected ones) with their hand, instead of fitting keypoints of
         ``start`` (``HandTracker.resume``; the palm template is made from frame ``start`` - 1)
+
+    Every step runs with ``settings.blas_threads`` BLAS threads (``core.threads.limited``).
     """
-    from .recording import open_recording
+    from .threads import limited
 
     settings = settings or HandTrackSettings()
+    return (yield from limited(_track_recording(path, settings, init_keypoints, start, stop, out_path, sink,
+                                                prior, object_path, resume), settings.blas_threads))
+
+
+def _track_recording(path, settings: HandTrackSettings, init_keypoints, start, stop, out_path, sink, prior,
+                     object_path, resume):
+    """The job of :func:`track_recording` (its arguments), run with ``settings.blas_threads``."""
+    from .recording import open_recording
+
     if resume is not None and init_keypoints is not None:
         raise InvalidInputError("give the keypoints to start from or the poses to resume from, not both")
     result = sink if sink is not None else HandTrackResult()

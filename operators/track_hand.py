@@ -81,11 +81,11 @@ class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
                 "Go on from the rig's pose on the two frames before Start (e.g. after correcting a frame "
                 "where tracking went wrong); the new Action keeps the rig's keys before Start and after End")),
         default='KEYPOINTS')
-    backward_pass: BoolProperty(name="Second Pass Backward", default=False,
+    backward_pass: BoolProperty(name="Second Pass Backward", default=True,
                                 description="Track the frames once more from the last to the first, "
                                             "each predicted from the middle of its neighbours: less lag "
-                                            "and jitter on fast motion, twice the time (Esc during it "
-                                            "keeps the whole first pass)")
+                                            "and jitter on fast motion, about 1.5 times the time (Esc "
+                                            "during it keeps the whole first pass)")
     stride: IntProperty(name="Pixel Stride", default=1, min=1, max=8,
                         description="Compare every n-th depth pixel in x and y (2 is about four times "
                                     "faster)")

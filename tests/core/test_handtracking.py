@@ -26,7 +26,7 @@ from core.synth import synth_capture
 
 ROOT = Path(__file__).resolve().parents[2]
 LAUNCHER = ROOT / ".venv" / "bin" / "hoi"
-FAST = HandTrackSettings(samples=32, levels=6)
+FAST = HandTrackSettings(samples=32, levels=6, passes=1)
 
 
 def hoi(*args):
@@ -84,7 +84,7 @@ def test_a_shifted_start_is_pulled_back_to_the_data(fist):
 
 def test_the_result_recording_and_eval(fist, tmp_path):
     out = tmp_path / "track.mcap"
-    result = run(track_recording(fist, HandTrackSettings(samples=16, levels=2), stop=3, out_path=out))
+    result = run(track_recording(fist, HandTrackSettings(samples=16, levels=2, passes=1), stop=3, out_path=out))
     with open_recording(out) as rec:
         assert rec.frame_count == 3 and rec.ground_truth is False
         for topic in ("/hand/segments", "/hand/keypoints", "/hand/joints", "/hand/tracking"):
@@ -140,7 +140,7 @@ def test_no_initial_keypoints_says_how_to_give_them(fist, tmp_path):
     # the keypoints from a file instead
     init = tmp_path / "init.json"
     init.write_text(json.dumps({"keypoints": truth(fist, 1)[0].tolist()}))
-    result = run(track_recording(bare, HandTrackSettings(samples=16, levels=2),
+    result = run(track_recording(bare, HandTrackSettings(samples=16, levels=2, passes=1),
                                  init_keypoints=read_init_keypoints(init), stop=2))
     assert len(result) == 2
 
@@ -167,7 +167,7 @@ def test_frames_without_skin_keep_the_prediction(fist, tmp_path):
     path = rewrite(fist, tmp_path / "blue.mcap", blue)
     # no velocity: the prediction of a frame is the last estimate, so "keeps its prediction"
     # means the segments stay where frame 1 left them
-    result = run(track_recording(path, HandTrackSettings(samples=32, levels=6, velocity=0.0), stop=5))
+    result = run(track_recording(path, HandTrackSettings(samples=32, levels=6, velocity=0.0, passes=1), stop=5))
     poses = result.segment_array()
     assert np.all(np.isfinite(poses)) and np.all(np.isfinite(np.array(result.occluded)))
     drift = np.linalg.norm(poses[2:, :, :3, 3] - poses[1, :, :3, 3], axis=-1)
@@ -199,7 +199,7 @@ def test_nan_and_infinite_depth(fist, tmp_path):
 
 def test_the_sink_keeps_frames_of_a_stopped_job(fist):
     sink = HandTrackResult()
-    job = track_recording(fist, HandTrackSettings(samples=8, levels=1), sink=sink)
+    job = track_recording(fist, HandTrackSettings(samples=8, levels=1, passes=1), sink=sink)
     assert next(job) == (0, 8, "initialising from frame 0")     # progress before the first frame
     next(job), next(job)
     job.close()
@@ -212,7 +212,8 @@ def test_the_sink_keeps_frames_of_a_stopped_job(fist):
     ({"palm_range_scale": 0.0}, "palm_range_scale"), ({"coverage_weight": -1.0}, "coverage_weight"),
     ({"coverage_radius": 0.0}, "coverage_radius"), ({"hold": "yes"}, "hold"),
     ({"knuckle_release": 1}, "knuckle_release"),
-    ({"contact_terms": 1}, "contact_terms"),
+    ({"contact_terms": 1}, "contact_terms"), ({"backward_levels": 0}, "backward_levels"),
+    ({"blas_threads": 0}, "blas_threads"), ({"blas_threads": True}, "blas_threads"),
 ])
 def test_settings_are_checked(options, message):
     with pytest.raises(InvalidInputError, match=message):
@@ -300,6 +301,46 @@ def test_a_second_pass_goes_back_over_the_frames(fist):
     np.testing.assert_array_equal(sink.segment_array(), one.segment_array())
     with pytest.raises(InvalidInputError, match="passes must be 1 or 2"):
         HandTrackSettings(passes=3)
+
+
+def test_the_second_pass_runs_the_fine_end_of_the_levels(fist, monkeypatch):
+    """The second pass samples only the last ``backward_levels`` levels of each frame's schedule
+    (its first kernels at shrink ** (levels - backward_levels)); the first pass all of them.
+    More levels than there are run all (the clamp), and the default tracks twice."""
+    import core.handtracking as handtracking
+
+    scales = []
+    real = handtracking.HandTracker.step
+
+    def step(self, *args, **kwargs):
+        scales.append(self.first_level)
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(handtracking.HandTracker, "step", step)
+    settings = HandTrackSettings(samples=8, levels=5, backward_levels=2, passes=2)
+    run(track_recording(fist, settings, stop=4))
+    assert scales == [0, 0, 0, 0, 3, 3, 3]          # four frames forward, three back
+    scales.clear()
+    run(track_recording(fist, HandTrackSettings(samples=8, levels=3, backward_levels=7, passes=2), stop=3))
+    assert scales == [0, 0, 0, 0, 0]
+    assert HandTrackSettings().passes == 2 and HandTrackSettings().backward_levels < HandTrackSettings().levels
+
+
+def test_tracking_runs_with_its_blas_threads_and_gives_them_back(fist, monkeypatch):
+    """Every step of ``track_recording`` runs with ``blas_threads`` (core.threads), the caller's
+    count restored after; None leaves the threads alone; the result does not depend on it."""
+    import core.threads as threads
+
+    calls = []
+    monkeypatch.setattr(threads, "set_blas_threads", lambda n: calls.append(n) or {})
+    monkeypatch.setattr(threads, "get_blas_threads", lambda: {"lib": 2})
+    one = run(track_recording(fist, HandTrackSettings(samples=8, levels=2, passes=1, blas_threads=1), stop=3))
+    assert calls and set(calls) == {1}
+    calls.clear()
+    untouched = run(track_recording(fist, HandTrackSettings(samples=8, levels=2, passes=1, blas_threads=None),
+                                    stop=3))
+    assert calls == []
+    np.testing.assert_array_equal(one.segment_array(), untouched.segment_array())
 
 
 # ---------------------------------------------------------------------------
@@ -390,7 +431,7 @@ def test_a_prior_keeps_hidden_phalanges_out_of_its_object(fist, tmp_path):
     surface = ObjectSurface(*cube)
     depth = {}
     for terms in (False, True):
-        result = run(track_recording(path, HandTrackSettings(contact_terms=terms), stop=6, prior=prior))
+        result = run(track_recording(path, HandTrackSettings(contact_terms=terms, passes=1), stop=6, prior=prior))
         assert all(result.prior_used) and not result.warnings
         depth[terms] = penetration_depth(surface, anatomy, 6, result.segment_array()[2:, 6])
     assert depth[False].min() > 0.003, depth                      # the prior's hand, in the cube
@@ -419,7 +460,7 @@ def test_a_prior_attracts_distal_phalanges_to_its_contacts(fist, tmp_path):
     prior = build_prior([sequence], mesh=triangle)
     moved = {}
     for terms in (False, True):
-        result = run(track_recording(path, HandTrackSettings(contact_terms=terms), stop=6, prior=prior))
+        result = run(track_recording(path, HandTrackSettings(contact_terms=terms, passes=1), stop=6, prior=prior))
         assert all(result.prior_used)
         tips = np.array([keypoints_from_segments(anatomy, p)[FINGERTIP_KEYPOINTS[1]] for p in result.segment_array()])
         moved[terms] = (tips[-1] - tip) @ (target - tip) / 0.008        # metres toward the contacts
@@ -766,7 +807,7 @@ def test_hidden_fingers_keep_their_joints(hidden_fingers):
     3.6 against 4.3 mm with 15 levels, as the fingers have not curled yet)."""
     errors = {}
     for hold in (False, True):
-        result = run(track_recording(hidden_fingers, HandTrackSettings(hold=hold)))
+        result = run(track_recording(hidden_fingers, HandTrackSettings(hold=hold, passes=1)))
         est = segment_endpoints(result.segment_array(), result.anatomy.segment_lengths)
         e = segment_errors(est, keypoint_endpoints(truth(hidden_fingers, len(result))))
         errors[hold] = float(e[4:, [5, 6, 8, 9, 11, 12]].mean())          # index, middle, ring ip and dp
@@ -794,7 +835,7 @@ def test_a_held_phalanx_keeps_the_predicted_joint_exactly(hidden_fingers, monkey
             predictions.append(original(self, observation, beyond))
             return predictions[-1]
         monkeypatch.setattr(HandTracker, "predict", predict)
-        result = run(track_recording(hidden_fingers, HandTrackSettings(hold=hold), stop=4))
+        result = run(track_recording(hidden_fingers, HandTrackSettings(hold=hold, passes=1), stop=4))
         monkeypatch.undo()
         gap = np.array([np.abs(relative(est) - relative(pred)).max()
                         for est, pred in zip(result.segment_array(), predictions)])
