@@ -198,14 +198,14 @@ def run():
                          f"({corrected} frames corrected) and tracked on from them (Start From: Rig's Pose)",
                          "(the thesis's sequence: mean 1.04 mm)", _mm(errors)))
 
-        # one pass forward only (HandTrackSettings.passes = 1; the default adds a second pass back
-        # over the frames, each predicted from the middle of its neighbours): what the second buys
-        one_pass = HandTrackSettings(passes=1)
+        # a second pass back over the frames (HandTrackSettings.passes = 2, ours): each frame
+        # predicted from the middle of its neighbours instead of the velocity
+        two_passes = HandTrackSettings(passes=2)
         for name in ("640x480", "320x240"):
             capture = tmp / f"fist_{name}.mcap"
-            _, evaluation, seconds = _track(capture, one_pass, out=tmp / "one_pass.mcap")
-            rows.append((f"`fist` {fist_frames} frames at {name}, one pass forward only (`--passes 1`)",
-                         "(the thesis's sequence: mean 1.04 mm; two passes above)",
+            _, evaluation, seconds = _track(capture, two_passes, out=tmp / "two_passes.mcap")
+            rows.append((f"`fist` {fist_frames} frames at {name}, a second pass backward (`--passes 2`)",
+                         "(the thesis's sequence: mean 1.04 mm; one pass above)",
                          _mm(evaluation.errors) + f"; {seconds:.3f} s a frame"))
 
         # occlusion levels 0-6 (figures 4.11, 4.12), at 320x240 and at the thesis's 640x480
@@ -229,8 +229,8 @@ def run():
             rows.append((f"`occlusion` {name}: worst median of levels 0-4 / level 0", "<= 1.2",
                          f"{worst / base:.2f}" + (", met" if met else ", MISSED")))
         capture = tmp / "occlusion_4_320x240.mcap"
-        _, evaluation, _ = _track(capture, one_pass, out=tmp / "one_pass.mcap")
-        rows.append(("`occlusion` level 4, one pass forward only (`--passes 1`)", "(two passes above)",
+        _, evaluation, _ = _track(capture, two_passes, out=tmp / "two_passes.mcap")
+        rows.append(("`occlusion` level 4, a second pass backward (`--passes 2`)", "(one pass above)",
                      _mm(evaluation.errors)))
 
         # the object samples, with the settings tuned on fist only

@@ -154,9 +154,8 @@ def add_commands(sub) -> None:
                    help="hierarchy levels per frame (default 15; the thesis uses 10)")
     p.add_argument("--stride", type=int, default=1, help="pixel stride of the model patches (default 1)")
     p.add_argument("--passes", type=int, choices=(1, 2), default=None,
-                   help="2 (the default): a second pass back over the frames, each predicted from the middle "
-                        "of its neighbours (less lag and jitter on fast motion, about 1.5 times the time); "
-                        "1: one pass forward")
+                   help="2: a second pass back over the frames, each predicted from the middle of its "
+                        "neighbours (less lag and jitter on fast motion, about 1.5 times the time); default 1")
     p.add_argument("--sigma-obs", type=float, default=None, metavar="MM",
                    help="accuracy of the range data in mm (the likelihood's sigma_obs)")
     p.add_argument("--prior", metavar="PRIOR.npz",

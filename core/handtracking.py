@@ -324,10 +324,12 @@ class HandTrackSettings:
         occlusion level 0 1.00 -> 0.95, cup / phone / camera 7.56 / 3.64 / 5.66 -> 7.36 / 3.57 /
         5.65; but occlusion level 4 (seeds 0-2) 3.06 / 3.11 / 3.28 -> 3.30 / 3.43 / 3.54: the
         second pass starts where the first ended, and a palm that slid along its hidden fingers
-        stays slid (so 1 was the default). Measured again 2026-12-24 with the knuckles' release (``knuckle_release``),
+        stays slid. Measured again 2026-12-24 with the knuckles' release (``knuckle_release``),
         that slide gone: the second pass gains on all ten sequences (level 4 2.00 / 2.09 / 1.97 ->
-        1.77 / 1.88 / 1.74). With ``backward_levels`` 7 it keeps that gain in about 1.5 times one
-        pass's time (all 15 levels: twice), so 2 is the default now
+        1.77 / 1.88 / 1.74), and with ``backward_levels`` 7 it keeps that gain in about 1.5 times
+        one pass's time (all 15 levels: twice). 1 stays the default: on the benchmark's run of that
+        day (a slow phase of the machine) two passes took 0.62 s a frame at 320x240 against one
+        pass's 0.40, over the issue's 0.5 s
     backward_levels : how many levels the second pass runs a frame (at most ``levels``): the last
         ones of the schedule (the kernels start at ``shrink`` ** (levels - backward_levels) of the first
         level's ranges; ours). Its prediction, the middle of two estimates, is nearer than the
@@ -376,7 +378,7 @@ class HandTrackSettings:
     coverage_radius: float = 0.02
     hold: bool = True
     knuckle_release: bool = True
-    passes: int = 2
+    passes: int = 1
     backward_levels: int = 7
     blas_threads: int | None = 1
     seed: int = 0

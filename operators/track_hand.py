@@ -81,7 +81,7 @@ class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
                 "Go on from the rig's pose on the two frames before Start (e.g. after correcting a frame "
                 "where tracking went wrong); the new Action keeps the rig's keys before Start and after End")),
         default='KEYPOINTS')
-    backward_pass: BoolProperty(name="Second Pass Backward", default=True,
+    backward_pass: BoolProperty(name="Second Pass Backward", default=False,
                                 description="Track the frames once more from the last to the first, "
                                             "each predicted from the middle of its neighbours: less lag "
                                             "and jitter on fast motion, about 1.5 times the time (Esc "

@@ -17,7 +17,7 @@ from tests.blender.ui_stubs import Context
 pytestmark = pytest.mark.blender
 
 FRAMES = 4
-FAST = dict(samples=8, levels=2, backward_pass=False)   # one pass: the second is its own test
+FAST = dict(samples=8, levels=2, backward_pass=False)   # one pass (the default): the second is its own test
 WORLD_FROM_OPENCV = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0], [0, -1.0, 0, 0], [0, 0, 0, 1.0]])
 
 
@@ -158,10 +158,10 @@ def test_background_run_writes_a_new_action_and_keeps_the_old_one(rig, spy, caps
     assert action_frames(rig).tolist() == [1.0, 2.0]
 
 
-def test_a_second_pass_backward_is_the_default_and_counted(rig, spy, capsys):
+def test_a_second_pass_backward_is_asked_for_and_counted(rig, spy, capsys):
     from hoi_animator.hoi_addon.actions import action_frames
 
-    assert bpy.ops.hoi.track_hand(samples=8, levels=2) == {'FINISHED'}
+    assert bpy.ops.hoi.track_hand(samples=8, levels=2, backward_pass=True) == {'FINISHED'}
     (call,) = spy
     assert call.args[1].passes == 2 and call.result.frames == [0, 1, 2, 3]
     assert action_frames(rig).tolist() == [1.0, 2.0, 3.0, 4.0]

@@ -306,7 +306,7 @@ def test_a_second_pass_goes_back_over_the_frames(fist):
 def test_the_second_pass_runs_the_fine_end_of_the_levels(fist, monkeypatch):
     """The second pass samples only the last ``backward_levels`` levels of each frame's schedule
     (its first kernels at shrink ** (levels - backward_levels)); the first pass all of them.
-    More levels than there are run all (the clamp), and the default tracks twice."""
+    More levels than there are run all (the clamp)."""
     import core.handtracking as handtracking
 
     scales = []
@@ -323,7 +323,7 @@ def test_the_second_pass_runs_the_fine_end_of_the_levels(fist, monkeypatch):
     scales.clear()
     run(track_recording(fist, HandTrackSettings(samples=8, levels=3, backward_levels=7, passes=2), stop=3))
     assert scales == [0, 0, 0, 0, 0]
-    assert HandTrackSettings().passes == 2 and HandTrackSettings().backward_levels < HandTrackSettings().levels
+    assert HandTrackSettings().backward_levels < HandTrackSettings().levels
 
 
 def test_tracking_runs_with_its_blas_threads_and_gives_them_back(fist, monkeypatch):
