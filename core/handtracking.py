@@ -340,9 +340,10 @@ class HandTrackSettings:
         3.63 / 5.72
     blas_threads : OpenBLAS threads while ``track_recording`` runs (``core.threads``; None: as the
         caller has them). The tracker's matrix products are small (16 x 64 samples), and on this
-        2-core machine OpenBLAS's second thread only spins: 40 fist frames at 320x240, whole
-        process (farm-bench, medians of 3 runs), 17.5 s wall and 33.2 s CPU with 2 threads, 14.0 s
-        and 14.0 s with 1
+        2-core machine OpenBLAS's second thread mostly spins: 40 fist frames at 320x240, whole
+        process (farm-bench, three paired runs, medians), this setting against None: 0.98 of the
+        wall time and 0.53 of the CPU time (33.2 s CPU, 13.4 s of it system, with two threads).
+        The other core stays free (Blender's interface, a second job); the errors are the same
     seed : the random generator's seed (results are reproducible)
     """
 
