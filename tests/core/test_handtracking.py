@@ -309,20 +309,20 @@ def test_the_second_pass_runs_the_fine_end_of_the_levels(fist, monkeypatch):
     More levels than there are run all (the clamp)."""
     import core.handtracking as handtracking
 
-    scales = []
+    first_levels = []
     real = handtracking.HandTracker.step
 
     def step(self, *args, **kwargs):
-        scales.append(self.first_level)
+        first_levels.append(self.first_level)
         return real(self, *args, **kwargs)
 
     monkeypatch.setattr(handtracking.HandTracker, "step", step)
     settings = HandTrackSettings(samples=8, levels=5, backward_levels=2, passes=2)
     run(track_recording(fist, settings, stop=4))
-    assert scales == [0, 0, 0, 0, 3, 3, 3]          # four frames forward, three back
-    scales.clear()
+    assert first_levels == [0, 0, 0, 0, 3, 3, 3]          # four frames forward, three back
+    first_levels.clear()
     run(track_recording(fist, HandTrackSettings(samples=8, levels=3, backward_levels=7, passes=2), stop=3))
-    assert scales == [0, 0, 0, 0, 0]
+    assert first_levels == [0, 0, 0, 0, 0]
     assert HandTrackSettings().backward_levels < HandTrackSettings().levels
 
 
