@@ -156,6 +156,7 @@ from .handmodel import (
     ATTACHMENT_KEYPOINTS, N_SEGMENTS, ROOT_SEGMENTS, SEGMENT_NAMES, SEGMENT_PARENT, angles_to_dict,
 )
 from .kinematics import forward_kinematics, inverse_kinematics, keypoints_from_segments
+from .threads import check_thread_count
 
 #: the segments with an observation model (all phalanges; the palm has none, thesis 4.3.1)
 PHALANGES = np.arange(1, N_SEGMENTS)
@@ -396,11 +397,7 @@ class HandTrackSettings:
                 or self.backward_levels < 1):
             raise InvalidInputError(f"tracker setting backward_levels must be a whole number >= 1, "
                                     f"not {self.backward_levels!r}")
-        if self.blas_threads is not None and (isinstance(self.blas_threads, bool)
-                                              or not isinstance(self.blas_threads, (int, np.integer))
-                                              or self.blas_threads < 1):
-            raise InvalidInputError(f"tracker setting blas_threads must be a whole number >= 1 or None, "
-                                    f"not {self.blas_threads!r}")
+        check_thread_count(self.blas_threads, "tracker setting blas_threads")
         if self.keep > self.samples:
             raise InvalidInputError(f"tracker setting keep ({self.keep}) cannot exceed samples ({self.samples})")
         if not 0.0 < self.skin_theta < 1.0:

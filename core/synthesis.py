@@ -134,6 +134,7 @@ from .interpolation import blended_transition, sqrt_interpolation, sqrt_pose_int
 from .jobs import run_with
 from .kinematics import HandPose, forward_kinematics, limit_excess
 from .objectstates import StateSettings, Transition, motion
+from .threads import check_thread_count
 
 POINT_ROUND = 1e-4          # metres: cache keys round the wish points to 0.1 mm
 LIFT_LEAD_S = 0.4           # seconds: a replay leaving a contact key lifts the wished fingers over twice this
@@ -293,11 +294,7 @@ class SynthesisSettings:
     blas_threads: int | None = 1
 
     def __post_init__(self):
-        if self.blas_threads is not None and (isinstance(self.blas_threads, bool) or
-                                              not isinstance(self.blas_threads, (int, np.integer))
-                                              or self.blas_threads < 1):
-            raise InvalidInputError(f"synthesis setting blas_threads must be a whole number >= 1 or None, "
-                                    f"not {self.blas_threads!r}")
+        check_thread_count(self.blas_threads, "synthesis setting blas_threads")
         if not isinstance(self.grasp, GraspSettings):
             raise InvalidInputError(f"synthesis setting grasp must be a GraspSettings, not {type(self.grasp).__name__}")
         if self.time_scale not in ("duration", "none"):

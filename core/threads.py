@@ -15,6 +15,7 @@ one (``benchmarks/bench_synthesis.py``).
 from __future__ import annotations
 
 import ctypes
+import numbers
 import os
 import sys
 from contextlib import contextmanager
@@ -82,6 +83,13 @@ def set_blas_threads(count: int) -> dict:
     return out
 
 
+def check_thread_count(value, what: str) -> None:
+    """Refuse a BLAS thread count setting (``what`` names it in the message) that is neither None
+    nor a whole number >= 1."""
+    if value is not None and (isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1):
+        raise InvalidInputError(f"{what} must be a whole number >= 1 or None, not {value!r}")
+
+
 @contextmanager
 def blas_threads(count: int | None):
     """Run the block with ``count`` BLAS threads, then restore each library's own count.
@@ -112,4 +120,4 @@ def limited(generator, count: int | None):
         yield item
 
 
-__all__ = ["BLAS_CALLS", "blas_libraries", "get_blas_threads", "set_blas_threads", "blas_threads", "limited"]
+__all__ = ["BLAS_CALLS", "blas_libraries", "check_thread_count", "get_blas_threads", "set_blas_threads", "blas_threads", "limited"]
