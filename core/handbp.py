@@ -65,6 +65,20 @@ SIGMA_ANGLE = float(np.radians(SOFT_LIMIT_SIGMA_DEG))
 CHILDREN = tuple(tuple(int(c) for c in np.flatnonzero(SEGMENT_PARENT == s)) for s in range(N_SEGMENTS))
 
 
+def _depth_groups() -> tuple:
+    """The segments below the palm grouped by their depth in the tree, root side first
+    ((5 proximal segments), (5 middle), (5 distal)): one depth's messages do not depend on each
+    other, so the stacked belief propagation computes each group's in one pass."""
+    depth = np.zeros(N_SEGMENTS, dtype=int)
+    for s in range(1, N_SEGMENTS):          # parents come before their children
+        depth[s] = depth[SEGMENT_PARENT[s]] + 1
+    return tuple(np.flatnonzero(depth == d) for d in range(1, depth.max() + 1))
+
+
+#: segments by depth below the palm (see ``_depth_groups``)
+DEPTH_GROUPS = _depth_groups()
+
+
 def _check_poses(poses, what: str) -> np.ndarray:
     poses = np.asarray(poses, dtype=float)
     if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) == 0:
@@ -105,6 +119,33 @@ def edge_log_compatibility(anatomy: Anatomy, child: int, parent_poses: np.ndarra
     child = int(child)
     parent_poses = _check_poses(parent_poses, f"poses of {SEGMENT_NAMES[SEGMENT_PARENT[child]]}")
     child_poses = _check_poses(child_poses, f"poses of {SEGMENT_NAMES[child]}")
+    sigma_angle, angle_dtype = _check_sigmas(sigma_prox, sigma_angle, angle_dtype)
+    return _log_compatibilities(anatomy, np.array([child]), parent_poses[None], child_poses[None],
+                                sigma_prox, sigma_angle, angle_dtype)[0]
+
+
+def stacked_log_compatibilities(anatomy: Anatomy, samples: np.ndarray, sigma_prox: float = SIGMA_PROX,
+                                sigma_angle=SIGMA_ANGLE, angle_dtype=np.float32) -> np.ndarray:
+    """log psi of all 15 edges at once for N samples of every segment (the tracker's case).
+
+    samples : (16, N, 4, 4) segment-to-camera samples, metres
+    Returns (15, N, N): entry s - 1 is ``edge_log_compatibility(anatomy, s,
+    samples[SEGMENT_PARENT[s]], samples[s], ...)`` (the same arithmetic, the 15 edges in one
+    pass: at the tracker's N = 64 the per-edge calls spend most of their time in numpy's
+    per-call overhead).
+    """
+    samples = np.asarray(samples, dtype=float)
+    if samples.ndim != 4 or samples.shape[0] != N_SEGMENTS or samples.shape[2:] != (4, 4) or samples.shape[1] == 0:
+        raise InvalidInputError(f"samples must be ({N_SEGMENTS}, N, 4, 4) with N >= 1, not {samples.shape}")
+    if not np.all(np.isfinite(samples)):
+        raise InvalidInputError("the samples contain NaN or infinite values")
+    sigma_angle, angle_dtype = _check_sigmas(sigma_prox, sigma_angle, angle_dtype)
+    children = np.arange(1, N_SEGMENTS)
+    return _log_compatibilities(anatomy, children, samples[SEGMENT_PARENT[children]], samples[children],
+                                sigma_prox, sigma_angle, angle_dtype)
+
+
+def _check_sigmas(sigma_prox, sigma_angle, angle_dtype):
     sigma_angle = np.broadcast_to(np.asarray(sigma_angle, dtype=float), (3,))
     if not (np.isfinite(sigma_prox) and sigma_prox > 0 and np.all(np.isfinite(sigma_angle))
             and np.all(sigma_angle > 0)):
@@ -113,48 +154,58 @@ def edge_log_compatibility(anatomy: Anatomy, child: int, parent_poses: np.ndarra
     angle_dtype = np.dtype(angle_dtype).type
     if angle_dtype not in (np.float32, np.float64):
         raise InvalidInputError(f"angle_dtype must be float32 or float64, not {angle_dtype.__name__}")
-    rest = anatomy.rest_local[child]
+    return sigma_angle, angle_dtype
+
+
+def _log_compatibilities(anatomy: Anatomy, children: np.ndarray, parent_poses: np.ndarray,
+                         child_poses: np.ndarray, sigma_prox: float, sigma_angle: np.ndarray,
+                         angle_dtype) -> np.ndarray:
+    """(E, Np, Nc) log psi of E edges (checked arguments): children (E,) segments 1..15,
+    parent_poses (E, Np, 4, 4) and child_poses (E, Nc, 4, 4)."""
+    rest = anatomy.rest_local[children]                                        # (E, 4, 4)
 
     # proximity (eq. 4.6). Squared distances by the expansion
     # |a|^2 + |c|^2 - 2 a.c (one small matmul, 8x faster than Np x Nc x 3
     # differences), after moving the origin to the attachment points' mean:
     # then the terms are centimetres, not the half metre to the camera, and
     # rounding stays below 1e-17 m^2 (10 nm gaps)
-    attach = parent_poses[:, :3, :3] @ rest[:3, 3] + parent_poses[:, :3, 3]  # (Np, 3)
-    origin = attach.mean(axis=0)
+    Rp = parent_poses[..., :3, :3]
+    attach = (Rp @ rest[:, None, :3, 3:])[..., 0] + parent_poses[..., :3, 3]   # (E, Np, 3)
+    origin = attach.mean(axis=1, keepdims=True)
     pa = attach - origin
-    pc = child_poses[:, :3, 3] - origin
-    sq = pa @ (-2.0 * pc.T)
-    sq += np.einsum("ij,ij->i", pa, pa)[:, None]
-    sq += np.einsum("ij,ij->i", pc, pc)[None, :]
+    pc = child_poses[..., :3, 3] - origin
+    sq = pa @ (-2.0 * np.swapaxes(pc, 1, 2))
+    sq += np.einsum("eij,eij->ei", pa, pa)[:, :, None]
+    sq += np.einsum("eij,eij->ei", pc, pc)[:, None, :]
     np.maximum(sq, 0.0, out=sq)
     log_psi = sq
     log_psi *= -1.0 / sigma_prox ** 2
 
     # angles (eq. 4.7): only the relative rotation's entries that the
-    # decomposition reads, each one (Np, 3) @ (3, Nc) product, instead of
-    # Np x Nc full 3x3 matrices. rows[a] = row a of (R_p R_rest)^T per parent
-    # sample, cols[c] = column c of R_child per child sample.
+    # decomposition reads, each one (Np, 3) @ (3, Nc) product per edge, instead
+    # of Np x Nc full 3x3 matrices. rows[:, a] = row a of (R_p R_rest)^T per
+    # parent sample, cols[:, c] = column c of R_child per child sample.
     # Single precision by default: the arctangents and the elementwise passes
     # over Np x Nc are most of the time, and float32 halves the memory
     # traffic and doubles the SIMD width (the thesis ran this on a GPU in
     # single precision too); the proximity term stays float64.
-    rows = np.ascontiguousarray(np.transpose(parent_poses[:, :3, :3] @ rest[:3, :3], (2, 0, 1)),
-                                dtype=angle_dtype)  # (3, Np, 3)
-    cols = np.ascontiguousarray(np.transpose(child_poses[:, :3, :3], (2, 1, 0)), dtype=angle_dtype)  # (3, 3, Nc)
-    r01 = rows[0] @ cols[1]
+    rows = np.ascontiguousarray(np.transpose(Rp @ rest[:, None, :3, :3], (0, 3, 1, 2)),
+                                dtype=angle_dtype)                             # (E, 3, Np, 3)
+    cols = np.ascontiguousarray(np.transpose(child_poses[..., :3, :3], (0, 3, 2, 1)),
+                                dtype=angle_dtype)                             # (E, 3, 3, Nc)
+    r01 = rows[:, 0] @ cols[:, 1]
     # the formulas of core.transforms.decompose_joint_rotation; for a rotation
     # hypot(R00, R02) = sqrt(1 - R01^2), which is cheaper than hypot
     cos_abd = 1.0 - r01 * r01
     np.maximum(cos_abd, 0.0, out=cos_abd)
     np.sqrt(cos_abd, out=cos_abd)
-    angles = (np.arctan2(rows[2] @ cols[1], rows[1] @ cols[1]),      # flex
-              np.arctan2(-r01, cos_abd, out=cos_abd),                # abd
-              np.arctan2(rows[0] @ cols[2], rows[0] @ cols[0]))      # twist
-    limits = np.radians(joint_limits_deg(anatomy.side)[child - 1]).astype(angle_dtype)  # (3, 2)
+    angles = (np.arctan2(rows[:, 2] @ cols[:, 1], rows[:, 1] @ cols[:, 1]),   # flex
+              np.arctan2(-r01, cos_abd, out=cos_abd),                          # abd
+              np.arctan2(rows[:, 0] @ cols[:, 2], rows[:, 0] @ cols[:, 0]))   # twist
+    limits = np.radians(joint_limits_deg(anatomy.side)[children - 1]).astype(angle_dtype)  # (E, 3, 2)
     for d in range(3):
         # excess (limit_excess): distance from the angle to the range [lo, hi]
-        excess = np.clip(angles[d], limits[d, 0], limits[d, 1])
+        excess = np.clip(angles[d], limits[:, d, 0, None, None], limits[:, d, 1, None, None])
         excess -= angles[d]
         excess *= excess
         excess *= angle_dtype(1.0 / sigma_angle[d] ** 2)
@@ -248,6 +299,8 @@ def belief_propagation(log_phi, log_psi):
     InvalidInputError on NaN or +inf inputs, wrong shapes, or when no joint
     configuration has non-zero probability.
     """
+    if _stacked(log_phi, log_psi):
+        return _belief_propagation_stacked(*_check_stacked(log_phi, log_psi))
     phi, psi = _check_graph(log_phi, log_psi)
     up = [None] * N_SEGMENTS     # up[s]: message s -> parent(s), over the parent's samples
     # leaves to root: children come after their parents in segment order
@@ -283,6 +336,8 @@ def max_product(log_phi, log_psi) -> tuple[np.ndarray, float]:
     index), and log_max, its unnormalised log probability
     sum_s log_phi[s][i_s] + sum_s log_psi[s - 1][i_parent, i_s].
     """
+    if _stacked(log_phi, log_psi):
+        return _max_product_stacked(*_check_stacked(log_phi, log_psi))
     phi, psi = _check_graph(log_phi, log_psi)
     inner = [p.copy() for p in phi]
     best_child = [None] * N_SEGMENTS  # best_child[s][i]: s's best sample given parent sample i
@@ -297,4 +352,68 @@ def max_product(log_phi, log_psi) -> tuple[np.ndarray, float]:
         raise _inconsistent("max-product")
     for s in range(1, N_SEGMENTS):
         indices[s] = best_child[s][indices[SEGMENT_PARENT[s]]]
+    return indices, log_max
+
+
+# -- the same on stacked arrays (every segment N samples: the tracker), a depth of the tree at a time
+def _stacked(log_phi, log_psi) -> bool:
+    return (isinstance(log_phi, np.ndarray) and isinstance(log_psi, np.ndarray) and log_phi.ndim == 2
+            and log_psi.ndim == 3)
+
+
+def _check_stacked(log_phi: np.ndarray, log_psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Validate (16, N) log_phi and (15, N, N) log_psi (the messages of ``_check_graph``)."""
+    phi = np.asarray(log_phi, dtype=float)
+    psi = np.asarray(log_psi, dtype=float)
+    if phi.shape[0] != N_SEGMENTS or phi.shape[1] == 0:
+        raise InvalidInputError(f"log_phi must hold {N_SEGMENTS} segments of N >= 1 samples, not {phi.shape}")
+    n = phi.shape[1]
+    if psi.shape[0] != N_SEGMENTS - 1:
+        raise InvalidInputError(f"log_psi must hold {N_SEGMENTS - 1} edges, not {psi.shape[0]}")
+    if psi.shape != (N_SEGMENTS - 1, n, n):
+        raise InvalidInputError(f"log_psi must be ({N_SEGMENTS - 1}, {n}, {n}) for log_phi {phi.shape}, "
+                                f"not {psi.shape}")
+    for what, values, first in (("log_phi of", phi, 0), ("log_psi of the edge to", psi, 1)):
+        bad = np.isnan(values) | (values == np.inf)
+        if bad.any():
+            s = int(np.flatnonzero(bad.reshape(len(values), -1).any(axis=1))[0]) + first
+            raise InvalidInputError(f"{what} {SEGMENT_NAMES[s]} holds NaN or +inf")
+    return phi, psi
+
+
+def _belief_propagation_stacked(phi: np.ndarray, psi: np.ndarray) -> np.ndarray:
+    """``belief_propagation`` of checked (16, N) and (15, N, N) arrays; returns (16, N)."""
+    inner = phi.copy()
+    up = np.empty_like(phi)
+    for group in DEPTH_GROUPS[::-1]:                  # leaves to root
+        up[group] = _lse(psi[group - 1] + inner[group][:, None, :], axis=2)
+        np.add.at(inner, SEGMENT_PARENT[group], up[group])
+    total = _lse(inner[0].copy(), axis=0)
+    if not np.isfinite(total):
+        raise _inconsistent("belief propagation")
+    belief = np.empty_like(phi)
+    belief[0] = inner[0] - total
+    for group in DEPTH_GROUPS:                        # root to leaves (eq. 3.8)
+        with np.errstate(invalid="ignore"):
+            cavity = np.where(np.isneginf(up[group]), -np.inf, belief[SEGMENT_PARENT[group]] - up[group])
+        b = inner[group] + _lse(psi[group - 1] + cavity[:, :, None], axis=1)
+        belief[group] = b - _lse(b.copy(), axis=1)[:, None]
+    return belief
+
+
+def _max_product_stacked(phi: np.ndarray, psi: np.ndarray) -> tuple[np.ndarray, float]:
+    """``max_product`` of checked (16, N) and (15, N, N) arrays."""
+    inner = phi.copy()
+    best_child = np.zeros(phi.shape, dtype=int)
+    for group in DEPTH_GROUPS[::-1]:
+        scores = psi[group - 1] + inner[group][:, None, :]                    # (G, N parent, N)
+        best_child[group] = np.argmax(scores, axis=2)
+        np.add.at(inner, SEGMENT_PARENT[group], np.take_along_axis(scores, best_child[group][..., None], 2)[..., 0])
+    indices = np.empty(N_SEGMENTS, dtype=int)
+    indices[0] = int(np.argmax(inner[0]))
+    log_max = float(inner[0][indices[0]])
+    if not np.isfinite(log_max):
+        raise _inconsistent("max-product")
+    for group in DEPTH_GROUPS:
+        indices[group] = best_child[group, indices[SEGMENT_PARENT[group]]]
     return indices, log_max

@@ -651,7 +651,7 @@ def surface_distance(shapes: TrackerShapes, segments, poses, points) -> np.ndarr
 
     segments : one phalanx (1..15) for all poses, or (M,) one per pose; poses : (M, 4, 4)
     segment -> camera; points : (P, 3) camera-frame points for every pose, or (M, P, 3) a set
-    per pose, metres. Returns (M, P) float metres, negative inside.
+    per pose, metres. Returns (M, P) float32 metres, negative inside.
 
     Each of the primitive's three parts (the cone between y0 and y1, the two end ellipsoids) is
     measured along the ray from its axis (the cone: from the axis point at the same y; a cap:
@@ -670,15 +670,20 @@ def surface_distance(shapes: TrackerShapes, segments, poses, points) -> np.ndarr
     if np.any(seg < 1) or np.any(seg >= N_SEGMENTS) or not np.all(shapes.has_model[seg]):
         raise InvalidInputError(f"segment(s) {np.unique(seg).tolist()} include one without a primitive "
                                 f"(phalanges are 1..15)")
-    rx, rz, c = (a[seg][:, None] for a in (shapes.radius_x, shapes.radius_z, shapes.cap))
-    y0, y1, taper = (a[seg][:, None] for a in (shapes.y0, shapes.y1, shapes.taper))
-    # points in every pose's segment frame, R^T (q - t) = q R - t R: (M, P, 3)
-    R = T[:, :3, :3]
-    local = np.matmul(q if q.ndim == 3 else q[None], R) - np.matmul(T[:, None, :3, 3], R)
+    # single precision from here: the offsets from the segment are centimetres (float32 resolves
+    # them to about 10 nm), and half the memory traffic of float64 is most of the gain (the
+    # tracker's data-to-model term measures 960 samples against 64 points per level)
+    f32 = np.float32
+    rx, rz, c = (a[seg][:, None].astype(f32) for a in (shapes.radius_x, shapes.radius_z, shapes.cap))
+    y0, y1, taper = (a[seg][:, None].astype(f32) for a in (shapes.y0, shapes.y1, shapes.taper))
+    # points in every pose's segment frame, R^T (q - t): (M, P, 3); the difference in double
+    # precision (both are half a metre from the camera)
+    offset = (q if q.ndim == 3 else q[None]) - T[:, None, :3, 3]
+    local = np.matmul(offset.astype(f32), T[:, :3, :3].astype(f32))
     x, y, z = local[..., 0], local[..., 1], local[..., 2]
     radial = np.hypot(x, z)
     rho = np.hypot(x / rx, z / rz)                        # the unit-space radius at y0's cross-section
-    tiny = 1e-9
+    tiny = f32(1e-9)
     smallest = np.minimum(np.minimum(rx, rz), c)
 
     def from_centre(offset_y, scale):
@@ -688,9 +693,9 @@ def surface_distance(shapes: TrackerShapes, segments, poses, points) -> np.ndarr
         along = np.where(n > tiny, np.hypot(radial, offset_y) / np.maximum(n, tiny), scale * smallest)
         return (n - 1.0) * along
 
-    best = np.minimum(from_centre(y - y0, 1.0), from_centre(y - y1, taper))
+    best = np.minimum(from_centre(y - y0, f32(1.0)), from_centre(y - y1, taper))
     span = y1 - y0
-    level = 1.0 + (taper - 1.0) * (y - y0) / np.where(span > 0, span, 1.0)   # the cone's factor at y
+    level = 1.0 + (taper - 1.0) * (y - y0) / np.where(span > 0, span, f32(1.0))   # the cone's factor at y
     along = np.where(rho > tiny, radial / np.maximum(rho, tiny), np.minimum(rx, rz))
     cone = (rho - level) * along
     return np.where((y >= y0) & (y <= y1) & (span > 0), np.minimum(best, cone), best)

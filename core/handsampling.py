@@ -144,25 +144,47 @@ def sample_around(centres: np.ndarray, ranges: SamplingRanges, n: int,
     R_c Rx(d_flex) Rz(d_abd) Ry(d_twist), translation t_c + R_c (dx, dy, dz).
     """
     centres = _check_poses(centres, "sampling centres")
-    k = len(centres)
+    return sample_segments(centres[None], [ranges], n, rng, keep_centres=keep_centres)[0]
+
+
+def sample_segments(centres: np.ndarray, ranges, n: int, rng: np.random.Generator, scale: float = 1.0,
+                    keep_centres: bool = True) -> np.ndarray:
+    """``sample_around`` for S segments at once, each its own kernels (the tracker's level).
+
+    centres : (S, K, 4, 4) every segment's K centres, metres; ranges : S SamplingRanges, each
+    scaled by ``scale`` (``level_scale``). Returns (S, n, 4, 4). The random numbers are drawn
+    in the order of S calls of ``sample_around`` (segment by segment), so the samples are the
+    same as theirs.
+    """
+    centres = np.asarray(centres, dtype=float)
+    if centres.ndim != 4 or centres.shape[2:] != (4, 4):
+        raise InvalidInputError(f"sampling centres must be (S, K, 4, 4), not {centres.shape}")
+    if not np.all(np.isfinite(centres)):
+        raise InvalidInputError("sampling centres contain NaN or infinite values")
+    n_seg, k = centres.shape[:2]
+    if len(ranges) != n_seg:
+        raise InvalidInputError(f"need one sampling range per segment: {len(ranges)} ranges, {n_seg} segments")
     if not isinstance(n, (int, np.integer)) or k == 0 or n < k:
         raise InvalidInputError(f"need at least one sample per centre: n={n!r}, {k} centres")
+    if not np.isfinite(scale) or scale < 0:
+        raise InvalidInputError(f"sampling range scale must be >= 0, not {scale}")
     counts = np.full(k, n // k)
     counts[: n % k] += 1
     owner = np.repeat(np.arange(k), counts)
-    half_r = np.asarray(ranges.rotation)
-    half_t = np.asarray(ranges.translation)
-    d_rot = rng.uniform(-1.0, 1.0, (n, 3)) * half_r
-    d_t = rng.uniform(-1.0, 1.0, (n, 3)) * half_t
+    half_r = np.array([r.rotation for r in ranges]) * scale                        # (S, 3)
+    half_t = np.array([r.translation for r in ranges]) * scale
+    draws = rng.uniform(-1.0, 1.0, (n_seg, 2, n, 3))
+    d_rot = draws[:, 0] * half_r[:, None]
+    d_t = draws[:, 1] * half_t[:, None]
     if keep_centres:
         first = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        d_rot[first] = 0.0
-        d_t[first] = 0.0
-    c = centres[owner]
-    out = np.empty((n, 4, 4))
-    out[:, :3, :3] = c[:, :3, :3] @ joint_rotation(d_rot)
-    out[:, :3, 3] = c[:, :3, 3] + (c[:, :3, :3] @ d_t[:, :, None])[:, :, 0]
-    out[:, 3] = (0.0, 0.0, 0.0, 1.0)
+        d_rot[:, first] = 0.0
+        d_t[:, first] = 0.0
+    c = centres[:, owner]                                                           # (S, n, 4, 4)
+    out = np.empty((n_seg, n, 4, 4))
+    out[..., :3, :3] = c[..., :3, :3] @ joint_rotation(d_rot)
+    out[..., :3, 3] = (c[..., :3, :3] @ d_t[..., None])[..., 0] + c[..., :3, 3]
+    out[..., 3, :] = (0.0, 0.0, 0.0, 1.0)
     return out
 
 

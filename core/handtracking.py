@@ -1011,8 +1011,8 @@ class HandTracker:
         beyond : None, or (16, 4, 4) an earlier pass's estimate of the frame on the other side
             (``predict``; the second pass of ``HandTrackSettings.passes``)
         """
-        from .handbp import belief_propagation, edge_log_compatibility, max_product
-        from .handsampling import best_samples, level_scale, sample_around
+        from .handbp import belief_propagation, max_product, stacked_log_compatibilities
+        from .handsampling import best_samples, level_scale, sample_segments
         from .observation import object_occluded_fraction, segment_log_likelihood, unoccluded_fraction
         from .transforms import invert_transform
 
@@ -1046,8 +1046,7 @@ class HandTracker:
         current = predicted             # the estimate the data points are assigned by
         for level in range(self.first_level, s.levels):
             scale = level_scale(level, s.levels, s.shrink)
-            samples = np.stack([sample_around(kernels[i], self.ranges[i].scaled(scale), n, self.rng)
-                                for i in range(N_SEGMENTS)])                    # (16, N, 4, 4)
+            samples = sample_segments(np.stack(kernels), self.ranges, n, self.rng, scale)  # (16, N, 4, 4)
             # the prediction stays a candidate at every level: without evidence (occlusion, no
             # skin) the hand keeps it instead of the last survivor of the kernels
             samples[:, -1] = predicted
@@ -1064,9 +1063,7 @@ class HandTracker:
                 log_phi += s.coverage_weight * self._coverage(hand_points, current, samples, observation)
             if to_object is not None:
                 log_phi -= self._prior_energy(to_object @ samples)
-            log_psi = np.stack([edge_log_compatibility(self.anatomy, seg, samples[SEGMENT_PARENT[seg]],
-                                                       samples[seg], s.sigma_prox, s.sigma_angle)
-                                for seg in segments])
+            log_psi = stacked_log_compatibilities(self.anatomy, samples, s.sigma_prox, s.sigma_angle)
             for seg in held:            # a carried sample goes with the parent sample it came from
                 log_psi[seg - 1][other_sample] = -np.inf
             belief = belief_propagation(log_phi, log_psi)

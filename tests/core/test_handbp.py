@@ -10,8 +10,8 @@ from scipy.spatial.transform import Rotation
 from core.anatomy import default_anatomy
 from core.errors import InvalidInputError
 from core.handbp import (
-    CHILDREN, SIGMA_ANGLE, SIGMA_PROX, belief_propagation, edge_log_compatibility,
-    hand_log_compatibilities, max_product,
+    CHILDREN, DEPTH_GROUPS, SIGMA_ANGLE, SIGMA_PROX, belief_propagation, edge_log_compatibility,
+    hand_log_compatibilities, max_product, stacked_log_compatibilities,
 )
 from core.handmodel import (
     FINGER_SEGMENTS, JOINT_NAMES, N_SEGMENTS, SEGMENT_NAMES, SEGMENT_PARENT, joint_limits_deg,
@@ -87,6 +87,36 @@ def test_max_product_finds_the_enumerated_map(rng):
         configs, log_joint = enumerate_joint(log_phi, log_psi)
         indices, log_max = max_product(log_phi, log_psi)
         assert indices.shape == (N_SEGMENTS,)
+        np.testing.assert_array_equal(indices, configs[np.argmax(log_joint)])
+        assert log_max == pytest.approx(log_joint.max(), abs=1e-10)
+
+
+def test_stacked_arrays_give_what_the_per_segment_lists_give(rng):
+    # (16, N) and (15, N, N) arrays take the tracker's path (a depth of the tree at a time); lists
+    # of arrays go segment by segment. Impossible pairs (-inf) included.
+    assert [g.tolist() for g in DEPTH_GROUPS] == [[1, 4, 7, 10, 13], [2, 5, 8, 11, 14], [3, 6, 9, 12, 15]]
+    n = 24
+    log_phi = rng.normal(0, 3.0, (N_SEGMENTS, n))
+    log_psi = rng.normal(0, 3.0, (N_SEGMENTS - 1, n, n))
+    log_psi[rng.random(log_psi.shape) < 0.3] = -np.inf
+    log_phi[2, :5] = -np.inf
+    stacked = belief_propagation(log_phi, log_psi)
+    listed = belief_propagation(list(log_phi), list(log_psi))
+    assert isinstance(stacked, np.ndarray) and isinstance(listed, list)
+    np.testing.assert_array_equal(np.isneginf(stacked), np.isneginf(np.array(listed)))
+    finite = np.isfinite(stacked)
+    np.testing.assert_allclose(stacked[finite], np.array(listed)[finite], atol=1e-11)
+    i_stacked, max_stacked = max_product(log_phi, log_psi)
+    i_listed, max_listed = max_product(list(log_phi), list(log_psi))
+    np.testing.assert_array_equal(i_stacked, i_listed)
+    assert max_stacked == pytest.approx(max_listed, abs=1e-10)
+
+
+def test_max_product_on_stacked_arrays_finds_the_enumerated_map(rng):
+    for _ in range(3):
+        log_phi, log_psi = random_graph(rng, [2] * N_SEGMENTS)
+        configs, log_joint = enumerate_joint(log_phi, log_psi)
+        indices, log_max = max_product(np.array(log_phi), np.array(log_psi))
         np.testing.assert_array_equal(indices, configs[np.argmax(log_joint)])
         assert log_max == pytest.approx(log_joint.max(), abs=1e-10)
 
@@ -306,6 +336,29 @@ def test_own_logsumexp_equals_scipy(rng):
         with np.errstate(divide="ignore"):
             want = logsumexp(a, axis=axis)
         np.testing.assert_allclose(_lse(a.copy(), axis), want, rtol=1e-13)
+
+
+def test_stacked_compatibilities_are_the_per_edge_ones(rng):
+    anatomy = default_anatomy("right")
+    segments = forward_kinematics(anatomy, inside_pose(rng, 12, "right"))      # (12, 16, 4, 4)
+    per_segment = np.swapaxes(segments, 0, 1).copy()                           # (16, 12, 4, 4)
+    per_segment[:, ::3, :3, 3] += rng.normal(0, 0.004, (N_SEGMENTS, 4, 3))     # some gaps
+    sigmas = np.radians([8.0, 10.0, 12.0])
+    stacked = stacked_log_compatibilities(anatomy, per_segment, 0.006, sigmas)
+    assert stacked.shape == (N_SEGMENTS - 1, 12, 12)
+    assert stacked.min() < -1.0                                                # the gaps cost
+    for s in range(1, N_SEGMENTS):
+        np.testing.assert_allclose(
+            stacked[s - 1], edge_log_compatibility(anatomy, s, per_segment[SEGMENT_PARENT[s]], per_segment[s],
+                                                   0.006, sigmas), rtol=1e-6, atol=1e-9)
+    with pytest.raises(InvalidInputError, match=r"\(16, N, 4, 4\)"):
+        stacked_log_compatibilities(anatomy, per_segment[:15])
+    bad = per_segment.copy()
+    bad[3, 0, 0, 3] = np.nan
+    with pytest.raises(InvalidInputError, match="NaN"):
+        stacked_log_compatibilities(anatomy, bad)
+    with pytest.raises(InvalidInputError, match="sigmas"):
+        stacked_log_compatibilities(anatomy, per_segment, sigma_prox=-1.0)
 
 
 def test_hand_compatibilities_cover_every_edge(rng):

@@ -370,7 +370,7 @@ def test_surface_distance_matches_a_dense_surface(shapes, rng, taper):
         world = np.stack([local @ T[:3, :3].T + T[:3, 3] for T in poses])
         d0 = surface_distance(shapes, s, poses[:1], world[0])[0]
         d1 = surface_distance(shapes, s, poses[1:], world[1])[0]
-        np.testing.assert_allclose(d0, d1, atol=1e-9)
+        np.testing.assert_allclose(d0, d1, atol=1e-7)        # single precision: 0.1 um
         # the sign says inside or out (the test's own inside test)
         np.testing.assert_array_equal(d0 < 0, inside(shapes, s, local))
         reference = cKDTree(dense_surface(shapes, s)).query(local)[0]

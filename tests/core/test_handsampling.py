@@ -11,7 +11,7 @@ from core.handsampling import (
     DEFAULT_KEEP, DEFAULT_LEVELS, DEFAULT_RANGES, DEFAULT_SHRINK, FINGER_RANGES, PROXIMAL_RANGES,
     PROXIMAL_TRANSLATION, SamplingRanges,
     apply_global_motion, best_samples, default_ranges, halfway_poses, level_scale, predict_constant_velocity,
-    sample_around,
+    sample_around, sample_segments,
     segment_ranges,
 )
 from core.kinematics import forward_kinematics
@@ -84,6 +84,26 @@ def test_sample_around_without_centres_and_errors(rng):
         sample_around(centres, ranges, 1, rng)
     with pytest.raises(InvalidInputError, match="centres"):
         sample_around(centres[:, :3], ranges, 4, rng)
+
+
+def test_sample_segments_draws_what_one_call_per_segment_draws():
+    # the tracker samples all 16 segments of a level in one call: the same samples as 16 calls of
+    # sample_around in segment order with the ranges scaled, from the same generator state
+    rng = np.random.default_rng(7)
+    centres = np.stack([random_rigid(rng, 5) for _ in range(N_SEGMENTS)])            # (16, 5, 4, 4)
+    scale = 0.75 ** 3
+    together = sample_segments(centres, DEFAULT_RANGES, 64, np.random.default_rng(11), scale)
+    one_by_one = np.random.default_rng(11)
+    apart = np.stack([sample_around(centres[s], DEFAULT_RANGES[s].scaled(scale), 64, one_by_one)
+                      for s in range(N_SEGMENTS)])
+    assert together.shape == (N_SEGMENTS, 64, 4, 4)
+    np.testing.assert_allclose(together, apart, rtol=0, atol=1e-15)
+    with pytest.raises(InvalidInputError, match="one sampling range per segment"):
+        sample_segments(centres, DEFAULT_RANGES[:15], 64, rng)
+    with pytest.raises(InvalidInputError, match=r"\(S, K, 4, 4\)"):
+        sample_segments(centres[0], DEFAULT_RANGES[:5], 64, rng)
+    with pytest.raises(InvalidInputError, match="scale"):
+        sample_segments(centres, DEFAULT_RANGES, 64, rng, -1.0)
 
 
 def test_best_samples_are_the_highest_weighted_first(rng):
