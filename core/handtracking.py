@@ -1060,7 +1060,10 @@ class HandTracker:
                 log_phi[seg] += segment_log_likelihood(scores.dhat[part], scores.counted[part],
                                                       alpha[seg], s.sigma_obs)
             if hand_points is not None:
-                log_phi += s.coverage_weight * self._coverage(hand_points, current, samples, observation)
+                # the points go to the phalanges of the level's estimate at every level: kept from
+                # level 9 on (a twentieth of the time) the fist lost 0.1 mm on each of three seeds
+                owner = self._owners(hand_points, current, observation)
+                log_phi += s.coverage_weight * self._coverage(hand_points, owner, samples)
             if to_object is not None:
                 log_phi -= self._prior_energy(to_object @ samples)
             log_psi = stacked_log_compatibilities(self.anatomy, samples, s.sigma_prox, s.sigma_angle)
@@ -1103,17 +1106,16 @@ class HandTracker:
         owner[found] = labels[index[found]]
         return owner
 
-    def _coverage(self, points: np.ndarray, current: np.ndarray, samples: np.ndarray, observation) -> np.ndarray:
+    def _coverage(self, points: np.ndarray, owner: np.ndarray, samples: np.ndarray) -> np.ndarray:
         """(16, N) log factor of the data-to-model term (see ``coverage_weight``): each phalanx's
-        samples (``samples`` (16, N, 4, 4)) against the skin points ``points`` (P, 3) that the
-        estimate ``current`` (16, 4, 4) gives it; 0 for the palm and for a phalanx with fewer than
-        ``MIN_COVERAGE_POINTS`` points (too little to say anything)."""
+        samples (``samples`` (16, N, 4, 4)) against the skin points ``points`` (P, 3) that
+        ``owner`` (P,) gives it (``_owners`` of the level's estimate); 0 for the palm and for a
+        phalanx with fewer than ``MIN_COVERAGE_POINTS`` points (too little to say anything)."""
         from .handpatches import surface_distance
 
         out = np.zeros(samples.shape[:2])
         if len(points) == 0:
             return out
-        owner = self._owners(points, current, observation)
         # every phalanx's points, evenly strided to at most MAX_COVERAGE_POINTS (a mean needs no
         # more) and padded to one length, so that all samples are measured in one call
         chosen, own = [], []

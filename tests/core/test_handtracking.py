@@ -753,7 +753,7 @@ def test_the_coverage_term_charges_a_finger_that_leaves_its_data(fist):
     scores = tracker._scores(observation, np.repeat(PHALANGES, 2), samples[1:].reshape(-1, 4, 4))
     thesis = np.array([segment_log_likelihood(scores.dhat[2 * (s - 1): 2 * s], scores.counted[2 * (s - 1): 2 * s],
                                               1.0, tracker.settings.sigma_obs) for s in middle])
-    coverage = tracker._coverage(points, segments, samples, observation)[middle]
+    coverage = tracker._coverage(points, owner, samples)[middle]
     # measured: the thesis's term -0.65 (truth) against -1.35 (moved); the coverage -0.2 against -17.8
     assert thesis[:, 0].sum() - thesis[:, 1].sum() < 2.0, thesis
     assert coverage[:, 0].sum() > -1.0, coverage
