@@ -124,15 +124,19 @@ def edge_log_compatibility(anatomy: Anatomy, child: int, parent_poses: np.ndarra
                                 sigma_prox, sigma_angle, angle_dtype)[0]
 
 
+#: sample pairs (edges x N x N) that ``stacked_log_compatibilities`` computes in one pass
+STACKED_PAIRS = 5 * 64 * 64
+
+
 def stacked_log_compatibilities(anatomy: Anatomy, samples: np.ndarray, sigma_prox: float = SIGMA_PROX,
                                 sigma_angle=SIGMA_ANGLE, angle_dtype=np.float32) -> np.ndarray:
     """log psi of all 15 edges at once for N samples of every segment (the tracker's case).
 
     samples : (16, N, 4, 4) segment-to-camera samples, metres
     Returns (15, N, N): entry s - 1 is ``edge_log_compatibility(anatomy, s,
-    samples[SEGMENT_PARENT[s]], samples[s], ...)`` (the same arithmetic, the 15 edges in one
-    pass: at the tracker's N = 64 the per-edge calls spend most of their time in numpy's
-    per-call overhead).
+    samples[SEGMENT_PARENT[s]], samples[s], ...)`` (the same arithmetic, several edges in one
+    pass, ``STACKED_PAIRS``: at the tracker's N = 64 the per-edge calls spend most of their
+    time in numpy's per-call overhead).
     """
     samples = np.asarray(samples, dtype=float)
     if samples.ndim != 4 or samples.shape[0] != N_SEGMENTS or samples.shape[2:] != (4, 4) or samples.shape[1] == 0:
@@ -140,9 +144,17 @@ def stacked_log_compatibilities(anatomy: Anatomy, samples: np.ndarray, sigma_pro
     if not np.all(np.isfinite(samples)):
         raise InvalidInputError("the samples contain NaN or infinite values")
     sigma_angle, angle_dtype = _check_sigmas(sigma_prox, sigma_angle, angle_dtype)
-    children = np.arange(1, N_SEGMENTS)
-    return _log_compatibilities(anatomy, children, samples[SEGMENT_PARENT[children]], samples[children],
-                                sigma_prox, sigma_angle, angle_dtype)
+    n = samples.shape[1]
+    # edges in groups of at most STACKED_PAIRS sample pairs: measured (one BLAS thread), all 15
+    # edges at once take 0.6 ms at N = 32 (edge by edge 2.5), but 3.3 ms at N = 64 where groups of
+    # five take 1.6, and 9 ms at N = 128 where one edge at a time takes 4.2
+    group = int(np.clip(STACKED_PAIRS // (n * n), 1, N_SEGMENTS - 1))
+    out = np.empty((N_SEGMENTS - 1, n, n))
+    for first in range(1, N_SEGMENTS, group):
+        children = np.arange(first, min(first + group, N_SEGMENTS))
+        out[children - 1] = _log_compatibilities(anatomy, children, samples[SEGMENT_PARENT[children]],
+                                                 samples[children], sigma_prox, sigma_angle, angle_dtype)
+    return out
 
 
 def _check_sigmas(sigma_prox, sigma_angle, angle_dtype):

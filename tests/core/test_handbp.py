@@ -338,14 +338,15 @@ def test_own_logsumexp_equals_scipy(rng):
         np.testing.assert_allclose(_lse(a.copy(), axis), want, rtol=1e-13)
 
 
-def test_stacked_compatibilities_are_the_per_edge_ones(rng):
+@pytest.mark.parametrize("n", [12, 64])      # all 15 edges in one pass; five at a time (STACKED_PAIRS)
+def test_stacked_compatibilities_are_the_per_edge_ones(rng, n):
     anatomy = default_anatomy("right")
-    segments = forward_kinematics(anatomy, inside_pose(rng, 12, "right"))      # (12, 16, 4, 4)
-    per_segment = np.swapaxes(segments, 0, 1).copy()                           # (16, 12, 4, 4)
-    per_segment[:, ::3, :3, 3] += rng.normal(0, 0.004, (N_SEGMENTS, 4, 3))     # some gaps
+    segments = forward_kinematics(anatomy, inside_pose(rng, n, "right"))       # (n, 16, 4, 4)
+    per_segment = np.swapaxes(segments, 0, 1).copy()                           # (16, n, 4, 4)
+    per_segment[:, ::3, :3, 3] += rng.normal(0, 0.004, (N_SEGMENTS, len(range(0, n, 3)), 3))  # some gaps
     sigmas = np.radians([8.0, 10.0, 12.0])
     stacked = stacked_log_compatibilities(anatomy, per_segment, 0.006, sigmas)
-    assert stacked.shape == (N_SEGMENTS - 1, 12, 12)
+    assert stacked.shape == (N_SEGMENTS - 1, n, n)
     assert stacked.min() < -1.0                                                # the gaps cost
     for s in range(1, N_SEGMENTS):
         np.testing.assert_allclose(
