@@ -330,7 +330,8 @@ class HandTrackSettings:
         1.77 / 1.88 / 1.74), and with ``backward_levels`` 7 it keeps that gain in about 1.5 times
         one pass's time (all 15 levels: twice). 1 stays the default: on the benchmark's run of that
         day (a slow phase of the machine) two passes took 0.62 s a frame at 320x240 against one
-        pass's 0.40, over the issue's 0.5 s
+        pass's 0.40, over the issue's 0.5 s; with the faster level of 2026-12-25 0.43 s against
+        0.33, within it by less than the machine's speed drifts in a day
     backward_levels : how many levels the second pass runs a frame (at most ``levels``): the last
         ones of the schedule (the kernels start at ``shrink`` ** (levels - backward_levels) of the first
         level's ranges; ours). Its prediction, the middle of two estimates, is nearer than the
