@@ -53,6 +53,13 @@ def cmd_track(args) -> int:
         options["levels"] = args.levels
     if args.sigma_obs is not None:
         options["sigma_obs"] = args.sigma_obs / 1000.0
+    if args.broadness == "fit":
+        options["fit_broadness"] = True
+    elif args.broadness is not None:
+        try:
+            options["broadness_scale"] = float(args.broadness)
+        except ValueError:
+            raise InvalidInputError(f"--broadness {args.broadness!r}: give a factor (e.g. 1.0) or \"fit\"") from None
     settings = HandTrackSettings(**options)
     prior = load_tracking_prior(args.prior, args.recording, args.mesh, args.correspondences) if args.prior else None
     if args.object and not args.prior:
@@ -66,6 +73,11 @@ def cmd_track(args) -> int:
     gaps = result.gaps()
     print(f"{len(result)} frames tracked ({seconds:.2f} s per frame), mean gap between adjacent "
           f"segments {1e3 * gaps.mean():.2f} mm -> {args.output}")
+    if args.broadness == "fit":
+        print(f"the fingers' primitives are {result.broadness:.2f} times as broad as thick (fitted to the "
+              f"first frame)" if result.broadness is not None else
+              "too little of the hand was seen on the first frame to fit the primitives' broadness: "
+              "the default ratio (1.1) was used")
     if prior is not None:
         print(f"the prior acted on {sum(result.prior_used)} of {len(result)} frames (those where the "
               f"hand is near a grasp it has seen)")
@@ -158,6 +170,9 @@ def add_commands(sub) -> None:
                         "neighbours (less lag and jitter on fast motion, about 1.5 times the time); default 1")
     p.add_argument("--sigma-obs", type=float, default=None, metavar="MM",
                    help="accuracy of the range data in mm (the likelihood's sigma_obs)")
+    p.add_argument("--broadness", default=None, metavar="FACTOR|fit",
+                   help="the fingers' primitives' side-to-side radius over their front-to-back one "
+                        "(default 1.1), or \"fit\": chosen from the first frame's data")
     p.add_argument("--prior", metavar="PRIOR.npz",
                    help="track with an object-dependent hand pose prior (hoi prior build; thesis 5.5: "
                         "its density, contact attraction and intersection terms): it needs the object's "

@@ -171,6 +171,18 @@ MAX_COVERAGE_POINTS = 64
 #: the ICP's and the data-to-model term's skin points of a frame: at most about this many (a
 #: pixel grid thins them, ``HandTracker._hand_data``)
 MAX_HAND_POINTS = 3000
+#: the reach of the data-to-model ICP's overhang pairs (``HandTrackSettings.icp_overhang``), metres
+OVERHANG_DISTANCE = 0.004
+#: the broadness factors ``HandTrackSettings.fit_broadness`` chooses among (side-to-side radius /
+#: the anatomy's front-to-back one; ``core.handpatches.BREADTH_TO_DEPTH`` is the default, 1.1)
+BROADNESS_CHOICES = np.round(np.arange(0.80, 1.2001, 0.05), 2)
+#: the fit of the broadness scores the phalanges at least this share of which is seen ...
+BROADNESS_SEEN = 0.5
+#: ... when at least this many are (else the default ratio stays) ...
+BROADNESS_MIN_SEEN = 5
+#: ... and when a parabola follows their scores over the choices to within this share of the
+#: scores' range (root mean square)
+BROADNESS_MAX_RESIDUAL = 0.15
 #: the hold (``HandTrackSettings.hold``) acts on a phalanx at least this share of which an
 #: object hides at its prediction. Misclassified skin and the structured-light spill of fast
 #: fingers count as small object occlusions too: held from every share on (with the soft hold
@@ -207,7 +219,21 @@ class HandTrackSettings:
     sigma_prox : proximity constraint, metres (thesis 5 mm)
     sigma_angle : angle constraints, radians (thesis 10 degrees)
     self_occlusion : data this much closer than the model is self-occlusion (thesis 10 mm)
-    thickness_scale, broadness_scale : the primitives' size against the anatomy (4.2.2)
+    thickness_scale, broadness_scale : the primitives' size against the anatomy (4.2.2);
+        broadness_scale None: ``fit_broadness`` chooses it, or the default ratio
+    fit_broadness : with broadness_scale None, choose the primitives' side-to-side radius from the
+        first frame's data at the initial pose (thesis 4.2.2: the model's broadness adapts to the
+        hand; ``HandTracker.fit_broadness``): the peak of a parabola through the scores (eq. 4.3
+        plus the data-to-model term of the phalanges at least ``BROADNESS_SEEN`` seen) over
+        ``BROADNESS_CHOICES`` (0.80-1.20 times the anatomy's thickness). With fewer than
+        ``BROADNESS_MIN_SEEN`` such phalanges (a hand seen from its side, behind an object), or
+        scores without one smooth optimum, the default ratio (1.1) stays. Off by default: the
+        synthetic hand's fingers, cut apart where they touch, are narrower than anthropometry's
+        1.1, and its first frames choose 0.98-1.06; tracked with that, occlusion at 640x480 came
+        out better at every level (levels 0-4 0.84 / 0.82 / 0.91 / 0.87 / 1.39 mm against 0.90 /
+        0.89 / 1.02 / 1.18 / 1.59), but the phone 5.20 against 3.64 mm and the 320x240 fist
+        2.61 / 2.34 / 2.85 against 2.53 / 2.49 / 2.54 (docs/tracking.md, "The primitives'
+        broadness")
     tapered : the phalanges' primitives narrow toward the tip (``core.handpatches.finger_profile``;
         the ruled surfaces of thesis figure 4.3a); False: capsules of constant cross-section.
         Measured on the default fist at 640x480 (160 frames): mean frame error 7.91 -> 6.82 mm;
@@ -229,6 +255,17 @@ class HandTrackSettings:
         or "segment" (every segment's own camera-frame motion at ``velocity``, then the ICP)
     icp : predict the global motion by ICP (4.3.4): data to data, then data to model
     icp_data : include the data-to-data step
+    icp_overhang : the data-to-model step also pulls the model back where it spills over the
+        skin's silhouette (``HandTracker._icp``'s ``overhang``; ours, in the spirit of the 2D
+        silhouette term of Tagliasacchi et al. 2015): each iteration pairs every visible model
+        point that projects off the skin (and that no data hide, 4.3.2) with its nearest data
+        point within ``OVERHANG_DISTANCE``. Matched only data to model, an open hand's points all
+        find model points straight below them: a 3 mm shift across or along the hand stayed
+        2.99 / 3.15 mm after the ICP (fist 640x480, frame 80), with these pairs 0.58 / 1.09 mm.
+        Off by default: over the benchmark's sequences it holds the open hands' palms (no slide
+        on occlusion levels 0-2 in nine runs), but a closing finger that lags its data spills
+        too and the rigid fit moves the whole hand for it (the phone lost a finger, 9.76 mm with
+        ``fit_broadness``; docs/tracking.md, "The ICP against the silhouette")
     palm_template : the data-to-model step's palm is the skin seen on the palm at the first
         frame (at the initial pose, leaving out what the phalanges cover: a thumb over the
         palm), not the plate of ``palm_plate`` (see ``palm_template``).
@@ -359,6 +396,7 @@ class HandTrackSettings:
     self_occlusion: float = 0.010
     thickness_scale: float = 1.0
     broadness_scale: float | None = None
+    fit_broadness: bool = False
     tapered: bool = True
     range_scale: float = 1.0
     palm_range_scale: float = 0.5
@@ -367,6 +405,7 @@ class HandTrackSettings:
     prediction: str = "chain"
     icp: bool = True
     icp_data: bool = True
+    icp_overhang: bool = False
     palm_template: bool = True
     data_icp_margin: float | None = 0.01
     icp_distance: float = 0.02
@@ -409,10 +448,15 @@ class HandTrackSettings:
             value = getattr(self, name)
             if not (isinstance(value, (int, float, np.floating)) and np.isfinite(value) and value > 0):
                 raise InvalidInputError(f"tracker setting {name} must be a positive number, not {value!r}")
+        if self.broadness_scale is not None and not (
+                isinstance(self.broadness_scale, (int, float, np.floating)) and not isinstance(self.broadness_scale, bool)
+                and np.isfinite(self.broadness_scale) and self.broadness_scale > 0):
+            raise InvalidInputError(f"tracker setting broadness_scale must be a positive number or None (the "
+                                    f"default ratio, or fit_broadness), not {self.broadness_scale!r}")
         if not (isinstance(self.coverage_weight, (int, float, np.floating)) and np.isfinite(self.coverage_weight)
                 and self.coverage_weight >= 0):
             raise InvalidInputError(f"tracker setting coverage_weight must be a number >= 0, not {self.coverage_weight!r}")
-        for name in ("hold", "contact_terms", "knuckle_release"):
+        for name in ("hold", "contact_terms", "knuckle_release", "fit_broadness", "icp_overhang"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise InvalidInputError(f"tracker setting {name} must be True or False, not {getattr(self, name)!r}")
         if not 0.0 <= self.velocity <= 1.0:
@@ -435,6 +479,8 @@ class HandTrackResult:
     segments : [(16, 4, 4)] segment-to-camera poses; occluded : [(16,)] occluded fractions
     seconds : [float] tracking time per frame
     prior_used : [bool] per frame, whether a hand pose prior acted on it (empty without one)
+    broadness : the primitives' side-to-side radius / the anatomy's front-to-back one that the
+        tracker used (``HandTrackSettings.fit_broadness``), or None for the default ratio
     """
 
     anatomy: Anatomy | None = None
@@ -445,6 +491,7 @@ class HandTrackResult:
     seconds: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
     prior_used: list = field(default_factory=list)
+    broadness: float | None = None
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -621,7 +668,6 @@ class HandTracker:
 
     def __init__(self, anatomy: Anatomy, initial_segments: np.ndarray, K: np.ndarray,
                  image_shape: tuple[int, int], settings: HandTrackSettings | None = None, prior=None):
-        from .handpatches import tracker_shapes
         from .handsampling import default_ranges
 
         self.settings = settings or HandTrackSettings()
@@ -631,13 +677,11 @@ class HandTracker:
         poses = np.asarray(initial_segments, dtype=float)
         if poses.shape != (N_SEGMENTS, 4, 4) or not np.all(np.isfinite(poses)):
             raise InvalidInputError(f"initial segment poses must be finite (16, 4, 4), not {poses.shape}")
-        self.shapes = tracker_shapes(anatomy, self.settings.thickness_scale, self.settings.broadness_scale,
-                                     tapered=self.settings.tapered)
-        # the data-to-model term measures the knuckles' skin against the proximal phalanges from
-        # their joints on (the observation's primitives start in the palm's flesh, PROXIMAL_START,
-        # and their caps there would pull a phalanx toward the palm to meet that skin)
-        self.coverage_shapes = tracker_shapes(anatomy, self.settings.thickness_scale, self.settings.broadness_scale,
-                                              proximal_start={}, tapered=self.settings.tapered)
+        #: the primitives' side-to-side radius / the anatomy's front-to-back one (None: the
+        #: default ratio); ``fit_broadness`` sets it on the first frame
+        self.broadness = self.settings.broadness_scale
+        self._fit_pending = self.settings.fit_broadness and self.settings.broadness_scale is None
+        self._build_shapes(self.broadness)
         self.ranges = [r.scaled(self.settings.range_scale) for r in default_ranges(anatomy)]
         # the palm has no observation (4.3.1): its proposal stays close to the ICP's prediction
         self.ranges[0] = self.ranges[0].scaled(self.settings.palm_range_scale)
@@ -676,6 +720,61 @@ class HandTracker:
             except InvalidInputError as exc:
                 self.warnings.append(f"{exc}; tracking goes on without the intersection term V4")
 
+    def _build_shapes(self, broadness: float | None) -> None:
+        """The primitives for the observation and for the data-to-model term at ``broadness``."""
+        from .handpatches import tracker_shapes
+
+        s = self.settings
+        self.shapes = tracker_shapes(self.anatomy, s.thickness_scale, broadness, tapered=s.tapered)
+        # the data-to-model term measures the knuckles' skin against the proximal phalanges from
+        # their joints on (the observation's primitives start in the palm's flesh, PROXIMAL_START,
+        # and their caps there would pull a phalanx toward the palm to meet that skin)
+        self.coverage_shapes = tracker_shapes(self.anatomy, s.thickness_scale, broadness, proximal_start={},
+                                              tapered=s.tapered)
+
+    def fit_broadness(self, observation, segments: np.ndarray) -> float | None:
+        """Choose the primitives' broadness from one frame's data (``HandTrackSettings.fit_broadness``)
+        with the hand at ``segments`` (16, 4, 4) (the initial pose). The phalanges seen at least
+        ``BROADNESS_SEEN`` unoccluded there are scored (eq. 4.3 plus the data-to-model term, their
+        sum) with the primitives at each factor of ``BROADNESS_CHOICES``; the vertex of the
+        least-squares parabola through the scores is the choice. Sets the shapes and
+        ``broadness`` and returns it; None, the shapes unchanged, when fewer than
+        ``BROADNESS_MIN_SEEN`` phalanges are seen or the scores have no one smooth optimum
+        inside the choices."""
+        from .observation import segment_log_likelihood, unoccluded_fraction
+
+        s = self.settings
+        poses = np.asarray(segments, dtype=float)
+        seen = unoccluded_fraction(self._scores(observation, PHALANGES, poses[PHALANGES])) >= BROADNESS_SEEN
+        if int(seen.sum()) < BROADNESS_MIN_SEEN:
+            return None
+        points = self._hand_data(observation, poses[0])
+        kept = self.shapes, self.coverage_shapes
+        score = np.empty(len(BROADNESS_CHOICES))
+        for k, broadness in enumerate(BROADNESS_CHOICES):
+            self._build_shapes(float(broadness))
+            scores = self._scores(observation, PHALANGES, poses[PHALANGES])
+            log_phi = segment_log_likelihood(scores.dhat, scores.counted, unoccluded_fraction(scores), s.sigma_obs)
+            if s.coverage_weight > 0:
+                owner = self._owners(points, poses, observation)
+                log_phi = log_phi + s.coverage_weight * self._coverage(points, owner, poses[:, None])[PHALANGES, 0]
+            score[k] = float(log_phi[seen].sum())
+        self.shapes, self.coverage_shapes = kept
+        # one smooth optimum or none: a least-squares parabola through all the scores, used only
+        # when it opens downward, peaks inside the choices and follows them (residual at most
+        # BROADNESS_MAX_RESIDUAL of their range; a hand half hidden by an object can give
+        # scores that jump from one choice to the next)
+        curve = np.polyfit(BROADNESS_CHOICES, score, 2)
+        residual = float(np.std(np.polyval(curve, BROADNESS_CHOICES) - score))
+        if curve[0] >= 0 or residual > BROADNESS_MAX_RESIDUAL * float(np.ptp(score)):
+            return None
+        broadness = -curve[1] / (2.0 * curve[0])
+        if not BROADNESS_CHOICES[0] <= broadness <= BROADNESS_CHOICES[-1]:
+            return None
+        self.broadness = round(broadness, 3)
+        self._build_shapes(self.broadness)
+        return self.broadness
+
     def resume(self, previous: np.ndarray, current: np.ndarray, depth: np.ndarray | None = None,
                skin: np.ndarray | None = None) -> None:
         """Go on from given poses of the last two frames (e.g. corrected ones, or a benchmark's
@@ -713,6 +812,9 @@ class HandTracker:
             if last_data is None:
                 self.previous = None    # the first step makes the template and keeps ``current``
             else:
+                if self._fit_pending:   # the primitives first: the template's pose is theirs
+                    self._fit_pending = False
+                    self.fit_broadness(observation, poses[1])
                 self._make_template(last_data)
                 self.first = False
 
@@ -843,7 +945,7 @@ class HandTracker:
             old, new = palm_region(old), palm_region(new)
         return self._icp(old, new, iterations=20)
 
-    def _icp(self, source: np.ndarray, target: np.ndarray, iterations: int, left_out=None):
+    def _icp(self, source: np.ndarray, target: np.ndarray, iterations: int, left_out=None, overhang=None):
         """(4, 4) rigid motion of ``source`` (P, 3) onto ``target`` (Q, 3): point-to-point ICP
         (scipy's KD-tree on the target, Kabsch), pairs within ``icp_distance`` for 5 iterations,
         then half of it; None when either side or the pairs number under 30.
@@ -851,6 +953,12 @@ class HandTracker:
         left_out : None, or ((P,) bool, (Q,) bool): a pair with a flagged point on either side
             does not pull (its weight is 0), but its points stay in the search, so that a point
             does not pair with a farther one instead
+        overhang : None, or ((R,) int indices into ``target``, observation): the target is the
+            hand's model and the source its data. Each iteration also pairs every one of those
+            model points that, moved where the motion so far puts the model against the data,
+            projects off the skin (``observation.skin``) and is not hidden by the data (4.3.2)
+            with its nearest source point within ``OVERHANG_DISTANCE``: model to data, so a
+            model that spills over the silhouette is pulled back
         """
         from scipy.spatial import cKDTree
 
@@ -872,11 +980,52 @@ class HandTracker:
                 weights = np.where(left_out[0][close] | left_out[1][index[close]], 0.0, 1.0)
                 if weights.sum() < 30:
                     return None
-            step = rigid_fit(moved[close], target[index[close]], weights)
+            paired_source, paired_target = moved[close], target[index[close]]
+            if overhang is not None:
+                extra = self._overhang_pairs(moved, target[overhang[0]], total, overhang[1])
+                if extra is not None:
+                    paired_source = np.concatenate([paired_source, extra[0]])
+                    paired_target = np.concatenate([paired_target, extra[1]])
+                    if weights is not None:
+                        weights = np.concatenate([weights, np.ones(len(extra[0]))])
+            step = rigid_fit(paired_source, paired_target, weights)
             total = step @ total
             if np.linalg.norm(step[:3, 3]) < 1e-5 and iteration >= 5:
                 break
         return total
+
+    def _overhang_pairs(self, moved: np.ndarray, model: np.ndarray, total: np.ndarray, observation):
+        """The model-to-data pairs of ``_icp``'s ``overhang``: (source points (n, 3), model points
+        (n, 3)), or None. ``moved`` (P, 3) are the data moved by ``total`` (4, 4) onto the fixed
+        ``model`` (R, 3); the model's place in the image is therefore ``total``'s inverse."""
+        from scipy.spatial import cKDTree
+
+        from .transforms import invert_transform
+
+        back = invert_transform(total)
+        placed = model @ back[:3, :3].T + back[:3, 3]
+        height, width = self.image_shape
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.round(self.K[0, 0] * placed[:, 0] / placed[:, 2] + self.K[0, 1] * placed[:, 1] / placed[:, 2]
+                         + self.K[0, 2])
+            v = np.round(self.K[1, 1] * placed[:, 1] / placed[:, 2] + self.K[1, 2])
+        inside = (placed[:, 2] > 0) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
+        candidate = np.nonzero(inside)[0]
+        if len(candidate) == 0:
+            return None
+        pixel = v[candidate].astype(np.int64) * width + u[candidate].astype(np.int64)
+        off = ~observation.skin.ravel()[pixel]
+        candidate, pixel = candidate[off], pixel[off]
+        if len(candidate) == 0:
+            return None
+        candidate = candidate[~observation.occluded(pixel, placed[candidate, 2])]
+        if len(candidate) == 0:
+            return None
+        distance, index = cKDTree(moved).query(model[candidate], distance_upper_bound=OVERHANG_DISTANCE)
+        near = np.isfinite(distance)
+        if not near.any():
+            return None
+        return moved[index[near]], model[candidate[near]]
 
     def _global_motion(self, predicted: np.ndarray, observation):
         """(4, 4) rigid correction of the predicted hand, or None when there is too little data.
@@ -901,7 +1050,8 @@ class HandTracker:
         if released is not None:        # pairs with a point in the band do not pull
             left_out = (self._in_knuckle_band(palm, data),
                         np.concatenate([np.zeros(len(phalanges), dtype=bool), released]))
-        motion = self._icp(data, model, iterations=15, left_out=left_out)
+        overhang = (np.arange(len(model)), observation) if self.settings.icp_overhang else None
+        motion = self._icp(data, model, iterations=15, left_out=left_out, overhang=overhang)
         if motion is None:
             return None
         total = invert_transform(motion)
@@ -1020,6 +1170,9 @@ class HandTracker:
         s = self.settings
         skin = self._region(depth, skin, self.current)
         observation = self.observe(depth, skin)
+        if self.first and self._fit_pending:
+            self._fit_pending = False
+            self.fit_broadness(observation, self.current)
         predicted = self.predict(observation, beyond)
 
         # alpha: the unoccluded fraction of every phalanx at its predicted pose (thesis 4.3.2)
@@ -1413,6 +1566,7 @@ def _track_recording(path, settings: HandTrackSettings, init_keypoints, start, s
             result.segments.append(poses)
             result.occluded.append(occluded)
             result.seconds.append(time.perf_counter() - began)
+            result.broadness = tracker.broadness
             if prior is not None:
                 result.prior_used.append(tracker.prior_used[-1])
                 object_pose_of[frame.index] = object_pose

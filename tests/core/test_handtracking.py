@@ -130,6 +130,24 @@ def test_hoi_track_passes(fist, tmp_path):
     assert done.returncode == 2 and "--passes" in done.stderr
 
 
+def test_hoi_track_broadness(fist, tmp_path):
+    """``hoi track --broadness fit`` reports the broadness fitted on the first frame; a factor is
+    taken as given; anything else is refused with the option named."""
+    done = hoi("track", fist, "-o", tmp_path / "fit.mcap", "--frames", "0:2", "--samples", "16", "--levels", "2",
+               "--broadness", "fit", "-q")
+    assert done.returncode == 0, done.stderr
+    assert "times as broad as thick (fitted to the first frame)" in done.stdout
+    done = hoi("track", fist, "-o", tmp_path / "given.mcap", "--frames", "0:2", "--samples", "16", "--levels", "2",
+               "--broadness", "1.0", "-q")
+    assert done.returncode == 0, done.stderr
+    assert "fitted" not in done.stdout
+    done = hoi("track", fist, "-o", tmp_path / "never.mcap", "--broadness", "wide")
+    assert done.returncode == 2 and "--broadness 'wide'" in done.stderr
+    done = hoi("track", fist, "-o", tmp_path / "never.mcap", "--broadness", "0")
+    assert done.returncode == 2 and "broadness_scale must be a positive number or None" in done.stderr
+    assert not (tmp_path / "never.mcap").exists()
+
+
 def test_no_initial_keypoints_says_how_to_give_them(fist, tmp_path):
     bare = rewrite(fist, tmp_path / "bare.mcap", lambda i, f: f.update(hand_keypoints=None))
     with pytest.raises(InvalidInputError, match=r"frame 0 has no /hand/keypoints.*--init KEYPOINTS\.json"):
@@ -1073,3 +1091,111 @@ def test_hoi_track_resume_goes_on_from_an_earlier_track(fist, tmp_path):
     refused = hoi("track", fist, "--resume", fist, "--frames", "4:6", "-o", tmp_path / "x.mcap")
     assert refused.returncode != 0 and "has no hand_anatomy.json" in refused.stderr
     assert not (tmp_path / "x.mcap").exists()
+
+
+def _spread_hand_facing_camera(anatomy, distance=0.5):
+    """(16, 4, 4) the spread hand of ``core.scenarios`` with its palm toward the camera."""
+    from core.kinematics import HandPose, forward_kinematics
+    from core.scenarios import SPREAD, _palm_facing_camera
+
+    return forward_kinematics(anatomy, HandPose(_palm_facing_camera(distance, anatomy), SPREAD))
+
+
+def test_the_broadness_fitted_to_a_frame_is_that_of_the_primitives_seen():
+    """``fit_broadness`` on a depth image of the tracker's own primitives at 0.92 times the
+    anatomy's thickness (the default ratio is 1.1) finds 0.92, and keeps the default where no
+    skin is seen."""
+    from core.anatomy import default_anatomy
+    from core.handpatches import render_full, tracker_shapes
+    from core.handtracking import HandTracker
+
+    anatomy = default_anatomy("right")
+    poses = _spread_hand_facing_camera(anatomy)
+    K = np.array([[525.0, 0, 160], [0, 525.0, 120], [0, 0, 1]])
+    depth = render_full(tracker_shapes(anatomy, 1.0, 0.92), poses, K, (240, 320)).astype(float)
+    depth[~np.isfinite(depth)] = 0.0
+    tracker = HandTracker(anatomy, poses, K, (240, 320), HandTrackSettings(fit_broadness=True))
+    assert tracker.broadness is None
+    observation = tracker.observe(depth, depth > 0)
+    assert tracker.fit_broadness(observation, poses) == pytest.approx(0.92, abs=0.02)
+    assert tracker.broadness == pytest.approx(0.92, abs=0.02)
+    other = HandTracker(anatomy, poses, K, (240, 320), HandTrackSettings(fit_broadness=True))
+    assert other.fit_broadness(other.observe(depth, np.zeros(depth.shape, dtype=bool)), poses) is None
+    assert other.broadness is None
+
+
+def test_tracking_fits_the_broadness_on_the_first_frame_when_asked(tmp_path):
+    """With ``fit_broadness`` the result carries the broadness fitted on the first frame; the
+    synthetic hand's fingers, cut apart where they touch, are narrower than the default 1.1
+    (measured on the benchmark's captures: 0.98-1.06). A given broadness is kept; by default the
+    tracker keeps the default ratio (None)."""
+    path = tmp_path / "occlusion0.mcap"
+    run(synth_capture("occlusion", path, frames=45, stop=2, resolution=(320, 240), occlusion_level=0))
+    fitted = run(track_recording(path, HandTrackSettings(levels=2, fit_broadness=True)))
+    assert 0.9 < fitted.broadness < 1.08
+    given = run(track_recording(path, HandTrackSettings(levels=2, fit_broadness=True, broadness_scale=1.1)))
+    assert given.broadness == 1.1
+    default = run(track_recording(path, HandTrackSettings(levels=2)))
+    assert default.broadness is None
+
+
+def test_the_data_to_model_icp_pulls_back_a_model_that_spills_over_the_silhouette(tmp_path):
+    """Occlusion level 0 at 640x480, frames 1-5: the true hand moved 3 mm along itself toward the
+    fingertips and corrected by the data-to-model ICP. Matched only data to model, the points of
+    the flat hand all find model points straight below them and the shift stays (2.8 mm measured);
+    the overhang pairs pull the fingertips back over their silhouette (1.84-1.93 mm left)."""
+    from core.handtracking import HandTracker, initial_state
+
+    path = tmp_path / "occlusion0_640.mcap"
+    run(synth_capture("occlusion", path, frames=45, stop=6, resolution=(640, 480), occlusion_level=0))
+    left = {}
+    with open_recording(path) as rec:
+        first = rec.frame(0)
+        anatomy, initial = initial_state(first.hand_keypoints, rec.hand_side)
+        for overhang in (False, True):
+            tracker = HandTracker(anatomy, initial, rec.calibration.K, rec.calibration.shape,
+                                  HandTrackSettings(icp_overhang=overhang))
+            tracker.step(np.asarray(first.depth, dtype=float), frame_skin(first, 0.15, color_first=True))
+            left[overhang] = []
+            for i in range(1, 6):
+                frame = rec.frame(i)
+                segments = np.asarray(frame.hand_segments)
+                shifted = segments.copy()
+                shifted[:, :3, 3] += 0.003 * segments[0, :3, 1]     # along the palm, toward the fingers
+                correction = tracker._global_motion(shifted, _observation(tracker, frame, segments))
+                palm = (correction @ shifted[0])[:3, 3]
+                left[overhang].append(1e3 * np.linalg.norm(palm - segments[0, :3, 3]))
+    assert min(left[False]) > 2.5, left
+    assert max(left[True]) < 2.2, left
+
+
+def test_overhang_pairs_are_the_model_points_off_the_skin_that_nothing_hides():
+    """``_overhang_pairs``: a model point over skin pairs with nothing, one over the background
+    with its nearest data point within OVERHANG_DISTANCE, one behind an object (non-skin depth in
+    front of it, 4.3.2) with nothing."""
+    from core.anatomy import default_anatomy
+    from core.handtracking import OVERHANG_DISTANCE, HandTracker
+
+    anatomy = default_anatomy("right")
+    poses = _spread_hand_facing_camera(anatomy)
+    K = np.array([[500.0, 0, 50], [0, 500.0, 50], [0, 0, 1]])
+    depth = np.zeros((100, 100))
+    depth[40:60, 40:60] = 0.5           # skin
+    depth[40:60, 70:80] = 0.3           # an object in front
+    tracker = HandTracker(anatomy, poses, K, (100, 100), HandTrackSettings())
+    skin = np.zeros(depth.shape, dtype=bool)
+    skin[40:60, 40:60] = True
+    observation = tracker.observe(depth, skin)
+
+    def at(u, v, z=0.5):                # the camera-frame point seen at pixel (u, v), depth z
+        return np.array([(u - 50) * z / 500.0, (v - 50) * z / 500.0, z])
+
+    data = np.array([at(59, 50)])       # the skin's right edge
+    over_skin, over_background, behind_object = at(50, 50), at(61, 50), at(75, 50)
+    model = np.array([over_skin, over_background, behind_object])
+    pairs = tracker._overhang_pairs(data, model, np.eye(4), observation)
+    assert pairs is not None
+    assert np.allclose(pairs[1], [over_background]) and np.allclose(pairs[0], data)
+    assert np.linalg.norm(over_background - data[0]) < OVERHANG_DISTANCE
+    far = np.array([at(68, 50)])        # 9 pixels (9 mm) beyond the edge: out of reach
+    assert tracker._overhang_pairs(data, far, np.eye(4), observation) is None
