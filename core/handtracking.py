@@ -953,12 +953,12 @@ class HandTracker:
         left_out : None, or ((P,) bool, (Q,) bool): a pair with a flagged point on either side
             does not pull (its weight is 0), but its points stay in the search, so that a point
             does not pair with a farther one instead
-        overhang : None, or ((R,) int indices into ``target``, observation): the target is the
-            hand's model and the source its data. Each iteration also pairs every one of those
-            model points that, moved where the motion so far puts the model against the data,
-            projects off the skin (``observation.skin``) and is not hidden by the data (4.3.2)
-            with its nearest source point within ``OVERHANG_DISTANCE``: model to data, so a
-            model that spills over the silhouette is pulled back
+        overhang : None, or the frame's observation: the target is the hand's model and the
+            source its data. Each iteration also pairs every model point that, moved where the
+            motion so far puts the model against the data, projects off the skin
+            (``observation.skin``) and is not hidden by the data (4.3.2) with its nearest source
+            point within ``OVERHANG_DISTANCE``: model to data, so a model that spills over the
+            silhouette is pulled back
         """
         from scipy.spatial import cKDTree
 
@@ -982,7 +982,7 @@ class HandTracker:
                     return None
             paired_source, paired_target = moved[close], target[index[close]]
             if overhang is not None:
-                extra = self._overhang_pairs(moved, target[overhang[0]], total, overhang[1])
+                extra = self._overhang_pairs(moved, target, total, overhang)
                 if extra is not None:
                     paired_source = np.concatenate([paired_source, extra[0]])
                     paired_target = np.concatenate([paired_target, extra[1]])
@@ -1002,13 +1002,12 @@ class HandTracker:
 
         from .transforms import invert_transform
 
+        from .recording import CameraCalibration
+
         back = invert_transform(total)
         placed = model @ back[:3, :3].T + back[:3, 3]
         height, width = self.image_shape
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = np.round(self.K[0, 0] * placed[:, 0] / placed[:, 2] + self.K[0, 1] * placed[:, 1] / placed[:, 2]
-                         + self.K[0, 2])
-            v = np.round(self.K[1, 1] * placed[:, 1] / placed[:, 2] + self.K[1, 2])
+        u, v = np.round(CameraCalibration(self.K, width, height).project(placed)).T
         inside = (placed[:, 2] > 0) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
         candidate = np.nonzero(inside)[0]
         if len(candidate) == 0:
@@ -1050,8 +1049,8 @@ class HandTracker:
         if released is not None:        # pairs with a point in the band do not pull
             left_out = (self._in_knuckle_band(palm, data),
                         np.concatenate([np.zeros(len(phalanges), dtype=bool), released]))
-        overhang = (np.arange(len(model)), observation) if self.settings.icp_overhang else None
-        motion = self._icp(data, model, iterations=15, left_out=left_out, overhang=overhang)
+        motion = self._icp(data, model, iterations=15, left_out=left_out,
+                           overhang=observation if self.settings.icp_overhang else None)
         if motion is None:
             return None
         total = invert_transform(motion)
