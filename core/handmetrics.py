@@ -9,6 +9,12 @@
   distal end is its own origin plus its length along +Y, not its child's
   origin; ground truth (a closed chain) has both in its keypoints. The palm
   runs from the wrist to middle_mcp (hand-model.md).
+* Two neighbouring fingers overlap where the axes of a phalanx of each come
+  closer than ``FINGER_OVERLAP_SHARE`` of the two phalanges' radii summed: one
+  finger lies inside the other, which a hand cannot do. A tracked finger that
+  has lost its data (hidden behind its neighbour) tends to settle in the
+  neighbour's data, where it explains the skin as well as the neighbour does
+  (``finger_overlaps``; the tracker warns of it).
 * The gap between adjacent segments (4.4.2: "there may be a small gap between
   segments due to our soft constraints"; mean 1.0042 mm over the thesis's
   three real sequences) is the distance between a child's origin and its
@@ -23,7 +29,7 @@ import numpy as np
 
 from .anatomy import Anatomy
 from .errors import InvalidInputError
-from .handmodel import N_SEGMENTS, SEGMENT_KEYPOINTS, SEGMENT_PARENT
+from .handmodel import FINGER_SEGMENTS, FINGERS, N_SEGMENTS, SEGMENT_KEYPOINTS, SEGMENT_PARENT
 
 #: the thesis's frame errors on the fist sequence (4.4.1), millimetres
 THESIS_FIST_MM = {"mean": 1.04, "median": 0.92, "min": 0.24, "max": 2.77}
@@ -177,3 +183,88 @@ def box_plot(groups: dict, path, title: str, ylabel: str = "frame error (mm)") -
 __all__ = ["THESIS_FIST_MM", "THESIS_GAP_MM", "segment_endpoints", "keypoint_endpoints",
            "segment_errors", "frame_errors", "adjacency_gaps", "ErrorSummary", "plot_frame_errors",
            "box_plot"]
+
+
+#: neighbouring fingers overlap where two of their phalanges' axes come closer than this share of
+#: the two radii (half thicknesses) summed. Fingers pressed together keep their axes about one
+#: finger's breadth apart (the synthetic captures' ground truth: at least 0.85 of the sum, the cup
+#: held at rest); a finger tracked into its neighbour's data comes within 0.1-0.25 of it (the cup
+#: sample's little finger in the ring finger's, 1.5-4 mm)
+FINGER_OVERLAP_SHARE = 0.5
+#: the neighbouring finger pairs that ``finger_overlaps`` checks (indices into FINGERS)
+NEIGHBOUR_FINGERS = ((1, 2), (2, 3), (3, 4))
+
+
+def segment_distances(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:
+    """(..., 3) end points of line segments a and b (any broadcastable shapes) -> (...) their
+    closest distance, in the points' units (the closest points clamped to both segments)."""
+    a0, a1, b0, b1 = (np.asarray(x, dtype=float) for x in (a0, a1, b0, b1))
+    u, v, w = a1 - a0, b1 - b0, a0 - b0
+    uu, vv, uv = (u * u).sum(-1), (v * v).sum(-1), (u * v).sum(-1)
+    uw, vw = (u * w).sum(-1), (v * w).sum(-1)
+    tiny = 1e-18
+    den = uu * vv - uv * uv
+    # the infinite lines' closest parameters, clamped; parallel segments (den ~ 0) start at s = 0
+    s = np.where(den > tiny * np.maximum(uu * vv, tiny), (uv * vw - vv * uw) / np.maximum(den, tiny), 0.0)
+    s = np.clip(s, 0.0, 1.0)
+    t = np.where(vv > tiny, (uv * s + vw) / np.maximum(vv, tiny), 0.0)
+    t = np.clip(t, 0.0, 1.0)
+    # t clamped: s again for that t (then clamped once more), the standard segment-segment scheme
+    s = np.where(uu > tiny, np.clip((uv * t - uw) / np.maximum(uu, tiny), 0.0, 1.0), 0.0)
+    gap = (a0 + s[..., None] * u) - (b0 + t[..., None] * v)
+    return np.linalg.norm(gap, axis=-1)
+
+
+def finger_overlaps(anatomy: Anatomy, segment_poses: np.ndarray, share: float = FINGER_OVERLAP_SHARE) -> np.ndarray:
+    """(F, 16, 4, 4) (or (16, 4, 4)) segment poses -> (F, 3) bool (or (3,)): whether each pair of
+    neighbouring fingers (``NEIGHBOUR_FINGERS``: index-middle, middle-ring, ring-little) overlaps
+    in that frame: some phalanx of one has its axis (joint to far end) closer to some phalanx of the
+    other's than ``share`` times their radii (half the anatomy's thickness) summed."""
+    poses = np.asarray(segment_poses, dtype=float)
+    single = poses.ndim == 3
+    poses = poses[None] if single else poses
+    if poses.ndim != 4 or poses.shape[1:] != (N_SEGMENTS, 4, 4):
+        raise InvalidInputError(f"segment poses must be (F, 16, 4, 4), not {poses.shape}")
+    if not (np.isfinite(share) and share > 0):
+        raise InvalidInputError(f"the overlap share must be a positive number, not {share!r}")
+    ends = segment_endpoints(poses, anatomy.segment_lengths)            # (F, 16, 2, 3)
+    radius = 0.5 * np.asarray(anatomy.thickness, dtype=float)
+    out = np.zeros((len(poses), len(NEIGHBOUR_FINGERS)), dtype=bool)
+    for k, (fa, fb) in enumerate(NEIGHBOUR_FINGERS):
+        sa, sb = FINGER_SEGMENTS[fa], FINGER_SEGMENTS[fb]
+        a = ends[:, sa][:, :, None]                                     # (F, 3, 1, 2, 3)
+        b = ends[:, sb][:, None, :]                                     # (F, 1, 3, 2, 3)
+        d = segment_distances(a[..., 0, :], a[..., 1, :], b[..., 0, :], b[..., 1, :])   # (F, 3, 3)
+        limit = share * (radius[sa][:, None] + radius[sb][None, :])
+        out[:, k] = (d < limit).any(axis=(1, 2))
+    return out[0] if single else out
+
+
+def overlap_warnings(anatomy: Anatomy, segment_poses: np.ndarray, frames, min_frames: int = 3) -> list[str]:
+    """Warnings (str) for the neighbouring fingers that overlap (``finger_overlaps``) in at least
+    ``min_frames`` of the frames (F,) of ``segment_poses`` (F, 16, 4, 4), naming the frames."""
+    frames = np.asarray(frames)
+    overlaps = finger_overlaps(anatomy, segment_poses)
+    out = []
+    for k, (fa, fb) in enumerate(NEIGHBOUR_FINGERS):
+        hit = frames[overlaps[:, k]]
+        if len(hit) < min_frames:
+            continue
+        out.append(f"the {FINGERS[fa]} and {FINGERS[fb]} fingers lie inside each other in {len(hit)} of "
+                   f"{len(frames)} frames ({frame_ranges(hit)}), which a hand cannot do: usually one of them "
+                   f"lost its data behind the other and took the other's; check those frames, correct the "
+                   f"hand at the first of them and track on from there, or track with a hand pose prior")
+    return out
+
+
+def frame_ranges(frames, most: int = 4) -> str:
+    """Sorted frame numbers -> "frames 9-20, 30, 41-179" (at most ``most`` runs, then "...")."""
+    frames = np.asarray(sorted(int(f) for f in frames))
+    if len(frames) == 0:
+        return "no frames"
+    breaks = np.flatnonzero(np.diff(frames) > 1)
+    starts = np.concatenate([[frames[0]], frames[breaks + 1]])
+    ends = np.concatenate([frames[breaks], [frames[-1]]])
+    runs = [f"{a}" if a == b else f"{a}-{b}" for a, b in zip(starts, ends)]
+    text = ", ".join(runs[:most]) + (", ..." if len(runs) > most else "")
+    return ("frame " if len(frames) == 1 else "frames ") + text

@@ -1573,6 +1573,11 @@ def _track_recording(path, settings: HandTrackSettings, init_keypoints, start, s
         if second:
             yield from _second_pass(recording, tracker, result, settings, start, end, total,
                                     None if resume is None else resume.current, object_pose_of)
+    if len(result):
+        # a finger that lost its data behind its neighbour settles in the neighbour's: say where
+        from .handmetrics import overlap_warnings
+
+        result.warnings.extend(overlap_warnings(anatomy, result.segment_array(), result.frames))
     if out_path is not None:
         yield from write_track(path, out_path, result, start=start)
     return result

@@ -65,3 +65,58 @@ def test_summary_and_bad_input(tmp_path):
     plot_frame_errors(np.array([0.001, 0.0015, 0.0009]), plot, reference_mm={"mean": 1.04, "median": 0.92})
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(tmp_path.glob(".*"))
+
+
+def test_segment_distances_match_a_dense_sampling(rng):
+    """The closed-form distance between two line segments against the minimum over 2001 x 2001
+    points along them (random pairs, parallel ones, and a point-like segment)."""
+    from core.handmetrics import segment_distances
+
+    a0, a1, b0, b1 = (rng.normal(size=(40, 3)) for _ in range(4))
+    b1[:5] = b0[:5] + (a1[:5] - a0[:5]) * 0.7            # parallel to a
+    a1[5:8] = a0[5:8]                                     # a point
+    t = np.linspace(0.0, 1.0, 2001)
+    for i in range(40):
+        p = a0[i] + t[:, None] * (a1[i] - a0[i])
+        q = b0[i] + t[:, None] * (b1[i] - b0[i])
+        from scipy.spatial import cKDTree
+        dense = cKDTree(q).query(p)[0].min()
+        assert segment_distances(a0[i], a1[i], b0[i], b1[i]) == pytest.approx(dense, abs=2e-3 * np.linalg.norm(b1[i] - b0[i]) + 1e-9)
+        assert segment_distances(a0[i], a1[i], b0[i], b1[i]) <= dense + 1e-12
+
+
+def test_a_finger_tracked_into_its_neighbour_is_found_and_named():
+    """A little finger put where the ring finger is (as the cup sample's, lost behind the ring
+    finger, settled in its data) overlaps the ring finger, and only that pair; the frames are named."""
+    from core.handmetrics import finger_overlaps, overlap_warnings
+    from core.scenarios import FIST, SPREAD
+
+    anatomy = default_anatomy()
+    angles = np.stack([FIST, SPREAD, FIST, FIST])
+    segments = forward_kinematics(anatomy, HandPose(np.broadcast_to(np.eye(4), (4, 4, 4)).copy(), angles))
+    assert not finger_overlaps(anatomy, segments).any()
+    lost = segments.copy()
+    lost[2:, 13:16] = lost[2:, 10:13]                     # little_pp..dp on ring_pp..dp
+    lost[2:, 13:16, :3, 3] += 0.002 * lost[2:, 13:16, :3, 0]
+    overlaps = finger_overlaps(anatomy, lost)
+    assert overlaps.tolist() == [[False, False, False]] * 2 + [[False, False, True]] * 2
+    assert overlap_warnings(anatomy, lost, [10, 11, 12, 13], min_frames=3) == []
+    (warning,) = overlap_warnings(anatomy, lost, [10, 11, 12, 13], min_frames=2)
+    assert "ring and little fingers" in warning and "frames 12-13" in warning
+    with pytest.raises(InvalidInputError):
+        finger_overlaps(anatomy, lost[:, :15])
+
+
+@pytest.mark.parametrize("name", ["fist", "occlusion", "cup", "camera", "pestle"])
+def test_no_scripted_hand_has_fingers_inside_each_other(name):
+    """The synthetic captures' ground truth never trips the overlap check: fingers pressed
+    together keep their axes at least 0.64 of their radii summed apart (the cup held). The phone
+    is left out: its scripted grip presses the index and middle fingers into each other (their
+    middle phalanges' axes 6 mm apart, 0.36 of the sum), a flaw of its authoring
+    (docs/tracking.md, "A finger inside its neighbour")."""
+    from core.handmetrics import finger_overlaps
+    from core.scenarios import make_scenario
+
+    scenario = make_scenario(name)
+    segments = forward_kinematics(scenario.anatomy, scenario.hand)
+    assert not finger_overlaps(scenario.anatomy, segments).any()
