@@ -219,7 +219,12 @@ def finger_overlaps(anatomy: Anatomy, segment_poses: np.ndarray, share: float = 
     """(F, 16, 4, 4) (or (16, 4, 4)) segment poses -> (F, 3) bool (or (3,)): whether each pair of
     neighbouring fingers (``NEIGHBOUR_FINGERS``: index-middle, middle-ring, ring-little) overlaps
     in that frame: some phalanx of one has its axis (joint to far end) closer to some phalanx of the
-    other's than ``share`` times their radii (half the anatomy's thickness) summed."""
+    other's than ``share`` times their radii (half the anatomy's thickness) summed.
+
+    ``core.grasp.finger_overlap`` measures something else, for grasp synthesis: how deep any two
+    fingers' swept spheres meet, thumb included. A thumb pressed onto the curled fingers meets
+    them 17 mm deep in the fist's script, and fingers pressed together meet a few millimetres
+    deep. This asks only whether a finger lies inside its neighbour."""
     poses = np.asarray(segment_poses, dtype=float)
     single = poses.ndim == 3
     poses = poses[None] if single else poses
