@@ -307,11 +307,19 @@ def _sway(frames: int, rng, amplitude=(0.004, 0.003, 0.004), period_s=(3.1, 2.3,
 FLAT = hand_angles(index=(0, 0, 0, 0), middle=(0, 0, 0, 0), ring=(0, 0, 0, 0), little=(0, 0, 0, 0))
 SPREAD = hand_angles(thumb=((5, -35, 0), (5, 0, 0), (5, 0, 0)),
                      index=(0, -14, 0, 0), middle=(0, -2, 0, 0), ring=(0, 10, 0, 0), little=(0, 20, 0, 0))
-FIST = hand_angles(thumb=((40, -15, 0), (40, 0, 0), (50, 0, 0)),
+# the fists' thumbs lie on the curled fingers, not in them. The first script's thumb (TM 40 / -15,
+# MCP 40, IP 50 degrees) ran its proximal phalanx's axis 2.7 mm from the middle finger's middle
+# phalanx's (0.14 of their radii summed; its metacarpal 4.4 mm from the index's distal phalanx),
+# so the rendered fist held a thumb through a finger. These are the nearest angles (5 degree grid,
+# least squares from those) at which the thumb's phalanges keep at least 0.8 of the radii summed
+# from every finger phalanx, for the default hand and persons(8), with the thumb on the index or
+# middle finger's middle phalanx (touching it in the joined fist, 0.82-0.94 of the radii summed; 1.14-
+# 1.32 in the spread one): docs/tracking.md, "The fist's thumb"
+FIST = hand_angles(thumb=((15, -35, 0), (25, 0, 0), (50, 0, 0)),
                    index=(85, 0, 100, 65), middle=(88, 0, 100, 65),
                    ring=(89, 0, 100, 65), little=(90, 0, 100, 65))
 # closing from the spread hand: the fingers converge as they curl (a fist keeps them together)
-FIST_SPREAD = hand_angles(thumb=((40, -15, 0), (40, 0, 0), (50, 0, 0)),
+FIST_SPREAD = hand_angles(thumb=((5, -15, 0), (25, 0, 0), (50, 0, 0)),
                           index=(85, -3, 100, 65), middle=(88, 0, 100, 65),
                           ring=(89, 3, 100, 65), little=(90, 5, 100, 65))
 

@@ -32,21 +32,12 @@ from sample_scenes._bootstrap import load_addon  # noqa: E402
 
 
 def fist_animation(frames: int):
-    """Joint angles (frames, 15, 3) of a fist closing and opening (a cosine ease)."""
-    from hoi_animator.core.handmodel import JOINT_NAMES
+    """Joint angles (frames, 15, 3) of a fist closing and opening (a cosine ease): the joined fist
+    of the fist capture's script (``core.scenarios.FIST``), its thumb on the curled fingers."""
+    from hoi_animator.core.scenarios import FIST
 
-    fist = np.zeros((15, 3))
-    for j, name in enumerate(JOINT_NAMES):
-        finger, joint = name.split("_")
-        if finger == "thumb":
-            # the thumb folds across the palm and wraps over the index and middle fingers
-            fist[j] = {"tm": (40, -15, 0), "mcp": (40, 0, 0), "ip": (50, 0, 0)}[joint]
-        else:
-            # the little finger closes a little further at the MCP, as real fists do
-            mcp = 85 + 3 * ("index", "middle", "ring", "little").index(finger)
-            fist[j] = {"mcp": (mcp, 0, 0), "pip": (100, 0, 0), "dip": (65, 0, 0)}[joint]
     phase = 0.5 - 0.5 * np.cos(np.linspace(0.0, 2.0 * np.pi, frames))  # 0 -> 1 -> 0
-    return np.radians(fist)[None] * phase[:, None, None]
+    return FIST[None] * phase[:, None, None]
 
 
 def setup_render(scene, rig, mesh, size=(640, 480), samples=24):

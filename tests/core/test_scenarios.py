@@ -62,6 +62,28 @@ def test_fist():
     assert s.events["fist"][0] < 80 < s.events["spread"][0] < s.events["fist"][1]
 
 
+
+@pytest.mark.parametrize("hand", range(9))
+def test_the_fists_thumb_lies_on_the_fingers_not_in_them(hand):
+    """In both fists (joined and spread) the thumb's phalanges keep their axes at least 0.8 of the
+    two radii summed from every finger phalanx's (the first script's thumb ran through the middle
+    finger: 0.14), and lie on the index or middle finger's middle phalanx: touching it in the
+    joined fist (at most 1.0), within a few millimetres in the spread one (at most 1.35)."""
+    from core.handmetrics import segment_distances, segment_endpoints
+    from core.kinematics import HandPose
+    from core.scenarios import FIST, FIST_SPREAD
+
+    anatomy = default_anatomy() if hand == 0 else persons(8)[hand - 1]
+    radius = 0.5 * anatomy.thickness
+    for angles in (FIST, FIST_SPREAD):
+        ends = segment_endpoints(forward_kinematics(anatomy, HandPose(np.eye(4)[None], angles[None]))[0],
+                                 anatomy.segment_lengths)
+        share = {(t, f): segment_distances(*ends[t], *ends[f]) / (radius[t] + radius[f])
+                 for t in (2, 3) for f in range(4, 16)}
+        assert min(share.values()) >= 0.8, min(share, key=share.get)
+        on = min(share[(t, f)] for t in (2, 3) for f in (5, 8))
+        assert on <= (1.0 if angles is FIST else 1.35), on
+
 def test_frames_scale_the_timeline():
     s = make_scenario("fist", frames=320)
     assert len(s.hand) == 320
