@@ -180,16 +180,11 @@ def box_plot(groups: dict, path, title: str, ylabel: str = "frame error (mm)") -
     save_png(fig, path)
 
 
-__all__ = ["THESIS_FIST_MM", "THESIS_GAP_MM", "segment_endpoints", "keypoint_endpoints",
-           "segment_errors", "frame_errors", "adjacency_gaps", "ErrorSummary", "plot_frame_errors",
-           "box_plot"]
-
-
 #: neighbouring fingers overlap where two of their phalanges' axes come closer than this share of
 #: the two radii (half thicknesses) summed. Fingers pressed together keep their axes about one
-#: finger's breadth apart (the synthetic captures' ground truth: at least 0.85 of the sum, the cup
-#: held at rest); a finger tracked into its neighbour's data comes within 0.1-0.25 of it (the cup
-#: sample's little finger in the ring finger's, 1.5-4 mm)
+#: finger's breadth apart (the synthetic captures' ground truth: at least 0.64 of the sum, the cup
+#: held; 0.85 in the fist); a finger tracked into its neighbour's data comes within 0.1-0.25 of it
+#: (the cup sample's little finger in the ring finger's, 1.5-4 mm)
 FINGER_OVERLAP_SHARE = 0.5
 #: the neighbouring finger pairs that ``finger_overlaps`` checks (indices into FINGERS)
 NEIGHBOUR_FINGERS = ((1, 2), (2, 3), (3, 4))
@@ -273,3 +268,9 @@ def frame_ranges(frames, most: int = 4) -> str:
     runs = [f"{a}" if a == b else f"{a}-{b}" for a, b in zip(starts, ends)]
     text = ", ".join(runs[:most]) + (", ..." if len(runs) > most else "")
     return ("frame " if len(frames) == 1 else "frames ") + text
+
+
+__all__ = ["THESIS_FIST_MM", "THESIS_GAP_MM", "segment_endpoints", "keypoint_endpoints",
+           "segment_errors", "frame_errors", "adjacency_gaps", "ErrorSummary", "plot_frame_errors",
+           "box_plot", "FINGER_OVERLAP_SHARE", "NEIGHBOUR_FINGERS", "segment_distances",
+           "finger_overlaps", "overlap_warnings", "frame_ranges"]

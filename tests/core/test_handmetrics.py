@@ -70,6 +70,8 @@ def test_summary_and_bad_input(tmp_path):
 def test_segment_distances_match_a_dense_sampling(rng):
     """The closed-form distance between two line segments against the minimum over 2001 x 2001
     points along them (random pairs, parallel ones, and a point-like segment)."""
+    from scipy.spatial import cKDTree
+
     from core.handmetrics import segment_distances
 
     a0, a1, b0, b1 = (rng.normal(size=(40, 3)) for _ in range(4))
@@ -79,7 +81,6 @@ def test_segment_distances_match_a_dense_sampling(rng):
     for i in range(40):
         p = a0[i] + t[:, None] * (a1[i] - a0[i])
         q = b0[i] + t[:, None] * (b1[i] - b0[i])
-        from scipy.spatial import cKDTree
         dense = cKDTree(q).query(p)[0].min()
         assert segment_distances(a0[i], a1[i], b0[i], b1[i]) == pytest.approx(dense, abs=2e-3 * np.linalg.norm(b1[i] - b0[i]) + 1e-9)
         assert segment_distances(a0[i], a1[i], b0[i], b1[i]) <= dense + 1e-12
