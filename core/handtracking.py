@@ -1000,9 +1000,8 @@ class HandTracker:
         ``model`` (R, 3); the model's place in the image is therefore ``total``'s inverse."""
         from scipy.spatial import cKDTree
 
-        from .transforms import invert_transform
-
         from .recording import CameraCalibration
+        from .transforms import invert_transform
 
         back = invert_transform(total)
         placed = model @ back[:3, :3].T + back[:3, 3]
