@@ -7,6 +7,7 @@ the palm pose and joint angles that
 * put each contact point of the skinned synthetic hand on the object's
   surface (its signed distance 0) near its target,
 * keep the skinned hand out of the object (penetration penalised),
+* keep the fingers out of each other (their phalanges' axes apart),
 * stay inside the soft joint ranges (``kinematics.limit_excess``, sigma 10
   degrees as in the soft-limit penalty) and near a given start pose.
 
@@ -16,6 +17,8 @@ DoFs of the hand (twist held), on the residuals
 
     contact:     sdf(p_c) / 0.3 mm,  (p_c - target_c) / tolerance_c
     penetration: max(0, -sdf(v) + margin) / 0.5 mm  for skin vertices v near the object
+    clearance:   max(0, 0.8 (r_a + r_b) - d_ab) / 0.5 mm  for phalanges a, b of two
+                 neighbouring fingers, or of the thumb and a finger (axis distance d_ab)
     limits:      limit_excess / 10 degrees
     prior:       (angles - start) / 35 degrees, palm motion / (0.04 m, 30 degrees)
 
@@ -41,6 +44,7 @@ import numpy as np
 from .anatomy import Anatomy
 from .errors import InvalidInputError
 from .handmesh import HandMesh, hand_mesh, skin_vertices
+from .handmetrics import CLEARANCE_PAIRS, clearance_shares
 from .handmodel import JOINT_HAS_DOF, N_JOINTS, SEGMENT_NAMES, SOFT_LIMIT_SIGMA_DEG
 from .kinematics import HandPose, forward_kinematics, limit_excess, pose_keypoints
 from .transforms import invert_transform, make_transform, transform_points
@@ -49,6 +53,12 @@ CONTACT_SIGMA = 0.0003      # metres: the contact's distance to the surface
 PENETRATION_SIGMA = 0.0005  # metres
 PENETRATION_MARGIN = 0.0003  # keep skin this far outside
 PRIOR_ANGLE_DEG = 35.0
+#: two digits' phalanges keep their axes at least this share of their radii summed apart
+#: (``core.handmetrics.clearance_shares``): 1 is two capsules touching; skin pressed against
+#: skin gives a few millimetres (0.8 is about 3 mm on two 8 mm radii). Without it the scripted
+#: grips put one finger inside another: the medium cup's index and middle 0.03 apart (coaxial),
+#: the phone's 0.29-0.36
+FINGER_CLEARANCE_SHARE = 0.8
 PRIOR_PALM = (0.04, 30.0)   # metres, degrees
 
 _MESH_CACHE: dict = {}
@@ -174,7 +184,7 @@ def author_pose(anatomy: Anatomy, obj, contacts: list, palm0: np.ndarray, angles
                 articulation: dict | None = None, free_joints=None, move_palm: bool = True,
                 parts=None, rounds: int = 3, max_nfev: int = 60, avoid: bool = True,
                 prior_angles: np.ndarray | None = None, model: str = "skin",
-                palm_sigma: tuple | None = None) -> GraspResult:
+                palm_sigma: tuple | None = None, keep_fingers_apart: bool = True) -> GraspResult:
     """Optimise a hand pose (palm in the object frame) for ``contacts`` on ``obj``.
 
     palm0 : (4, 4) start palm pose (object frame); angles0 : (15, 3) start angles
@@ -188,6 +198,8 @@ def author_pose(anatomy: Anatomy, obj, contacts: list, palm0: np.ndarray, angles
         frame) pull the palm toward ``palm0``; default PRIOR_PALM (a loose 40 mm, 30
         degrees). A tight one (a few mm and degrees) lets the palm give a little to
         relieve the fingers while keeping it near a carried place.
+    keep_fingers_apart : penalise phalanges of two digits closer than FINGER_CLEARANCE_SHARE
+        of their radii summed (the clearance residual)
     """
     from scipy.optimize import least_squares
     from scipy.spatial.transform import Rotation
@@ -231,10 +243,17 @@ def author_pose(anatomy: Anatomy, obj, contacts: list, palm0: np.ndarray, angles
 
     contact_idx = np.array([v for v in c_vertices if v is not None], dtype=int)
 
-    def prior_terms(pose, x):
-        """Residuals shared by both stages: soft limits, closeness to the start pose and palm."""
-        terms = [limit_excess(pose.angles, anatomy.side)[mask] / limits_sigma,
-                 (pose.angles[mask] - prior[mask]) / np.radians(PRIOR_ANGLE_DEG)]
+    pair_radii = 0.5 * (anatomy.thickness[CLEARANCE_PAIRS[:, 0]] + anatomy.thickness[CLEARANCE_PAIRS[:, 1]])
+
+    def prior_terms(pose, x, seg_poses):
+        """Residuals shared by both stages: the fingers' clearance, soft limits, closeness to
+        the start pose and palm."""
+        terms = []
+        if keep_fingers_apart:
+            shares = clearance_shares(anatomy, seg_poses)
+            terms.append(np.maximum(0.0, FINGER_CLEARANCE_SHARE - shares) * pair_radii / PENETRATION_SIGMA)
+        terms += [limit_excess(pose.angles, anatomy.side)[mask] / limits_sigma,
+                  (pose.angles[mask] - prior[mask]) / np.radians(PRIOR_ANGLE_DEG)]
         if move_palm:
             terms += [x[:3] / np.radians(palm_deg), x[3:6] / palm_m]
         return terms
@@ -273,7 +292,7 @@ def author_pose(anatomy: Anatomy, obj, contacts: list, palm0: np.ndarray, angles
             pts, radii, _ = capsule_points(anatomy, seg_poses)
             d = sdf(pts) - radii
             res.append(np.maximum(0.0, PENETRATION_MARGIN - d) / PENETRATION_SIGMA)
-        res.extend(prior_terms(pose, x))
+        res.extend(prior_terms(pose, x, seg_poses))
         return np.concatenate(res)
 
     def residuals(x, pen_idx):
@@ -297,7 +316,7 @@ def author_pose(anatomy: Anatomy, obj, contacts: list, palm0: np.ndarray, angles
         if avoid and len(ppts):
             d = sdf(ppts)
             res.append(np.maximum(0.0, PENETRATION_MARGIN - d) / PENETRATION_SIGMA)
-        res.extend(prior_terms(pose, x))
+        res.extend(prior_terms(pose, x, forward_kinematics(anatomy, pose)))
         return np.concatenate(res)
 
     x = np.zeros(n_palm + n_ang)
@@ -357,8 +376,10 @@ def evaluate_pose(anatomy: Anatomy, obj, pose: HandPose, contacts: list, articul
             else:
                 p = verts[surface_vertex(mesh, anatomy, c.segment, c.where)]
             target_distance[c.segment] = float(np.linalg.norm(p - np.asarray(c.target)))
+    clearance = float(clearance_shares(anatomy, forward_kinematics(anatomy, pose)).min())
     return GraspResult(pose, contact_distance, target_distance, float(max(0.0, -d.min())),
-                       float(limit_penalty(pose.angles, anatomy.side)), cost, {"nfev": nfev})
+                       float(limit_penalty(pose.angles, anatomy.side)), cost,
+                       {"nfev": nfev, "finger_clearance": clearance})
 
 
 def skinned_distance(anatomy: Anatomy, obj, pose: HandPose, articulation=None, parts=None) -> np.ndarray:

@@ -210,11 +210,41 @@ def segment_distances(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.nda
     return np.linalg.norm(gap, axis=-1)
 
 
+def _clearance_pairs() -> np.ndarray:
+    pairs = []
+    for fa, fb in NEIGHBOUR_FINGERS:
+        pairs += [(a, b) for a in FINGER_SEGMENTS[fa] for b in FINGER_SEGMENTS[fb]]
+    thumb_phalanges = FINGER_SEGMENTS[0][1:]          # thumb_pp, thumb_dp (thumb_mc lies in the palm)
+    pairs += [(a, b) for a in thumb_phalanges for b in FINGER_SEGMENTS[1:].ravel()]
+    return np.array(pairs, dtype=int)
+
+
+#: (P, 2) segment pairs of two digits that can touch but not pass into each other: every
+#: phalanx of a finger against every phalanx of its neighbour (``NEIGHBOUR_FINGERS``, the
+#: first 27 rows), then the thumb's two phalanges against every finger phalanx
+CLEARANCE_PAIRS = _clearance_pairs()
+
+
+def clearance_shares(anatomy: Anatomy, segment_poses: np.ndarray, pairs: np.ndarray = CLEARANCE_PAIRS) -> np.ndarray:
+    """(..., 16, 4, 4) segment poses -> (..., P): for each segment pair (P, 2) of ``pairs``, the
+    closest distance of the two phalanges' axes (joint to far end, ``segment_distances``) over
+    the two radii (half the anatomy's thickness) summed. Two capsules of those radii touch at 1;
+    below it they are pressed into each other, below about 0.5 one lies inside the other."""
+    poses = np.asarray(segment_poses, dtype=float)
+    pairs = np.asarray(pairs, dtype=int)
+    ends = segment_endpoints(poses, anatomy.segment_lengths)            # (..., 16, 2, 3)
+    a, b = ends[..., pairs[:, 0], :, :], ends[..., pairs[:, 1], :, :]   # (..., P, 2, 3)
+    d = segment_distances(a[..., 0, :], a[..., 1, :], b[..., 0, :], b[..., 1, :])
+    radius = 0.5 * np.asarray(anatomy.thickness, dtype=float)
+    return d / (radius[pairs[:, 0]] + radius[pairs[:, 1]])
+
+
 def finger_overlaps(anatomy: Anatomy, segment_poses: np.ndarray, share: float = FINGER_OVERLAP_SHARE) -> np.ndarray:
     """(F, 16, 4, 4) (or (16, 4, 4)) segment poses -> (F, 3) bool (or (3,)): whether each pair of
     neighbouring fingers (``NEIGHBOUR_FINGERS``: index-middle, middle-ring, ring-little) overlaps
     in that frame: some phalanx of one has its axis (joint to far end) closer to some phalanx of the
-    other's than ``share`` times their radii (half the anatomy's thickness) summed.
+    other's than ``share`` times their radii (half the anatomy's thickness) summed
+    (``clearance_shares``).
 
     ``core.grasp.finger_overlap`` measures something else, for grasp synthesis: how deep any two
     fingers' swept spheres meet, thumb included. A thumb pressed onto the curled fingers meets
@@ -227,16 +257,9 @@ def finger_overlaps(anatomy: Anatomy, segment_poses: np.ndarray, share: float = 
         raise InvalidInputError(f"segment poses must be (F, 16, 4, 4), not {poses.shape}")
     if not (np.isfinite(share) and share > 0):
         raise InvalidInputError(f"the overlap share must be a positive number, not {share!r}")
-    ends = segment_endpoints(poses, anatomy.segment_lengths)            # (F, 16, 2, 3)
-    radius = 0.5 * np.asarray(anatomy.thickness, dtype=float)
-    out = np.zeros((len(poses), len(NEIGHBOUR_FINGERS)), dtype=bool)
-    for k, (fa, fb) in enumerate(NEIGHBOUR_FINGERS):
-        sa, sb = FINGER_SEGMENTS[fa], FINGER_SEGMENTS[fb]
-        a = ends[:, sa][:, :, None]                                     # (F, 3, 1, 2, 3)
-        b = ends[:, sb][:, None, :]                                     # (F, 1, 3, 2, 3)
-        d = segment_distances(a[..., 0, :], a[..., 1, :], b[..., 0, :], b[..., 1, :])   # (F, 3, 3)
-        limit = share * (radius[sa][:, None] + radius[sb][None, :])
-        out[:, k] = (d < limit).any(axis=(1, 2))
+    neighbours = CLEARANCE_PAIRS[:9 * len(NEIGHBOUR_FINGERS)]
+    shares = clearance_shares(anatomy, poses, neighbours).reshape(len(poses), len(NEIGHBOUR_FINGERS), 9)
+    out = (shares < share).any(axis=2)
     return out[0] if single else out
 
 
@@ -272,5 +295,5 @@ def frame_ranges(frames, most: int = 4) -> str:
 
 __all__ = ["THESIS_FIST_MM", "THESIS_GAP_MM", "segment_endpoints", "keypoint_endpoints",
            "segment_errors", "frame_errors", "adjacency_gaps", "ErrorSummary", "plot_frame_errors",
-           "box_plot", "FINGER_OVERLAP_SHARE", "NEIGHBOUR_FINGERS", "segment_distances",
-           "finger_overlaps", "overlap_warnings", "frame_ranges"]
+           "box_plot", "FINGER_OVERLAP_SHARE", "NEIGHBOUR_FINGERS", "segment_distances", "CLEARANCE_PAIRS",
+           "clearance_shares", "finger_overlaps", "overlap_warnings", "frame_ranges"]

@@ -51,15 +51,40 @@ another hand starts from the stored grip, moved so that its contact
 fingers' keypoints keep their places (the retargeting rule of
 hand-model.md), and is refined on its own skin (a few seconds). The fingers'
 lifting and the thumb's per-key poses are solved per scenario (capsule
-model, fast). Measured on the default hand: the cups' grasps touch the
-handle within 0.1 mm with at most 1.1 (big), 2.0 (medium) and 0.2 (tiny)
-mm of skin inside; known limits: the phone grip puts the thumb's base near
+model, fast). Every authored pose keeps the fingers out of each other
+(``core.grasping_tools``'s clearance term: two digits' phalanges at least
+0.8 of their radii summed apart, axis to axis), the cups' straight approach
+turns converging fingers apart (``_straightened``). Measured on
+the default hand: the cups' grasps touch the handle within 0.13 mm with at
+most 0.6 (big), 0.6 (medium) and 0.2 (tiny) mm of skin inside; over the
+whole scripts of the default hand and persons(7) the closest two digits
+come is 0.69 of their radii summed (the medium cup; the phone's stored
+grip is left out, below), where before the clearance term the medium cup's
+index and middle came 0.03 apart, the camera's and pestle's thumbs
+0.18-0.24 inside the index. Known limits: the phone's stored grip keeps
+its index and middle 0.36 of their radii summed apart (see ``--refine``
+below; other hands' phone grips, refined from it, are kept apart); the phone's thumb, on its way from a pressed key to the next
+key's lifted pose (joint angles eased between the two), can pass through
+the middle fingertip near the lowest keys for a few frames (0.2-0.5 of
+the radii summed for some hands; the keys themselves are clear; a
+per-frame correction made the thumb jump 10 degrees a frame and was not
+kept); the phone grip puts the thumb's base near
 the keypad's lower right corner, so pushing the lid open takes the thumb's
 TM joint about 28 degrees past its soft extension limit, and the keys
 nearest its base (3, 6, 9, #) need the IP flexed up to about 20 degrees
 past its range. A full ``--author`` run today no longer reproduces the
 stored big-cup, phone and camera grips (it lands in other local minima; the
-tiny cup's and the pestle's reproduce): re-author single grips by name.
+tiny cup's and the pestle's reproduce): re-author single grips by name,
+or refine the stored ones (``--author --refine``: each grip starts from its
+stored pose, as another hand does; that is how the clearance term entered
+them, except the phone's, which keeps its index and middle fingers in each
+other (0.36 of their radii summed): refined with the palm free, the thumb's
+push on the lid went 34 degrees past the TM's range; with the palm held
+(``palm_sigma`` 0.5-2 mm, 0.5-2 degrees) the grip is fine (limit penalty
+0.84-1.12, 1.12 before), but the object tracker then loses the phone in the
+closing of a 100-frame capture at 160x120 (held, 95 mm off: the thumb
+covers the lid differently; tests/core/test_objecttracking.py), so the
+stored phone grip is the old one until that is understood).
 
 One grasp type on the two-finger handles (the thesis's people held cups 1
 and 3 alike, and a prior from one cup is warped onto the other): the medium
@@ -96,6 +121,9 @@ Strain: held, the middle finger's DIP flexed 13-19 degrees past its soft
 range for persons 1, 2, 3, 5, 6; with their palms given (2 mm, 2 degrees)
 the largest excess of any joint is 1.4-8.9 degrees (the thumb's IP; persons
 0 and 4, held, 4.1), within the 9 degrees of the grasps authored cup by cup.
+(The figures of this paragraph were measured before the clearance term; the
+grips it changed are those of the two-finger handles by about a millimetre
+at the contacts: docs/benchmarks.md has the benchmarks run again on them.)
 Those grips feed the priors of ``benchmarks/bench_grasp.py`` (every goal
 met: cup_medium -> cup_big at most 1.8 degrees of violation, the tiny-handle
 cure 3 of 3 seeds valid; with the palms held 10.8 degrees on one seed and 2
@@ -466,18 +494,18 @@ AUTHOR_NFEV = 30
 #: grips authored for the default hand by ``python -m core.scenarios --author``
 #: (palm: the top 3 rows of the palm pose in the object frame; angles: degrees)
 AUTHORED: dict = {
-    "cup_big": {"palm": [0.127594, -0.139413, 0.981980, 0.059311, -0.025356, -0.990207, -0.137287, 0.121814, 0.991502, -0.007383, -0.129879, 0.042353],
-               "angles": [-8.037, 1.092, 0.000, 11.593, 0.000, 0.000, -0.114, 0.000, 0.000, 3.744, -8.870, 0.000, 72.594, 0.000, 0.000, 75.623, 0.000, 0.000, 8.169, -15.496, 0.000, 79.450, 0.000, 0.000, 83.490, 0.000, 0.000, 40.000, 0.000, 0.000, 90.000, 0.000, 0.000, 60.000, 0.000, 0.000, 45.000, 0.000, 0.000, 90.000, 0.000, 0.000, 60.000, 0.000, 0.000]},
-    "cup_medium": {"palm": [0.127594, -0.139413, 0.981980, 0.056811, -0.025356, -0.990207, -0.137287, 0.121814, 0.991502, -0.007383, -0.129879, 0.042353],
-               "angles": [-9.380, 1.299, 0.000, 24.606, 0.000, 0.000, -19.143, 0.000, 0.000, 0.785, -2.009, 0.000, 78.179, 0.000, 0.000, 67.886, 0.000, 0.000, 3.907, -18.097, 0.000, 87.968, 0.000, 0.000, 73.439, 0.000, 0.000, 40.000, 0.000, 0.000, 90.000, 0.000, 0.000, 60.000, 0.000, 0.000, 45.000, 0.000, 0.000, 90.000, 0.000, 0.000, 60.000, 0.000, 0.000]},
-    "cup_tiny": {"palm": [0.284290, -0.188719, 0.939981, 0.062214, 0.108154, -0.967864, -0.227028, 0.114373, 0.952619, 0.166205, -0.254743, 0.019119],
-               "angles": [3.966, 5.656, 0.000, -7.122, 0.000, 0.000, 14.828, 0.000, 0.000, 5.689, 3.333, 0.000, 85.336, 0.000, 0.000, 58.304, 0.000, 0.000, 50.000, 0.000, 0.000, 95.000, 0.000, 0.000, 60.000, 0.000, 0.000, 55.000, 0.000, 0.000, 95.000, 0.000, 0.000, 60.000, 0.000, 0.000, 60.000, 0.000, 0.000, 95.000, 0.000, 0.000, 60.000, 0.000, 0.000]},
+    "cup_big": {"palm": [0.123531, -0.099604, 0.987329, 0.055964, -0.142110, -0.986470, -0.081737, 0.125459, 0.982112, -0.130212, -0.136015, 0.056933],
+               "angles": [-10.947, 2.539, 0.000, 18.383, 0.000, 0.000, -15.060, 0.000, 0.000, 2.253, -9.372, 0.000, 67.648, 0.000, 0.000, 78.411, 0.000, 0.000, 6.119, -14.935, 0.000, 73.582, 0.000, 0.000, 85.019, 0.000, 0.000, 40.000, 0.000, 0.000, 90.000, 0.000, 0.000, 60.000, 0.000, 0.000, 45.000, 0.000, 0.000, 90.000, 0.000, 0.000, 60.000, 0.000, 0.000]},
+    "cup_medium": {"palm": [0.103165, -0.056481, 0.993059, 0.055507, -0.112219, -0.992673, -0.044801, 0.121756, 0.988314, -0.106818, -0.108748, 0.054903],
+               "angles": [-15.308, 5.903, 0.000, 32.441, 0.000, 0.000, -20.766, 0.000, 0.000, -3.581, -0.911, 0.000, 81.315, 0.000, 0.000, 92.020, 0.000, 0.000, -0.555, -8.021, 0.000, 92.993, 0.000, 0.000, 98.671, 0.000, 0.000, 40.000, 0.000, 0.000, 90.000, 0.000, 0.000, 60.000, 0.000, 0.000, 45.000, 0.000, 0.000, 90.000, 0.000, 0.000, 60.000, 0.000, 0.000]},
+    "cup_tiny": {"palm": [0.256263, -0.189723, 0.947805, 0.062856, 0.118440, -0.966996, -0.225588, 0.114123, 0.959323, 0.170068, -0.225334, 0.018844],
+               "angles": [4.242, 5.341, 0.000, -6.707, 0.000, 0.000, 14.437, 0.000, 0.000, 5.746, 3.918, 0.000, 84.974, 0.000, 0.000, 48.590, 0.000, 0.000, 50.000, 0.000, 0.000, 95.000, 0.000, 0.000, 60.000, 0.000, 0.000, 55.000, 0.000, 0.000, 95.000, 0.000, 0.000, 60.000, 0.000, 0.000, 60.000, 0.000, 0.000, 95.000, 0.000, 0.000, 60.000, 0.000, 0.000]},
     "phone": {"palm": [0.443851, -0.165126, -0.880755, 0.041122, 0.402617, 0.914830, 0.031382, -0.078338, 0.800560, -0.368536, 0.472531, 0.000330],
                "angles": [-17.703, -53.156, 0.000, 65.387, 0.000, 0.000, 93.927, 0.000, 0.000, 56.479, 19.346, 0.000, 56.911, 0.000, 0.000, 52.080, 0.000, 0.000, 66.003, 4.429, 0.000, 79.990, 0.000, 0.000, 26.257, 0.000, 0.000, 81.067, -8.268, 0.000, 68.561, 0.000, 0.000, 19.820, 0.000, 0.000, 60.000, 0.000, 0.000, 70.000, 0.000, 0.000, 40.000, 0.000, 0.000]},
-    "camera": {"palm": [0.039773, -0.087680, 0.995354, -0.071496, 0.222895, -0.970263, -0.094376, 0.109129, 0.974031, 0.225614, -0.019047, 0.006477],
-               "angles": [2.018, -28.411, 0.000, 28.231, 0.000, 0.000, 11.066, 0.000, 0.000, 18.978, -15.849, 0.000, 69.303, 0.000, 0.000, 29.219, 0.000, 0.000, 10.368, 3.039, 0.000, 78.626, 0.000, 0.000, 14.258, 0.000, 0.000, 11.570, 2.379, 0.000, 72.242, 0.000, 0.000, 19.738, 0.000, 0.000, 39.945, -0.000, 0.000, 84.899, 0.000, 0.000, 50.014, 0.000, 0.000]},
-    "pestle": {"palm": [-0.014862, 0.185890, -0.982458, 0.027139, -0.020907, 0.982294, 0.186175, -0.079781, 0.999671, 0.023307, -0.010713, 0.114616],
-               "angles": [1.933, -33.677, 0.000, 37.404, 0.000, 0.000, 61.717, 0.000, 0.000, 51.806, 10.599, 0.000, 82.322, 0.000, 0.000, 31.946, 0.000, 0.000, 57.322, 5.349, 0.000, 89.170, 0.000, 0.000, 33.156, 0.000, 0.000, 53.572, 3.131, 0.000, 86.129, 0.000, 0.000, 35.963, 0.000, 0.000, 46.740, 3.494, 0.000, 63.434, 0.000, 0.000, 31.405, 0.000, 0.000]},
+    "camera": {"palm": [-0.003833, 0.022985, 0.999728, -0.080771, 0.251166, -0.967666, 0.023211, 0.100812, 0.967936, 0.251187, -0.002064, -0.001021],
+               "angles": [-3.449, -32.711, 0.000, 29.580, 0.000, 0.000, 16.944, 0.000, 0.000, 12.528, -21.591, 0.000, 79.672, 0.000, 0.000, 5.927, 0.000, 0.000, 8.547, -2.100, 0.000, 85.985, 0.000, 0.000, 1.065, 0.000, 0.000, 8.872, -5.113, 0.000, 80.954, 0.000, 0.000, 4.911, 0.000, 0.000, 39.945, 0.000, 0.000, 84.899, 0.000, 0.000, 50.014, 0.000, 0.000]},
+    "pestle": {"palm": [0.030617, 0.182432, -0.982742, 0.030256, -0.106017, 0.978249, 0.178295, -0.081880, 0.993893, 0.098729, 0.049292, 0.105825],
+               "angles": [-1.797, -36.951, 0.000, 34.793, 0.000, 0.000, 52.943, 0.000, 0.000, 48.036, 13.174, 0.000, 77.121, 0.000, 0.000, 28.608, 0.000, 0.000, 52.407, 8.451, 0.000, 88.042, 0.000, 0.000, 27.019, 0.000, 0.000, 51.842, 5.419, 0.000, 84.438, 0.000, 0.000, 33.299, 0.000, 0.000, 49.595, 4.150, 0.000, 60.943, 0.000, 0.000, 28.884, 0.000, 0.000]},
 }
 
 
@@ -496,6 +524,15 @@ def _cached(key, anatomy, make):
 
 def _default_key() -> tuple:
     return _anatomy_key(default_anatomy())
+
+
+#: grips being refined from their stored poses (``author_defaults(refine=True)``)
+_REFINING: set = set()
+
+
+def _measures_stored(name: str, anatomy: Anatomy) -> bool:
+    """Whether grip ``name`` of ``anatomy`` is the stored pose, measured and not optimised."""
+    return name in AUTHORED and name not in _REFINING and _anatomy_key(anatomy) == _default_key()
 
 
 def _stored_pose(name: str):
@@ -537,7 +574,7 @@ def _author(name, anatomy, obj, contacts, palm0, a0, articulation=None, free_joi
     from .grasping_tools import author_pose, evaluate_pose
 
     stored = _stored_pose(name)
-    if stored is not None and _anatomy_key(anatomy) == _default_key():
+    if _measures_stored(name, anatomy):
         result = evaluate_pose(anatomy, obj, HandPose(*stored), contacts, articulation)
     elif stored is not None:
         palm = _retargeted_palm(anatomy, stored, contacts)
@@ -631,7 +668,7 @@ def _carried_cup_grasp(cup, anatomy: Anatomy, name: str):
                         tolerance=CUP_CARRY_TOLERANCE)
                 for c in ref.info["contacts"]]
     stored = _stored_pose(name)
-    if stored is not None and _anatomy_key(anatomy) == _default_key():
+    if _measures_stored(name, anatomy):
         result = evaluate_pose(anatomy, cup, HandPose(*stored), contacts)
     else:
         palm = _translated(ref.pose.palm, cup_handle_anchor(cup) - cup_handle_anchor(ref_cup))
@@ -716,7 +753,12 @@ def _free_dofs(*fingers) -> np.ndarray:
     return mask
 
 
-def _straightened(angles: np.ndarray, fingers=("index", "middle"), keep_mcp=True) -> np.ndarray:
+def _straightened(angles: np.ndarray, anatomy: Anatomy, fingers=("index", "middle"), keep_mcp=True) -> np.ndarray:
+    """(15, 3) radians: ``angles`` with the PIP and DIP joints of ``fingers`` nearly straight
+    (5 degrees; the MCPs' flexion too unless ``keep_mcp``). Fingers that converge in a grip
+    (two fingers turned toward each other in a low handle) would cross at their tips once
+    straight, so their MCP abductions are then turned apart, as little as keeps every pair of
+    phalanges FINGER_CLEARANCE_SHARE of their radii apart (``_abducted_apart``)."""
     out = angles.copy()
     for f in fingers:
         m, p, d = _FINGER_JOINTS[f]
@@ -724,7 +766,37 @@ def _straightened(angles: np.ndarray, fingers=("index", "middle"), keep_mcp=True
         out[d, 0] = np.radians(5.0)
         if not keep_mcp:
             out[m, 0] = 0.0
-    return out
+    return _abducted_apart(out, anatomy, fingers)
+
+
+def _abducted_apart(angles: np.ndarray, anatomy: Anatomy, fingers) -> np.ndarray:
+    """(15, 3) radians: ``angles`` with the MCP abductions of ``fingers`` changed least (least
+    squares, 10 degrees a sigma) so that no two digits' phalanges come closer than
+    FINGER_CLEARANCE_SHARE of their radii summed (the clearance residual of
+    ``core.grasping_tools.author_pose``); unchanged where they already keep it."""
+    from scipy.optimize import least_squares
+
+    from .grasping_tools import FINGER_CLEARANCE_SHARE, PENETRATION_SIGMA
+    from .handmetrics import CLEARANCE_PAIRS, clearance_shares
+    from .kinematics import forward_kinematics
+
+    joints = [_FINGER_JOINTS[f][0] for f in fingers]
+    radii = 0.5 * (anatomy.thickness[CLEARANCE_PAIRS[:, 0]] + anatomy.thickness[CLEARANCE_PAIRS[:, 1]])
+
+    def posed(x):
+        out = angles.copy()
+        out[joints, 1] = x
+        return out
+
+    def residuals(x):
+        shares = clearance_shares(anatomy, forward_kinematics(anatomy, HandPose(np.eye(4), posed(x))))
+        return np.concatenate([np.maximum(0.0, FINGER_CLEARANCE_SHARE - shares) * radii / PENETRATION_SIGMA,
+                               (x - angles[joints, 1]) / np.radians(10.0)])
+
+    x0 = angles[joints, 1].copy()
+    if residuals(x0)[:len(radii)].max() == 0.0:
+        return angles
+    return posed(least_squares(residuals, x0, method="trf", x_scale="jac", diff_step=1e-4).x)
 
 
 def _translated(pose: np.ndarray, offset) -> np.ndarray:
@@ -815,7 +887,7 @@ def _cup_scenario(frames, anatomy, rng, cup="cup_big", color=None, handle_finger
     variation = cup_grip_variation(model, rng) if grip_variation else np.eye(4)
     g_palm = variation @ g_palm
     fingers = ("index", "middle")
-    straight = _straightened(g_angles, fingers)
+    straight = _straightened(g_angles, anatomy, fingers)
     relaxed = hand_angles(thumb=((10, -20, 0), (10, 0, 0), (10, 0, 0)), index=(15, 0, 15, 10),
                           middle=(18, 0, 18, 10), ring=(20, 0, 20, 10), little=(22, 0, 22, 10))
     back = -g_palm[:3, 1]          # palm -Y: out of the handle, the way the fingers came in
@@ -1176,12 +1248,15 @@ def _not_yet(*args, **kwargs):
 _OBJECT_SCENARIOS = {"cup": _cup_scenario, "phone": _phone_scenario, "camera": _camera_scenario, "pestle": _pestle_scenario}
 
 
-def author_defaults(names=None) -> dict:
+def author_defaults(names=None, refine: bool = False) -> dict:
     """Author the default hand's grips from scratch (slow: about half a minute for all).
 
     names : None (every grip) or the grips to author (e.g. ``["cup_medium"]``); the others
         keep their stored poses, so a carried grip (the medium cup's, from the big cup's)
         starts from the stored reference. Returns {name: GraspResult} of the authored grips.
+    refine : start from each grip's stored pose (as another hand does) instead of the
+        designed start: the grip stays in its local minimum and only gives way to the
+        terms it violates (e.g. the fingers' clearance when that was added)
     """
     from .objects import CUP_SPECS, make_object
 
@@ -1191,8 +1266,11 @@ def author_defaults(names=None) -> dict:
     if unknown:
         raise InvalidInputError(f"no grip named {', '.join(unknown)}; choose from {', '.join(every)}")
     saved = dict(AUTHORED)
-    for name in names:
-        AUTHORED.pop(name, None)
+    if refine:
+        _REFINING.update(names)
+    else:
+        for name in names:
+            AUTHORED.pop(name, None)
     _GRASP_CACHE.clear()
     out = {}
     try:
@@ -1204,6 +1282,7 @@ def author_defaults(names=None) -> dict:
     finally:
         AUTHORED.clear()
         AUTHORED.update(saved)
+        _REFINING.clear()
         _GRASP_CACHE.clear()
     return out
 
@@ -1226,12 +1305,15 @@ def main(argv=None) -> int:
     parser.add_argument("--author", nargs="*", metavar="GRIP", default=None,
                         help="author the default hand's grips (all, or the named ones with the others "
                              "kept as stored) and print them (for AUTHORED)")
+    parser.add_argument("--refine", action="store_true",
+                        help="with --author: start from the stored grips instead of the designed starts")
     args = parser.parse_args(argv)
     if args.author is not None:
-        results = author_defaults(args.author or None)
+        results = author_defaults(args.author or None, refine=args.refine)
         for name, r in results.items():
             print(f"# {name}: contact mm " + ", ".join(f"{k} {v * 1000:.2f}" for k, v in r.contact_distance.items())
-                  + f"; penetration {r.penetration * 1000:.2f} mm; limit penalty {r.limit_penalty:.3f}")
+                  + f"; penetration {r.penetration * 1000:.2f} mm; limit penalty {r.limit_penalty:.3f}"
+                  + f"; finger clearance {r.info['finger_clearance']:.2f}")
         print(_format_authored(results))
     return 0
 

@@ -104,11 +104,16 @@ def test_contacts_of_the_authored_grasp(cup, cup_sequence):
     seq = cup_sequence
     grasp_contacts = [c.segment for c in cup.events["grasp_result"].info["contacts"]]
     assert set(grasp_contacts) == {"index_dp", "middle_dp", "thumb_dp"}
+    vertices = np.concatenate([part.vertices for part in cup.object.parts])
+    mesh_deviation = np.abs(cup.object.signed_distance(vertices)).max()
     for name in grasp_contacts:
         pts = seq.contacts[SEG[name]]
         assert len(pts) >= 20, name
-        # they lie on the cup's surface (the object's own signed distance) ...
-        assert np.abs(cup.object.signed_distance(pts)).max() < 0.0015
+        # they lie on the cup's surface (the object's own analytic signed distance), as near
+        # as the mesh they come from does (its vertices, at the rim, up to 2 mm off; the
+        # thumb's pad rests near the rim) ...
+        d = np.abs(cup.object.signed_distance(pts))
+        assert d.max() < mesh_deviation + 0.0002 and np.percentile(d, 95) < 0.0005, name
         # ... near the segment: within its length + radius + threshold of its origin
         pose = seq.segments[0, SEG[name]]
         reach = cup.anatomy.segment_lengths[SEG[name]] + cup.anatomy.thickness[SEG[name]] + 0.003

@@ -256,26 +256,28 @@ def test_two_finger_cup_grasps_agree_in_the_handles_frame():
     """One grasp type on the big and the medium handle (the thesis's people held cups 1 and 3
     alike): the medium grasp, warped onto the big cup, is where the big grasp is. Bounds: the
     palm's origin (the wrist) within 10 mm, as the warp's extrapolation moves it by 5-6 mm
-    there, 120 mm from the handle; the contact segments' origins within 8 mm, as the two
+    there, 120 mm from the handle; the contact segments' origins within 10 mm, as the two
     fingers, carried from a 45 mm opening into a 37 mm one, converge by turning about their
-    MCP joints, which moves their distal phalanges farther than the 4 mm each finger moves in
-    the opening (3-6 mm measured). The grasps authored cup by cup were 29 mm (palm) and
-    13-17 mm (index_dp, middle_dp, thumb_dp) apart."""
+    MCP joints and, kept out of each other, curl more, which moves their distal phalanges
+    farther than the 4 mm each finger moves in the opening (2.0-8.6 mm measured; 3-6 mm
+    when the fingers could lie in each other). The grasps authored cup by cup were 29 mm
+    (palm) and 13-17 mm (index_dp, middle_dp, thumb_dp) apart."""
     from core.handmodel import SEGMENT_NAMES
 
     warped, big = _warped_medium_and_big(default_anatomy())
     gap = {name: 1e3 * np.linalg.norm(warped[i, :3, 3] - big[i, :3, 3]) for i, name in enumerate(SEGMENT_NAMES)}
     assert gap["palm"] <= 10.0, gap
     for name in ("index_dp", "middle_dp", "thumb_dp"):
-        assert gap[name] <= 8.0, (name, gap)
+        assert gap[name] <= 10.0, (name, gap)
 
 
 def test_a_strained_hand_gives_its_palm_to_stay_in_its_soft_ranges():
-    """Person 2's carried medium grasp: with the palm held its middle DIP flexes 19 degrees
-    past the soft range (measured), so the palm is given, regularised toward its carried place
-    (2 mm, 2 degrees): it moves a few mm and degrees (3.7 mm, 3.5 measured), every joint ends
-    within one soft-limit sigma (10 degrees) of its range (6.6 measured), the contacts hold,
-    and the grasp still agrees with the big one in the handles' frame (palm 6.7 mm)."""
+    """Person 2's carried medium grasp: with the palm held a DIP flexes 20 degrees past the
+    soft range (measured), so the palm is given, regularised toward its carried place (2 mm,
+    2 degrees): it moves a few mm and degrees, the strain falls, every joint ends within 1.5
+    soft-limit sigmas (10 degrees) of its range (14.6 measured, the index DIP: the two fingers
+    kept apart in the 37 mm opening curl more; 6.6 when they could lie in each other), the
+    contacts hold, and the grasp still agrees with the big one in the handles' frame."""
     from scipy.spatial.transform import Rotation
 
     from core.kinematics import limit_excess
@@ -286,7 +288,8 @@ def test_a_strained_hand_gives_its_palm_to_stay_in_its_soft_ranges():
     big, medium = make_object("cup_big"), make_object("cup_medium")
     grasp = cup_grasp(medium, person)
     assert grasp.info["held_strain_deg"] > CUP_CARRY_STRAIN_DEG
-    assert np.degrees(np.abs(limit_excess(grasp.pose.angles, person.side))).max() <= CUP_CARRY_STRAIN_DEG
+    given = np.degrees(np.abs(limit_excess(grasp.pose.angles, person.side))).max()
+    assert given < grasp.info["held_strain_deg"] - 3.0 and given <= 1.5 * CUP_CARRY_STRAIN_DEG
     carried = _translated(cup_grasp(big, person).pose.palm, cup_handle_anchor(medium) - cup_handle_anchor(big))
     moved = invert_transform(carried) @ grasp.pose.palm
     assert 1e-4 < np.linalg.norm(moved[:3, 3]) <= 0.006
@@ -321,6 +324,56 @@ def test_palm_regulariser_scales():
     assert travel(loose) > 0.009 and travel(tight) < 0.001, (travel(loose), travel(tight))
     with pytest.raises(InvalidInputError, match="palm_sigma"):
         author_pose(anatomy, cup, contacts, start.palm, start.angles, palm_sigma=(0.0, 2.0), **kwargs)
+
+
+@pytest.mark.parametrize("name, options", [("cup", {}), ("cup", {"cup": "cup_medium"}), ("camera", {}),
+                                           ("pestle", {})])
+def test_scripted_grips_keep_the_fingers_apart(name, options):
+    """No scripted motion puts a phalanx into another digit's: every pair of neighbouring
+    fingers' phalanges and the thumb's against every finger's keep their axes at least 0.65 of
+    their radii summed apart on every frame, for the default hand and another person. Before
+    the authoring kept them apart, the medium cup's index and middle came 0.03 apart (their
+    straight approach crossing at the tips); the camera's and pestle's thumbs lay 0.18-0.24
+    inside the index. The phone is left out: its stored grip keeps its index and middle 0.36
+    apart and its thumb may pass the middle fingertip between two keys (core.scenarios' known
+    limits)."""
+    from core.handmetrics import clearance_shares
+
+    for anatomy in (default_anatomy(), persons(4)[3]):
+        scenario = make_scenario(name, anatomy=anatomy, **options)
+        shares = clearance_shares(anatomy, forward_kinematics(anatomy, scenario.hand))
+        frame, pair = np.unravel_index(shares.argmin(), shares.shape)
+        assert shares.min() >= 0.65, (name, options, frame, pair, shares.min())
+
+
+def test_the_authoring_keeps_fingers_out_of_each_other():
+    """author_pose's clearance term: the middle finger turned 10 degrees into the index (their
+    axes 0.22 of their radii summed apart) comes out to about 0.8 with the term
+    (the palm and every other joint held) and stays in without it (its soft range alone takes it
+    to about 0.52, still inside); the straight approach pose
+    of a converging grip turns its fingers apart (scenarios._straightened)."""
+    from core.grasping_tools import FINGER_CLEARANCE_SHARE, author_pose
+    from core.handmetrics import clearance_shares
+    from core.objects import make_object
+    from core.scenarios import _FINGER_JOINTS, _straightened, cup_grasp
+
+    anatomy = default_anatomy()
+    cup = make_object("cup_big")
+    grip = cup_grasp(cup, anatomy).pose
+    angles = grip.angles.copy()
+    mcp = _FINGER_JOINTS["middle"][0]
+    angles[mcp, 1] -= np.radians(10.0)
+    into = lambda a: clearance_shares(anatomy, forward_kinematics(anatomy, type(grip)(grip.palm, a))).min()
+    assert into(angles) < 0.5
+    free = np.zeros((15, 3), bool)
+    free[mcp, 1] = True
+    kwargs = dict(free_joints=free, move_palm=False, rounds=0, model="capsule", avoid=False, max_nfev=20)
+    kept = author_pose(anatomy, cup, [], grip.palm, angles, prior_angles=angles, **kwargs)
+    left = author_pose(anatomy, cup, [], grip.palm, angles, prior_angles=angles, keep_fingers_apart=False, **kwargs)
+    assert abs(kept.info["finger_clearance"] - FINGER_CLEARANCE_SHARE) < 0.05, kept.info["finger_clearance"]
+    assert left.info["finger_clearance"] < 0.6
+    straight = _straightened(angles, anatomy)
+    assert into(straight) >= FINGER_CLEARANCE_SHARE - 0.05
 
 
 def test_cup_handle_map_carries_the_handle_features():

@@ -92,16 +92,16 @@ def test_no_jump_at_transition_boundaries(camera):
 
 def test_a_blended_replay_keeps_its_step_bound(camera):
     """``blend_max_step_deg``: no joint moves more than that between two frames of a replay (here
-    0.6 degrees, below the observed finger's own 1.1), the replay still ends near where it did."""
+    0.4 degrees, below the observed finger's own 0.65), the replay still ends near where it did."""
     scenario, model = camera
     free = synthesize_hand(model, animation_of(scenario), scenario.anatomy, SynthesisSettings(blend_max_step_deg=0))
-    capped = synthesize_hand(model, animation_of(scenario), scenario.anatomy, SynthesisSettings(blend_max_step_deg=0.6))
-    for hand, bound in ((free, None), (capped, 0.6)):
+    capped = synthesize_hand(model, animation_of(scenario), scenario.anatomy, SynthesisSettings(blend_max_step_deg=0.4))
+    for hand, bound in ((free, None), (capped, 0.4)):
         pieces = [k[2] for k in hand.keys if k[1] == "transition"]
         assert len(pieces) == 2
         steps = [np.degrees(np.abs(np.diff(hand.angles[p["first"]:p["last"] + 1], axis=0))).max() for p in pieces]
         if bound is None:
-            assert max(steps) > 1.0
+            assert max(steps) > 0.6
         else:
             assert max(steps) <= bound + 0.01, steps
     for p in [k[2] for k in capped.keys if k[1] == "transition"]:
