@@ -180,6 +180,15 @@ def capsule_points(anatomy: Anatomy, segment_poses: np.ndarray, per_segment: int
     return np.concatenate(pts), np.concatenate(radii), np.concatenate(seg)
 
 
+def clearance_residuals(anatomy: Anatomy, segment_poses: np.ndarray) -> np.ndarray:
+    """(P,) the clearance residuals of one pose's (16, 4, 4) segment poses: for every pair of
+    ``core.handmetrics.CLEARANCE_PAIRS``, how far (metres) its axes are closer than
+    FINGER_CLEARANCE_SHARE of the two radii summed, over PENETRATION_SIGMA; 0 where apart."""
+    radii = 0.5 * (anatomy.thickness[CLEARANCE_PAIRS[:, 0]] + anatomy.thickness[CLEARANCE_PAIRS[:, 1]])
+    shares = clearance_shares(anatomy, segment_poses)
+    return np.maximum(0.0, FINGER_CLEARANCE_SHARE - shares) * radii / PENETRATION_SIGMA
+
+
 def author_pose(anatomy: Anatomy, obj, contacts: list, palm0: np.ndarray, angles0: np.ndarray,
                 articulation: dict | None = None, free_joints=None, move_palm: bool = True,
                 parts=None, rounds: int = 3, max_nfev: int = 60, avoid: bool = True,
@@ -243,15 +252,12 @@ def author_pose(anatomy: Anatomy, obj, contacts: list, palm0: np.ndarray, angles
 
     contact_idx = np.array([v for v in c_vertices if v is not None], dtype=int)
 
-    pair_radii = 0.5 * (anatomy.thickness[CLEARANCE_PAIRS[:, 0]] + anatomy.thickness[CLEARANCE_PAIRS[:, 1]])
-
     def prior_terms(pose, x, seg_poses):
         """Residuals shared by both stages: the fingers' clearance, soft limits, closeness to
         the start pose and palm."""
         terms = []
         if keep_fingers_apart:
-            shares = clearance_shares(anatomy, seg_poses)
-            terms.append(np.maximum(0.0, FINGER_CLEARANCE_SHARE - shares) * pair_radii / PENETRATION_SIGMA)
+            terms.append(clearance_residuals(anatomy, seg_poses))
         terms += [limit_excess(pose.angles, anatomy.side)[mask] / limits_sigma,
                   (pose.angles[mask] - prior[mask]) / np.radians(PRIOR_ANGLE_DEG)]
         if move_palm:

@@ -376,6 +376,25 @@ def test_the_authoring_keeps_fingers_out_of_each_other():
     assert into(straight) >= FINGER_CLEARANCE_SHARE - 0.05
 
 
+def test_refining_a_stored_grip_keeps_it_and_the_store():
+    """``python -m core.scenarios --author --refine``: a stored grip refined from itself keeps
+    its palm (REFINE_PALM_SIGMA, 1 mm and 1 degree) and its contacts and stays apart; its
+    joints may go on a little toward the optimum the refinement stopped short of (the tiny
+    cup's index DIP 9.5 degrees, measured); the refined result is returned, and the stored
+    grips and the cache are as before afterwards."""
+    from core.scenarios import AUTHORED, _GRASP_CACHE, author_defaults, main
+
+    before = {k: dict(v) for k, v in AUTHORED.items()}
+    stored = make_scenario("cup", cup="cup_tiny", frames=10).events["grasp_result"]
+    refined = author_defaults(["cup_tiny"], refine=True)["cup_tiny"]
+    assert AUTHORED == before and not any(k[0] == ("cup", "cup_tiny") for k in _GRASP_CACHE)
+    moved = invert_transform(stored.pose.palm) @ refined.pose.palm
+    assert np.linalg.norm(moved[:3, 3]) < 0.001
+    assert np.degrees(np.abs(refined.pose.angles - stored.pose.angles)).max() < 12.0
+    assert refined.info["finger_clearance"] >= 0.75 and max(refined.contact_distance.values()) < 0.0005
+    assert main(["--author", "cup_tiny", "--refine"]) == 0
+
+
 def test_cup_handle_map_carries_the_handle_features():
     """The handle map takes the big handle's features onto the medium handle's ones; the
     anchor is the object's handle_opening feature; unknown grips are refused by name."""
