@@ -269,8 +269,12 @@ def run():
     ok_all &= median <= SPEED_S
     rows.append(("grasp synthesis (one grasp, metrics included)", f"<= {SPEED_S:g} s (thesis about 30 s on a GPU)",
                  summary(times, "s", 2) + (" (met)" if median <= SPEED_S else " (MISSED)")))
-    notes.insert(0, "Default GraspSettings (256 initial rows, 10 rounds of 64 + 32 whole-hand samples per "
-                    "segment, 6 rounds of closed-hand refinement from two starts, 4 rounds of contact closing); "
+    from core.grasp import GraspSettings
+
+    d = GraspSettings()
+    notes.insert(0, f"Default GraspSettings ({d.init_samples} initial rows, {d.levels} rounds of {d.samples} + "
+                    f"{d.hand_samples} whole-hand samples per segment, {d.refine_rounds} rounds of closed-hand "
+                    f"refinement from two starts, {d.closing_rounds} rounds of contact closing); "
                     "wall-clock time of synthesize_grasp over the "
                     "transfer runs (the first run of a surface includes its distance grid, about 0.2 s), "
                     "warping and retargeting excluded (they are the prior's); CPU time "

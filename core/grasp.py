@@ -95,6 +95,10 @@ times", the anatomical constraints enforced as during tracking. Here:
    of figure 5.17 stays valid on 3 of 3 seeds (penetration 0.34-0.48 -> 0.74-1.15 mm). The
    stage costs about 0.3 s of CPU; a cheaper :func:`finger_overlap` (only pairs of points of
    different fingers, and once per rigid move of the whole hand, which keeps it) wins it back.
+   8 rounds, not 4 (2026-12-25): once the training grips kept their fingers apart, the medium
+   cup's index middle phalanx touched its handle too, and after 4 rounds it still hovered
+   1.5-2.25 mm over the big handle it was transferred to (the goal: 2 mm); after 8, 1.07-1.70
+   mm, the other direction 0.49-0.68 (was 0.72-1.16).
 
 Choices the thesis leaves open (with reasons):
 
@@ -241,7 +245,7 @@ class GraspSettings:
     refine_scale: float = 0.3
     finger_overlap: bool = True
     contact_closing: float = 0.001
-    closing_rounds: int = 4
+    closing_rounds: int = 8
     seed: int = 0
 
     def __post_init__(self):

@@ -55,10 +55,10 @@ model, fast). Every authored pose keeps the fingers out of each other
 (``core.grasping_tools``'s clearance term: two digits' phalanges at least
 0.8 of their radii summed apart, axis to axis), the cups' straight approach
 turns converging fingers apart (``_straightened``). Measured on
-the default hand: the cups' grasps touch the handle within 0.13 mm with at
-most 0.6 (big), 0.6 (medium) and 0.2 (tiny) mm of skin inside; over the
+the default hand: the cups' grasps touch the handle within 0.21 mm with at
+most 0.2 (big), 0.4 (medium) and 0.2 (tiny) mm of skin inside; over the
 whole scripts of the default hand and persons(7) the closest two digits
-come is 0.69 of their radii summed (the medium cup; the phone's stored
+come is 0.66 of their radii summed (the medium cup; the phone's stored
 grip is left out, below), where before the clearance term the medium cup's
 index and middle came 0.03 apart, the camera's and pestle's thumbs
 0.18-0.24 inside the index. Known limits: the phone's stored grip keeps
@@ -76,15 +76,16 @@ past its range. A full ``--author`` run today no longer reproduces the
 stored big-cup, phone and camera grips (it lands in other local minima; the
 tiny cup's and the pestle's reproduce): re-author single grips by name,
 or refine the stored ones (``--author --refine``: each grip starts from its
-stored pose, as another hand does; that is how the clearance term entered
-them, except the phone's, which keeps its index and middle fingers in each
-other (0.36 of their radii summed): refined with the palm free, the thumb's
-push on the lid went 34 degrees past the TM's range; with the palm held
-(``palm_sigma`` 0.5-2 mm, 0.5-2 degrees) the grip is fine (limit penalty
-0.84-1.12, 1.12 before), but the object tracker then loses the phone in the
-closing of a 100-frame capture at 160x120 (held, 95 mm off: the thumb
-covers the lid differently; tests/core/test_objecttracking.py), so the
-stored phone grip is the old one until that is understood).
+stored pose with its palm held near it, ``REFINE_PALM_SIGMA`` 1 mm and 1
+degree, so it changes only where a new term asks; that is how the clearance
+term entered them. With a loose palm the camera's grip slid 14.5 mm, its
+DIPs straightened, and the tracker lost the camera sample, 18.4 mm. The
+phone's grip is the exception: it keeps its index and middle fingers in
+each other, 0.36 of their radii summed. Refined in place it is fine (limit
+penalty 0.84, 1.12 before), but the object tracker then loses the phone in
+the closing of a 100-frame capture at 160x120 (held on a constant-velocity
+prediction, 95 mm off; tests/core/test_objecttracking.py), so the stored
+phone grip is the old one until that is understood).
 
 One grasp type on the two-finger handles (the thesis's people held cups 1
 and 3 alike, and a prior from one cup is warped onto the other): the medium

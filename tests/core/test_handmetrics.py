@@ -111,7 +111,7 @@ def test_a_finger_tracked_into_its_neighbour_is_found_and_named():
 @pytest.mark.parametrize("name", ["fist", "occlusion", "cup", "camera", "pestle"])
 def test_no_scripted_hand_has_fingers_inside_each_other(name):
     """The synthetic captures' ground truth never trips the overlap check: fingers pressed
-    together keep their axes at least 0.69 of their radii summed apart (the medium cup held,
+    together keep their axes at least 0.66 of their radii summed apart (the medium cup held,
     core.grasping_tools's clearance term). The phone is left out: its stored grip, kept from
     before that term, presses the index and middle fingers into each other (0.36 of the sum;
     core.scenarios' known limits)."""

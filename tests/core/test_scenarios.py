@@ -259,7 +259,7 @@ def test_two_finger_cup_grasps_agree_in_the_handles_frame():
     there, 120 mm from the handle; the contact segments' origins within 10 mm, as the two
     fingers, carried from a 45 mm opening into a 37 mm one, converge by turning about their
     MCP joints and, kept out of each other, curl more, which moves their distal phalanges
-    farther than the 4 mm each finger moves in the opening (2.0-8.6 mm measured; 3-6 mm
+    farther than the 4 mm each finger moves in the opening (2.8-9.2 mm measured; 3-6 mm
     when the fingers could lie in each other). The grasps authored cup by cup were 29 mm
     (palm) and 13-17 mm (index_dp, middle_dp, thumb_dp) apart."""
     from core.handmodel import SEGMENT_NAMES
@@ -275,7 +275,7 @@ def test_a_strained_hand_gives_its_palm_to_stay_in_its_soft_ranges():
     """Person 2's carried medium grasp: with the palm held a DIP flexes 20 degrees past the
     soft range (measured), so the palm is given, regularised toward its carried place (2 mm,
     2 degrees): it moves a few mm and degrees, the strain falls, every joint ends within 1.5
-    soft-limit sigmas (10 degrees) of its range (14.6 measured, the index DIP: the two fingers
+    soft-limit sigmas (10 degrees) of its range (14.2 measured, the index DIP: the two fingers
     kept apart in the 37 mm opening curl more; 6.6 when they could lie in each other), the
     contacts hold, and the grasp still agrees with the big one in the handles' frame."""
     from scipy.spatial.transform import Rotation
