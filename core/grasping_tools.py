@@ -369,7 +369,8 @@ def evaluate_pose(anatomy: Anatomy, obj, pose: HandPose, contacts: list, articul
     from .kinematics import limit_penalty
 
     mesh = cached_hand_mesh(anatomy)
-    verts = skin_vertices(mesh, anatomy, forward_kinematics(anatomy, pose))
+    segments = forward_kinematics(anatomy, pose)
+    verts = skin_vertices(mesh, anatomy, segments)
     d = obj.signed_distance(verts, articulation, parts)
     contact_distance, target_distance = {}, {}
     for c in contacts:
@@ -382,7 +383,7 @@ def evaluate_pose(anatomy: Anatomy, obj, pose: HandPose, contacts: list, articul
             else:
                 p = verts[surface_vertex(mesh, anatomy, c.segment, c.where)]
             target_distance[c.segment] = float(np.linalg.norm(p - np.asarray(c.target)))
-    clearance = float(clearance_shares(anatomy, forward_kinematics(anatomy, pose)).min())
+    clearance = float(clearance_shares(anatomy, segments).min())
     return GraspResult(pose, contact_distance, target_distance, float(max(0.0, -d.min())),
                        float(limit_penalty(pose.angles, anatomy.side)), cost,
                        {"nfev": nfev, "finger_clearance": clearance})

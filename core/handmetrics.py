@@ -182,8 +182,8 @@ def box_plot(groups: dict, path, title: str, ylabel: str = "frame error (mm)") -
 
 #: neighbouring fingers overlap where two of their phalanges' axes come closer than this share of
 #: the two radii (half thicknesses) summed. Fingers pressed together keep their axes about one
-#: finger's breadth apart (the synthetic captures' ground truth: at least 0.64 of the sum, the cup
-#: held; 0.85 in the fist); a finger tracked into its neighbour's data comes within 0.1-0.25 of it
+#: finger's breadth apart (the synthetic captures' ground truth: at least 0.66 of the sum, the
+#: medium cup held, the phone's default grip aside at 0.36; 0.85 in the fist); a finger tracked into its neighbour's data comes within 0.1-0.25 of it
 #: (the cup sample's little finger in the ring finger's, 1.5-4 mm)
 FINGER_OVERLAP_SHARE = 0.5
 #: the neighbouring finger pairs that ``finger_overlaps`` checks (indices into FINGERS)

@@ -122,9 +122,9 @@ Strain: held, the middle finger's DIP flexed 13-19 degrees past its soft
 range for persons 1, 2, 3, 5, 6; with their palms given (2 mm, 2 degrees)
 the largest excess of any joint is 1.4-8.9 degrees (the thumb's IP; persons
 0 and 4, held, 4.1), within the 9 degrees of the grasps authored cup by cup.
-(The figures of this paragraph were measured before the clearance term; the
-grips it changed are those of the two-finger handles by about a millimetre
-at the contacts: docs/benchmarks.md has the benchmarks run again on them.)
+(The figures of this paragraph were measured before the clearance term;
+docs/tracking.md, "The scripted grips keep their fingers apart", has the
+grips' figures after it, and docs/benchmarks.md the benchmarks run again.)
 Those grips feed the priors of ``benchmarks/bench_grasp.py`` (every goal
 met: cup_medium -> cup_big at most 1.8 degrees of violation, the tiny-handle
 cure 3 of 3 seeds valid; with the palms held 10.8 degrees on one seed and 2
