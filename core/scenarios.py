@@ -579,9 +579,10 @@ def _author(name, anatomy, obj, contacts, palm0, a0, articulation=None, free_joi
     stored = _stored_pose(name)
     if _measures_stored(name, anatomy):
         result = evaluate_pose(anatomy, obj, HandPose(*stored), contacts, articulation)
-    elif stored is not None and name in _REFINING and _anatomy_key(anatomy) == _default_key():
-        # refined in place: the palm held near its stored place, so the grip changes only where
-        # a term it did not have asks (a loose palm let the camera's grip slide 14.5 mm)
+    elif stored is not None and _anatomy_key(anatomy) == _default_key():
+        # the default hand's stored grip, not measured: it is being refined in place (_REFINING),
+        # the palm held near its stored place, so the grip changes only where a term it did not
+        # have asks (a loose palm let the camera's grip slide 14.5 mm)
         result = author_pose(anatomy, obj, contacts, stored[0], stored[1], articulation=articulation,
                              free_joints=free_joints, rounds=2, max_nfev=AUTHOR_NFEV, model="both",
                              palm_sigma=REFINE_PALM_SIGMA, **kw)
@@ -1262,9 +1263,9 @@ def author_defaults(names=None, refine: bool = False) -> dict:
     names : None (every grip) or the grips to author (e.g. ``["cup_medium"]``); the others
         keep their stored poses, so a carried grip (the medium cup's, from the big cup's)
         starts from the stored reference. Returns {name: GraspResult} of the authored grips.
-    refine : start from each grip's stored pose (as another hand does) instead of the
-        designed start: the grip stays in its local minimum and only gives way to the
-        terms it violates (e.g. the fingers' clearance when that was added)
+    refine : start from each grip's stored pose, its palm held near it (REFINE_PALM_SIGMA),
+        instead of the designed start: the grip stays in its local minimum and only gives
+        way to the terms it violates (e.g. the fingers' clearance when that was added)
     """
     from .objects import CUP_SPECS, make_object
 
