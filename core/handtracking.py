@@ -304,6 +304,17 @@ class HandTrackSettings:
         warp itself, are what stays accurate across objects, where the warped samples lie off
         by the warp's extrapolation. bench_trackprior's cross-cup prior, occluded middle_dp mean
         / max at level 1: 7.4 / 8.7 mm with V2 alone, 3.9 / 5.1 mm with V2-V4 (docs/tracking.md)
+    prior_min_sigma : metres; while tracking, the prior's 6D kernels (``core.prior``'s sigma) are at
+        least this wide. The thesis built its tracking priors from tracked frames, where its kernel
+        heuristic (10 x the largest nearest-neighbour gap) gives 16-28 mm on ours (the cup sample,
+        ``core.prior``'s docstring); a prior from one ground-truth sequence has no spread and gets
+        ``core.prior.MIN_SIGMA``, 5 mm, as narrow as the proximity constraint (sigma_prox), and its
+        mode then overrules the tracked neighbours of a hidden phalanx: across persons and cups
+        the mode lies 5-9 mm from the tracked hand's. ``hoi grasp`` keeps the prior's own kernels
+        (there the prior is the only evidence of the hand's shape; 15 mm cost a transfer 2.3 mm at
+        a contact). bench_trackprior, cross-cup prior, occluded middle_dp mean / max at level 1,
+        seeds 0 / 1 / 2: 4.2 / 5.7 mm (seed 0) with 5 mm kernels, with 15 mm 1.6 / 2.6, 2.0 / 3.4,
+        2.0 / 3.9 mm (docs/tracking.md, "The prior's kernels while tracking")
     prior_gate : metres; the prior acts on a frame only while a fingertip of the predicted hand
         lies within this distance of the object's mesh (the prior's, on the object's pose): the
         prior describes the hand holding the object (its frames are the firmly held ones, 5.3) and
@@ -414,6 +425,7 @@ class HandTrackSettings:
     motion_sigma: tuple = (0.01, float(np.radians(20.0)))
     skin_theta: float = 0.15
     prior_weight: float = 1.0
+    prior_min_sigma: float = 0.015
     prior_gate: float = 0.02
     contact_terms: bool = True
     coverage_weight: float = 2.0
@@ -444,7 +456,7 @@ class HandTrackSettings:
             raise InvalidInputError(f"tracker setting skin_theta must lie between 0 and 1, not {self.skin_theta!r}")
         for name in ("shrink", "sigma_obs", "sigma_prox", "sigma_angle", "self_occlusion",
                      "thickness_scale", "range_scale", "palm_range_scale", "icp_distance", "region_margin", "prior_weight",
-                     "prior_gate", "coverage_radius"):
+                     "prior_min_sigma", "prior_gate", "coverage_radius"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float, np.floating)) and np.isfinite(value) and value > 0):
                 raise InvalidInputError(f"tracker setting {name} must be a positive number, not {value!r}")
@@ -696,7 +708,8 @@ class HandTracker:
         self.last_data = None           # the last frame's hand skin points (data-to-data ICP)
         self.first = True
         self.fingers_behind_object = 0.0   # the last frame's (``knuckle_release``)
-        self.prior = prior
+        # the kernels while tracking (``prior_min_sigma``): a ground-truth prior's floor is narrower
+        self.prior = prior.widened(self.settings.prior_min_sigma) if prior is not None else None
         self.prior_used = []            # per step: whether the prior acted (the gate)
         self._prior_mesh = None         # KD-tree of the prior's object surface points (the gate)
         if prior is not None and len(prior.mesh_vertices) >= 4:

@@ -49,7 +49,9 @@ Choices the thesis leaves open (and why):
   would give kernels of 6-18 cm, wider than the cup, and a kernel wider than
   the handle (openings of 20-45 mm) no longer says where on it the hand
   goes. Measured (benchmarks/bench_prior.py): seven persons per cup give
-  30 mm for nearly every segment, one ground-truth sequence 5 mm.
+  30 mm for nearly every segment, one ground-truth sequence 5 mm. The tracker widens a
+  prior's kernels to at least ``HandTrackSettings.prior_min_sigma`` (15 mm, about the smallest a
+  tracked prior has; :meth:`HandPrior.widened`); grasp synthesis keeps them.
 * **Sample weights** (5.5): every sequence carries the same total weight
   1/K, shared equally by its frames.
 * **Contacts.** A segment's surface is the tracker's primitive
@@ -817,6 +819,13 @@ class HandPrior:
             "rotation_scale", "contact_presence")}
         fields.update(changes)
         return HandPrior(**fields)
+
+    def widened(self, min_sigma: float) -> "HandPrior":
+        """This prior with every 6D kernel at least ``min_sigma`` metres wide (the others as
+        they are); the tracker's ``HandTrackSettings.prior_min_sigma``."""
+        if not (np.isfinite(min_sigma) and min_sigma > 0):
+            raise InvalidInputError(f"a prior's kernel width must be a positive number of metres, not {min_sigma!r}")
+        return self._replace(sigma=np.maximum(self.sigma, float(min_sigma)))
 
     # -- transfer ---------------------------------------------------------------------
     def retargeted(self, anatomy: Anatomy) -> "HandPrior":

@@ -9,6 +9,7 @@ levels, the object samples) are benchmarks (benchmarks/bench_handtracking.py).
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -413,6 +414,30 @@ def test_a_prior_pulls_segments_without_evidence(fist, tmp_path):
     assert np.all(near.prior_used) and not np.any(far.prior_used)
     assert np.median(moved) > 0.003, moved                      # toward the prior (+x)
     assert np.allclose(far.segment_array(), plain)               # gated off: exactly the plain run
+    # the one-pose prior's kernels are the 5 mm floor; the tracker widens them to prior_min_sigma
+    # (15 mm), and a narrower kernel pulls harder against the dynamic prior (10 mm): with the
+    # prior's own kernels the hand goes further toward it
+    narrow = run(track_recording(path, replace(settings, prior_min_sigma=0.005), stop=5,
+                                 prior=prior((0.02, 0.0, 0.0))))
+    narrow_moved = narrow.segment_array()[4, :, 0, 3] - plain[4, :, 0, 3]
+    assert np.median(narrow_moved) > 1.5 * np.median(moved), (narrow_moved, moved)    # measured 6.3 and 3.5 mm
+
+
+def test_the_tracker_widens_the_priors_kernels_and_not_the_callers(fist, tmp_path):
+    from core.handtracking import HandTracker
+
+    path, anatomy, segments, sequence, build_prior, _ = _still_hand_prior(fist, tmp_path)
+    prior = build_prior([sequence])
+    before = prior.sigma.copy()
+    floor = HandTrackSettings().prior_min_sigma
+    assert before.min() < floor < before.max()                        # five fist frames: 10-15.5 mm
+    with open_recording(path) as rec:
+        tracker = HandTracker(anatomy, segments, rec.calibration.K, rec.calibration.shape, HandTrackSettings(),
+                              prior=prior)
+    assert tracker.prior.sigma == pytest.approx(np.maximum(before, floor))   # the wider ones kept
+    assert prior.sigma == pytest.approx(before)                       # the caller's prior unchanged
+    with pytest.raises(InvalidInputError, match="prior_min_sigma"):
+        HandTrackSettings(prior_min_sigma=0.0)
 
 
 def _still_hand_prior(fist, tmp_path, contacts=None, mesh=None):

@@ -177,6 +177,20 @@ def test_log_density_is_the_gaussian_kernel_of_eq_5_2():
     assert np.isfinite(prior.log_density("index_ip", far)).all()
 
 
+def test_a_widened_prior_raises_only_the_narrower_kernels():
+    a = synthetic_sequence("a", [[0.0, 0.0, 0.0], [0.003, 0.0, 0.0]])
+    prior = build_prior([a], sigma_factor=2.0, min_sigma=1e-4)          # 6 mm kernels
+    prior.sigma[3] = 0.02
+    wide = prior.widened(0.01)
+    assert wide.sigma[3] == pytest.approx(0.02) and np.delete(wide.sigma, 3) == pytest.approx(0.01)
+    assert prior.sigma[0] == pytest.approx(0.006)                        # the original kept
+    q = np.tile(np.eye(4), (1, 1, 1))
+    q[0, :3, 3] = [0.0, 0.0, 0.03]
+    assert wide.log_density(0, q) > prior.log_density(0, q)              # 30 mm off: likelier when wider
+    with pytest.raises(InvalidInputError, match="kernel width"):
+        prior.widened(-0.01)
+
+
 def test_nearest_neighbour_sigma_and_equal_sequence_weights():
     # sequence a: 4 samples 2 mm apart on a line, b: 1 sample 3 mm beyond a's end
     a = synthetic_sequence("a", [[0.0005 + 0.002 * i, 0.0, 0.0] for i in range(4)])
