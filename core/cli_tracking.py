@@ -60,6 +60,10 @@ def cmd_track(args) -> int:
             options["broadness_scale"] = float(args.broadness)
         except ValueError:
             raise InvalidInputError(f"--broadness {args.broadness!r}: give a factor (e.g. 1.0) or \"fit\"") from None
+    if args.prior_min_sigma is not None:
+        if not args.prior:
+            raise InvalidInputError("--prior-min-sigma widens the kernels of --prior; give --prior PRIOR.npz too")
+        options["prior_min_sigma"] = args.prior_min_sigma / 1000.0
     settings = HandTrackSettings(**options)
     prior = load_tracking_prior(args.prior, args.recording, args.mesh, args.correspondences) if args.prior else None
     if args.object and not args.prior:
@@ -81,6 +85,11 @@ def cmd_track(args) -> int:
     if prior is not None:
         print(f"the prior acted on {sum(result.prior_used)} of {len(result)} frames (those where the "
               f"hand is near a grasp it has seen)")
+        narrow = prior.sigma < settings.prior_min_sigma
+        if narrow.any():
+            print(f"{int(narrow.sum())} of the prior's 16 kernels ({1e3 * prior.sigma.min():.1f} mm and up) were "
+                  f"widened to {1e3 * settings.prior_min_sigma:.0f} mm while tracking, as a prior from tracked "
+                  f"frames has (--prior-min-sigma)")
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     return 0
@@ -177,6 +186,10 @@ def add_commands(sub) -> None:
                    help="track with an object-dependent hand pose prior (hoi prior build; thesis 5.5: "
                         "its density, contact attraction and intersection terms): it needs the object's "
                         "pose in every frame")
+    p.add_argument("--prior-min-sigma", type=float, default=None, metavar="MM",
+                   help="with --prior: its kernels are at least this wide while tracking (default 15 mm, "
+                        "about the narrowest a prior from tracked frames has; a prior from one clean "
+                        "sequence is narrower and would overrule the tracked fingers)")
     p.add_argument("--object", metavar="OBJECT.mcap",
                    help="the object's poses for --prior (hoi track-object); default: the recording's "
                         "own /object/pose")

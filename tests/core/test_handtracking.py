@@ -542,6 +542,14 @@ def test_hoi_track_with_a_prior(fist, tmp_path):
                "--samples", 16, "--levels", 3, "-q")
     assert done.returncode == 0, done.stderr
     assert "the prior acted on 3 of 3 frames" in done.stdout and out.is_file()
+    assert "widened to 15 mm while tracking" in done.stdout                # a one-pose prior: 5 mm kernels
+    exact = hoi("track", path, "--prior", tmp_path / "prior.npz", "-o", out, "--frames", "0:2",
+                "--samples", 16, "--levels", 2, "-q", "--prior-min-sigma", 1)
+    assert exact.returncode == 0 and "widened" not in exact.stdout, exact.stderr
+    refused = hoi("track", path, "--prior", tmp_path / "prior.npz", "-o", out, "--prior-min-sigma", 0)
+    assert refused.returncode == 2 and "prior_min_sigma must be a positive number" in refused.stderr
+    refused = hoi("track", path, "-o", out, "--prior-min-sigma", 10)
+    assert refused.returncode == 2 and "give --prior PRIOR.npz too" in refused.stderr
     refused = hoi("track", path, "--object", path, "-o", out)
     assert refused.returncode == 2 and "give --prior PRIOR.npz too" in refused.stderr
     refused = hoi("track", path, "--prior", tmp_path / "prior.npz", "--correspondences", tmp_path / "none.json",
