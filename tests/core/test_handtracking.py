@@ -367,7 +367,8 @@ def test_tracking_runs_with_its_blas_threads_and_gives_them_back(fist, monkeypat
 
 def _prior_at(segments, shift):
     """A prior whose every sample is the hand ``segments`` (16, 4, 4) moved by ``shift`` (metres,
-    camera frame = object frame here), with a tiny spread so the kernels are the minimum width."""
+    camera frame = object frame here), five poses with a 0.5 mm spread: core.prior's heuristic gives
+    them kernels of 10-15.5 mm, most under the tracker's 15 mm ``prior_min_sigma``."""
     rng = np.random.default_rng(0)
     frames = np.repeat(np.asarray(segments, float)[None], 5, axis=0)
     frames[:, :, :3, 3] += np.asarray(shift) + rng.normal(0.0, 0.0005, (5, 1, 3))
@@ -414,9 +415,9 @@ def test_a_prior_pulls_segments_without_evidence(fist, tmp_path):
     assert np.all(near.prior_used) and not np.any(far.prior_used)
     assert np.median(moved) > 0.003, moved                      # toward the prior (+x)
     assert np.allclose(far.segment_array(), plain)               # gated off: exactly the plain run
-    # the one-pose prior's kernels are the 5 mm floor; the tracker widens them to prior_min_sigma
-    # (15 mm), and a narrower kernel pulls harder against the dynamic prior (10 mm): with the
-    # prior's own kernels the hand goes further toward it
+    # the prior's own kernels are 10-15.5 mm (``_prior_at``); the tracker widens them to
+    # prior_min_sigma (15 mm), and a narrower kernel pulls harder against the dynamic prior
+    # (10 mm): with the prior's own kernels (a 5 mm floor widens none) the hand goes further
     narrow = run(track_recording(path, replace(settings, prior_min_sigma=0.005), stop=5,
                                  prior=prior((0.02, 0.0, 0.0))))
     narrow_moved = narrow.segment_array()[4, :, 0, 3] - plain[4, :, 0, 3]
@@ -542,7 +543,7 @@ def test_hoi_track_with_a_prior(fist, tmp_path):
                "--samples", 16, "--levels", 3, "-q")
     assert done.returncode == 0, done.stderr
     assert "the prior acted on 3 of 3 frames" in done.stdout and out.is_file()
-    assert "widened to 15 mm while tracking" in done.stdout                # a one-pose prior: 5 mm kernels
+    assert "widened to 15 mm while tracking" in done.stdout                # its kernels: 10-15.5 mm
     exact = hoi("track", path, "--prior", tmp_path / "prior.npz", "-o", out, "--frames", "0:2",
                 "--samples", 16, "--levels", 2, "-q", "--prior-min-sigma", 1)
     assert exact.returncode == 0 and "widened" not in exact.stdout, exact.stderr
