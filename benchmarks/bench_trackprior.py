@@ -28,8 +28,10 @@ Three references (informative, no goal), to read the goal by:
 Tracked with the tracker's defaults: while the prior acts, phi carries V2, the contact attraction V3
 of the distal phalanges and the intersection term V4 (eq. 5.5, ``HandTrackSettings.contact_terms``),
 V2 with every kernel at least ``HandTrackSettings.prior_min_sigma`` wide (a one-sequence
-ground-truth prior has core.prior's 5 mm floor). The goal's row is run on the sampling seeds
-SEEDS: at level 1, where the phalanx is lost without the prior, with and without the cross-cup prior.
+ground-truth prior has core.prior's 5 mm floor), and ``HandTrackSettings.prior_samples`` (128)
+samples a segment on those frames instead of ``samples`` (64). The goal's row is run on the
+sampling seeds SEEDS: at level 1, where the phalanx is lost without the prior, with the cross-cup
+prior and without a prior at both N (64, the default; 128, the prior's frames' N).
 
 The error of a segment is thesis 4.4.1's: the mean distance of its two end points from the
 ground truth's.
@@ -44,7 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import ROOT, bench_main  # noqa: E402
 
 LEVELS = (1, 2, 3)
-SEEDS = (0, 1, 2)
+SEEDS = (0, 1, 2, 3, 4)
 PERSON_TRACKED = 2
 PERSON_PRIOR = 5
 OTHER_PERSONS = (1, 3, 4, 6, 7)
@@ -53,7 +55,7 @@ GOAL_MM = 3.0
 PLOT = ROOT / "docs" / "images" / "trackprior_middle_dp.png"
 
 
-def _track(path, start, stop, prior, seed=0):
+def _track(path, start, stop, prior, seed=0, samples=None):
     import numpy as np
 
     from core.handmetrics import keypoint_endpoints, segment_endpoints, segment_errors
@@ -61,7 +63,8 @@ def _track(path, start, stop, prior, seed=0):
     from core.jobs import run
     from core.recording import open_recording
 
-    result = run(track_recording(path, HandTrackSettings(seed=seed), start=start, stop=stop, prior=prior))
+    settings = HandTrackSettings(seed=seed) if samples is None else HandTrackSettings(seed=seed, samples=samples)
+    result = run(track_recording(path, settings, start=start, stop=stop, prior=prior))
     with open_recording(path) as recording:
         truth = np.array([recording.frame(i).hand_keypoints for i in range(start, stop)])
     ends = segment_endpoints(result.segment_array(), result.anatomy.segment_lengths)
@@ -137,16 +140,22 @@ def run():
                              f"{len(result)} frames{verdict}"))
             if level != LEVELS[0]:
                 continue
-            # the sampling's seeds: the goal's row (the level that loses the phalanx) on two more
+            # the sampling's seeds: the goal's row (the level that loses the phalanx) on more; without
+            # a prior also at the N the prior's frames have (the same sampling, no prior)
             cross_name = next(name for name in priors if "cup_medium" in name)
-            lost_max, kept_max = [lost], [curves[(level, cross_name)].max()]
-            for seed in SEEDS[1:]:
-                lost_max.append(_track(path, start, stop, None, seed)[0][:, middle].max())
-                kept_max.append(_track(path, start, stop, priors[cross_name], seed)[0][:, middle].max())
-            met = all(k < GOAL_MM for k in kept_max)
+            prior_n = HandTrackSettings().prior_samples
+            lost_max, kept_max, lost_max_n = [lost], [curves[(level, cross_name)].max()], []
+            for seed in SEEDS:
+                if seed != SEEDS[0]:
+                    lost_max.append(_track(path, start, stop, None, seed)[0][:, middle].max())
+                    kept_max.append(_track(path, start, stop, priors[cross_name], seed)[0][:, middle].max())
+                lost_max_n.append(_track(path, start, stop, None, seed, samples=prior_n)[0][:, middle].max())
+            met = all(k < GOAL_MM for k in kept_max) and all(v > LOST_MM for v in lost_max_n)
             rows.append((f"occlusion level {level}, seeds {' / '.join(map(str, SEEDS))}: middle_dp max without a prior "
-                         f"and with the prior {cross_name}", f"lost without (> {LOST_MM:.0f} mm), max < {GOAL_MM:.0f} mm "
-                         "with", " / ".join(f"{v:.1f}" for v in lost_max) + " mm without; "
+                         f"(N {HandTrackSettings.samples}; N {prior_n}) and with the prior {cross_name}",
+                         f"lost without (> {LOST_MM:.0f} mm), max < {GOAL_MM:.0f} mm with",
+                         " / ".join(f"{v:.1f}" for v in lost_max) + f" mm without (N {HandTrackSettings.samples}); "
+                         + " / ".join(f"{v:.1f}" for v in lost_max_n) + f" mm without (N {prior_n}); "
                          + " / ".join(f"{v:.1f}" for v in kept_max) + f" mm with{' (met)' if met else ' (MISSED)'}"))
             own = build_prior(training_sequences("cup_big", [PERSON_TRACKED]))
             errors, _, _ = _track(path, start, stop, own)
@@ -181,7 +190,8 @@ def run():
     fig.savefig(PLOT, dpi=110)
     plt.close(fig)
     notes.append(f"cup_big, person {PERSON_TRACKED}, blue, 320x240, default sensor noise, frames "
-                 f"{start}-{end} (the held frames), N {HandTrackSettings.samples}, {HandTrackSettings.levels} levels; priors from the scripts' ground truth "
+                 f"{start}-{end} (the held frames), N {HandTrackSettings.samples} ({HandTrackSettings.prior_samples} on the "
+                 f"frames where the prior acts), {HandTrackSettings.levels} levels; priors from the scripts' ground truth "
                  f"(one sequence each; person {PERSON_PRIOR} unless named); curves: {PLOT.relative_to(ROOT)}")
     return {"title": "Tracking with the prior (thesis figures 5.10, 5.11)", "rows": rows, "notes": notes}
 

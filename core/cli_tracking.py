@@ -46,7 +46,10 @@ def cmd_track(args) -> int:
             raise InvalidInputError(f"{args.output}: would overwrite the track it resumes from; choose "
                                     f"another -o")
         resume = read_resume(args.resume, args.recording, start)
-    options = {"samples": args.samples, "stride": args.stride}
+    options = {"stride": args.stride}
+    if args.samples is not None:
+        # the user's N holds on every frame, those where the prior acts too
+        options["samples"] = options["prior_samples"] = args.samples
     if args.passes is not None:
         options["passes"] = args.passes
     if args.levels is not None:
@@ -84,7 +87,7 @@ def cmd_track(args) -> int:
               "the default ratio (1.1) was used")
     if prior is not None:
         print(f"the prior acted on {sum(result.prior_used)} of {len(result)} frames (those where the "
-              f"hand is near a grasp it has seen)")
+              f"hand is near a grasp it has seen), with {settings.prior_samples} samples a segment there")
         narrow = prior.sigma < settings.prior_min_sigma
         if narrow.any():
             print(f"{int(narrow.sum())} of the prior's 16 kernels ({1e3 * prior.sigma.min():.1f} mm and up) were "
@@ -170,7 +173,8 @@ def add_commands(sub) -> None:
                    help="go on from an earlier tracking result (hoi track's output, maybe corrected): "
                         "its hand and its poses on the two frames before --frames' start, instead of "
                         "keypoints; the new result holds the frames tracked now")
-    p.add_argument("--samples", type=int, default=64, help="samples per segment and level (default 64)")
+    p.add_argument("--samples", type=int, default=None,
+                   help="samples per segment and level (default 64; 128 on the frames where --prior acts)")
     p.add_argument("--levels", type=int, default=None,
                    help="hierarchy levels per frame (default 15; the thesis uses 10)")
     p.add_argument("--stride", type=int, default=1, help="pixel stride of the model patches (default 1)")

@@ -315,6 +315,16 @@ class HandTrackSettings:
         a contact). bench_trackprior, cross-cup prior, occluded middle_dp mean / max at level 1,
         seeds 0 / 1 / 2: 4.2 / 5.7 mm (seed 0) with 5 mm kernels, with 15 mm 1.6 / 2.6, 2.0 / 3.4,
         2.0 / 3.9 mm (docs/tracking.md, "The prior's kernels while tracking")
+    prior_samples : N on the frames where a prior acts (its gate, ``prior_gate``), instead of
+        ``samples``. A hidden phalanx's belief there is the product of the prior's 6D kernel and
+        the 5 mm proximity constraint to its seen parent, a small part of its proposal; of 64
+        uniform samples few fall in it, and which do changes the frame's estimate by millimetres
+        from one sampling seed to the next. bench_trackprior, cross-cup prior, occluded
+        middle_dp max at level 1 on sampling seeds 0-4: 2.6 / 3.4 / 3.9 / 3.7 / 4.1 mm with 64,
+        2.9 / 2.5 / 2.9 / 3.0 / 2.6 mm with 128 (without the prior, 128: 11.1 / 12.7 / 12.6 mm on
+        seeds 0-2). Not for every frame: without a prior, 128 cost occlusion level 0 1.00 -> 1.15
+        mm and level 4 2.00 -> 2.41, and lost the phone sample (3.90 -> 10.07 mm); about 1.5 times
+        the time a frame (docs/tracking.md, "More samples where the prior acts")
     prior_gate : metres; the prior acts on a frame only while a fingertip of the predicted hand
         lies within this distance of the object's mesh (the prior's, on the object's pose): the
         prior describes the hand holding the object (its frames are the firmly held ones, 5.3) and
@@ -426,6 +436,7 @@ class HandTrackSettings:
     skin_theta: float = 0.15
     prior_weight: float = 1.0
     prior_min_sigma: float = 0.015
+    prior_samples: int = 128
     prior_gate: float = 0.02
     contact_terms: bool = True
     coverage_weight: float = 2.0
@@ -438,7 +449,7 @@ class HandTrackSettings:
     seed: int = 0
 
     def __post_init__(self):
-        for name in ("samples", "levels", "keep", "stride"):
+        for name in ("samples", "prior_samples", "levels", "keep", "stride"):
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or value < 1:
                 raise InvalidInputError(f"tracker setting {name} must be a whole number >= 1, not {value!r}")
@@ -450,8 +461,10 @@ class HandTrackSettings:
             raise InvalidInputError(f"tracker setting backward_levels must be a whole number >= 1, "
                                     f"not {self.backward_levels!r}")
         check_thread_count(self.blas_threads, "tracker setting blas_threads")
-        if self.keep > self.samples:
-            raise InvalidInputError(f"tracker setting keep ({self.keep}) cannot exceed samples ({self.samples})")
+        for name in ("samples", "prior_samples"):
+            if self.keep > getattr(self, name):
+                raise InvalidInputError(f"tracker setting keep ({self.keep}) cannot exceed {name} "
+                                        f"({getattr(self, name)})")
         if not 0.0 < self.skin_theta < 1.0:
             raise InvalidInputError(f"tracker setting skin_theta must lie between 0 and 1, not {self.skin_theta!r}")
         for name in ("shrink", "sigma_obs", "sigma_prox", "sigma_angle", "self_occlusion",
@@ -1204,9 +1217,11 @@ class HandTracker:
         # acts: it is the hidden phalanges' evidence (thesis 5.6.1)
         held = [seg for seg in segments if s.hold and to_object is None and behind_object[seg] >= HOLD_SHARE]
         carried = {seg: invert_transform(predicted[SEGMENT_PARENT[seg]]) @ predicted[seg] for seg in held}
-        other_sample = ~np.eye(s.samples, dtype=bool)
+        # more samples where the prior acts (``prior_samples``): its kernel times the proximity
+        # constraint is a small part of a hidden phalanx's proposal
+        n = s.prior_samples if to_object is not None else s.samples
+        other_sample = ~np.eye(n, dtype=bool)
         kernels = [predicted[i][None] for i in range(N_SEGMENTS)]
-        n = s.samples
         hand_points = self._hand_data(observation, predicted[0]) if s.coverage_weight > 0 else None
         current = predicted             # the estimate the data points are assigned by
         for level in range(self.first_level, s.levels):

@@ -407,7 +407,7 @@ def test_a_prior_pulls_segments_without_evidence(fist, tmp_path):
         return build_prior([TrainingSequence("held", anatomy, poses, np.arange(5), empty)],
                            mesh=box((0.01, 0.01, 0.01), where))
 
-    settings = HandTrackSettings(samples=32, levels=6, velocity=0.0)
+    settings = HandTrackSettings(samples=32, prior_samples=32, levels=6, velocity=0.0)
     plain = run(track_recording(path, settings, stop=5)).segment_array()
     near = run(track_recording(path, settings, stop=5, prior=prior((0.02, 0.0, 0.0))))
     far = run(track_recording(path, settings, stop=5, prior=prior((0.5, 0.0, 0.0))))
@@ -439,6 +439,37 @@ def test_the_tracker_widens_the_priors_kernels_and_not_the_callers(fist, tmp_pat
     assert prior.sigma == pytest.approx(before)                       # the caller's prior unchanged
     with pytest.raises(InvalidInputError, match="prior_min_sigma"):
         HandTrackSettings(prior_min_sigma=0.0)
+
+
+def test_the_tracker_draws_prior_samples_where_the_prior_acts(fist, tmp_path, monkeypatch):
+    """``prior_samples`` per segment and level on the frames the prior's gate lets it act on, and
+    ``samples`` on the others: a prior whose object lies 12 mm beside the index fingertip acts on
+    every frame; with its object half a metre off (far from every fingertip), on none."""
+    import core.handsampling as handsampling
+    from core.handtracking import FINGERTIP_KEYPOINTS
+    from core.kinematics import keypoints_from_segments
+    from core.objects import box
+
+    path, anatomy, segments, sequence, build_prior, _ = _still_hand_prior(fist, tmp_path)
+    tip = keypoints_from_segments(anatomy, segments)[FINGERTIP_KEYPOINTS[1]]
+    drawn = []
+    sample_segments = handsampling.sample_segments
+
+    def counting(kernels, ranges, n, rng, scale):
+        drawn.append(n)
+        return sample_segments(kernels, ranges, n, rng, scale)
+    monkeypatch.setattr(handsampling, "sample_segments", counting)
+    settings = HandTrackSettings(samples=12, prior_samples=20, levels=2, passes=1)
+    assert HandTrackSettings().prior_samples == 2 * HandTrackSettings().samples      # 128 and 64
+    for where, expected in ((tip + 0.012, 20), (tip + 0.5, 12)):
+        drawn.clear()
+        result = run(track_recording(path, settings, stop=3, prior=build_prior([sequence], mesh=box((0.01,) * 3, where))))
+        assert all(result.prior_used) == (expected == 20) and any(result.prior_used) == (expected == 20)
+        # three frames (the first one too, from its initial pose) of two levels each
+        assert drawn == [expected] * 6, (where, drawn)
+    for bad in (0, 3):
+        with pytest.raises(InvalidInputError, match="prior_samples"):
+            HandTrackSettings(prior_samples=bad, keep=5)
 
 
 def _still_hand_prior(fist, tmp_path, contacts=None, mesh=None):
@@ -542,7 +573,9 @@ def test_hoi_track_with_a_prior(fist, tmp_path):
     done = hoi("track", path, "--prior", tmp_path / "prior.npz", "-o", out, "--frames", "0:3",
                "--samples", 16, "--levels", 3, "-q")
     assert done.returncode == 0, done.stderr
-    assert "the prior acted on 3 of 3 frames" in done.stdout and out.is_file()
+    # the user's --samples holds where the prior acts too (the default there: prior_samples, 128)
+    assert "the prior acted on 3 of 3 frames" in done.stdout and "with 16 samples a segment" in done.stdout
+    assert out.is_file()
     assert "widened to 15 mm while tracking" in done.stdout                # its kernels: 10-15.5 mm
     exact = hoi("track", path, "--prior", tmp_path / "prior.npz", "-o", out, "--frames", "0:2",
                 "--samples", 16, "--levels", 2, "-q", "--prior-min-sigma", 1)
