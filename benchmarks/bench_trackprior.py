@@ -101,6 +101,7 @@ def run():
     start, end = make_scenario("cup", anatomy=person_anatomy(PERSON_TRACKED)).events["grasp"]
     stop = end + 1
     rows, notes, curves = [], [], {}
+    ok = True             # every goal row met
 
     def capture(folder, level):
         path = Path(folder) / f"cup_occluded_{level}.mcap"
@@ -122,17 +123,22 @@ def run():
             plain, _, _ = _track(path, start, stop, None)
             curves[(level, "no prior")] = plain[:, middle]
             lost = plain[:, middle].max()
+            # the goal is the issue's for a sequence where tracking without the prior loses the
+            # phalanx; at a level where it does not, the prior's rows are informative
+            goal_applies = lost > LOST_MM
             rows.append((f"occlusion level {level}, no prior: middle_dp error (mean / max)",
-                         f"lost (max > {LOST_MM:.0f} mm)",
+                         f"- (the goal's sequence if lost: max > {LOST_MM:.0f} mm)",
                          f"{plain[:, middle].mean():.1f} / {lost:.1f} mm, frame error {plain.mean():.1f} mm "
                          f"({'lost' if lost > LOST_MM else 'NOT lost'})"))
             for name, prior in priors.items():
                 errors, result, ends = _track(path, start, stop, prior)
                 curves[(level, name)] = errors[:, middle]
                 worst = errors[:, middle].max()
-                cross = "cup_medium" in name
-                goal = f"max < {GOAL_MM:.0f} mm" if cross else "- (informative)"
+                cross = "cup_medium" in name and goal_applies
+                goal = (f"max < {GOAL_MM:.0f} mm" if cross else "- (informative: not lost without a prior)"
+                        if "cup_medium" in name else "- (informative)")
                 verdict = (" (met)" if worst < GOAL_MM else " (MISSED)") if cross else ""
+                ok = ok and (worst < GOAL_MM or not cross)
                 rows.append((f"occlusion level {level}, prior {name}: middle_dp error (mean / max)", goal,
                              f"{errors[:, middle].mean():.1f} / {worst:.1f} mm, frame error {errors.mean():.1f} mm, "
                              f"palm {errors[:, 0].mean():.1f} mm, middle_dp's DIP end {ends[:, middle, 0].mean():.1f} "
@@ -151,6 +157,7 @@ def run():
                     kept_max.append(_track(path, start, stop, priors[cross_name], seed)[0][:, middle].max())
                 lost_max_n.append(_track(path, start, stop, None, seed, samples=prior_n)[0][:, middle].max())
             met = all(k < GOAL_MM for k in kept_max) and all(v > LOST_MM for v in lost_max_n)
+            ok = ok and met
             rows.append((f"occlusion level {level}, seeds {' / '.join(map(str, SEEDS))}: middle_dp max without a prior "
                          f"(N {HandTrackSettings.samples}; N {prior_n}) and with the prior {cross_name}",
                          f"lost without (> {LOST_MM:.0f} mm), max < {GOAL_MM:.0f} mm with",
@@ -193,7 +200,8 @@ def run():
                  f"{start}-{end} (the held frames), N {HandTrackSettings.samples} ({HandTrackSettings.prior_samples} on the "
                  f"frames where the prior acts), {HandTrackSettings.levels} levels; priors from the scripts' ground truth "
                  f"(one sequence each; person {PERSON_PRIOR} unless named); curves: {PLOT.relative_to(ROOT)}")
-    return {"title": "Tracking with the prior (thesis figures 5.10, 5.11)", "rows": rows, "notes": notes}
+    return {"title": "Tracking with the prior (thesis figures 5.10, 5.11)", "rows": rows, "notes": notes,
+            "ok": bool(ok)}
 
 
 if __name__ == "__main__":
