@@ -34,6 +34,9 @@ PROP_PRIOR = "hoi_prior"
 PROP_OBJECT = "hoi_object"
 #: custom property of a grasp's Action: the grasp's metrics as JSON (shared/spec/grasp.md keys)
 PROP_GRASP_METRICS = "hoi_grasp_metrics"
+#: custom property of a correspondence Empty (shared/spec/grasp.md): the pair's label; a pair is two
+#: Empties with the same label, one parented to the prior's object and one to the grasped object
+PROP_PAIR = "hoi_pair"
 PRIORS_FOLDER = "priors"
 #: a target mesh within this of the prior's own vertices (metres) is the prior's object: no warp
 SAME_MESH_TOLERANCE = 1e-5
@@ -258,13 +261,74 @@ def same_mesh(prior, vertices) -> bool:
     return own.shape == np.shape(vertices) and bool(np.allclose(own, vertices, atol=SAME_MESH_TOLERANCE))
 
 
-def grasp_job(prior_path, mesh, what: str, pairs_path=None, anatomy=None, settings=None):
+def _pair_empties(obj) -> dict:
+    """{label: [Empties]} of the Empties parented to ``obj`` that carry a ``hoi_pair`` label."""
+    out = {}
+    for child in obj.children:
+        if child.type == 'EMPTY' and PROP_PAIR in child.keys():
+            out.setdefault(str(child[PROP_PAIR]), []).append(child)
+    return out
+
+
+def _point_in(obj, empty) -> np.ndarray:
+    """(3,) the Empty's world position in ``obj``'s mesh frame (``object_mesh``'s), metres."""
+    world = np.append(np.array(empty.matrix_world)[:3, 3], 1.0)
+    return (np.linalg.inv(rigid_part(obj.matrix_world)) @ world)[:3]
+
+
+def empty_correspondences(scene, target):
+    """The correspondences of pair Empties (shared/spec/grasp.md): each Empty parented to ``target``
+    with a ``hoi_pair`` label, paired with the Empty of the same label on the other mesh (the
+    prior's object). Returns (``core.warp.Correspondences``: source points in the other object's
+    mesh frame, target points in ``target``'s; the other object) or None when no pair Empty is
+    parented to ``target``. SceneError names the Empty or label when a pair is incomplete or
+    ambiguous; too few or coplanar pairs are ``Correspondences.validate``'s errors."""
+    from ..core.warp import Correspondences
+
+    ours = _pair_empties(target)
+    if not ours:
+        return None
+    for label, empties in ours.items():
+        if len(empties) > 1:
+            raise SceneError(f"Empties {', '.join(repr(e.name) for e in empties)} on {target.name!r} share the "
+                             f"{PROP_PAIR} {label!r}: give each pair its own label")
+    theirs = {}             # label -> [(object, Empty)] on the other meshes
+    for obj in scene.objects:
+        if obj is not target and obj.type == 'MESH':
+            for label, empties in _pair_empties(obj).items():
+                theirs.setdefault(label, []).extend((obj, e) for e in empties)
+    for label, (empty,) in ours.items():
+        if label not in theirs:
+            raise SceneError(f"Empty {empty.name!r} on {target.name!r} ({PROP_PAIR} {label!r}) has no partner: add an "
+                             f"Empty with the same {PROP_PAIR} parented to the prior's object, at the matching point")
+        if len(theirs[label]) > 1:
+            names = ", ".join(f"{e.name!r} on {o.name!r}" for o, e in theirs[label])
+            raise SceneError(f"{PROP_PAIR} {label!r} of Empty {empty.name!r} is on several other Empties ({names}): "
+                             "one partner per pair")
+    sources = sorted({theirs[label][0][0].name for label in ours})
+    if len(sources) > 1:
+        raise SceneError(f"the pair Empties of {target.name!r} have their partners on {len(sources)} objects "
+                         f"({', '.join(map(repr, sources))}): parent them all to the prior's object")
+    source = bpy.data.objects[sources[0]]
+    labels = sorted(ours)
+    pairs = Correspondences(np.array([_point_in(source, theirs[label][0][1]) for label in labels]).reshape(-1, 3),
+                            np.array([_point_in(target, ours[label][0]) for label in labels]).reshape(-1, 3),
+                            labels, path=f"the pair Empties of {target.name!r} and {source.name!r}")
+    pairs.validate()
+    return pairs, source
+
+
+def grasp_job(prior_path, mesh, what: str, pairs_path=None, anatomy=None, settings=None, pairs=None,
+              pairs_source=None):
     """A job (yielding (step, total, label)) synthesizing one grasp of a mesh; returns
     (GraspResult, Anatomy of the hand, warp report or None).
 
     mesh : (vertices (V, 3), faces (T, 3)) the target object, object frame, metres, closed
     what : the target's name in messages; pairs_path : a correspondence file (grasp.md), None
     when the target is the prior's own mesh; anatomy : the hand (None: the prior's first hand).
+    pairs, pairs_source : instead of the file, ``core.warp.Correspondences`` from pair Empties
+    (``empty_correspondences``) and (name, vertices (V, 3)) of the object their source points are
+    on, which must be the prior's own object (its mesh frame is the prior's).
     """
     from ..core.grasp import GraspSettings, iter_synthesize_grasp
     from ..core.graspmetrics import ObjectSurface
@@ -283,8 +347,14 @@ def grasp_job(prior_path, mesh, what: str, pairs_path=None, anatomy=None, settin
             raise InvalidInputError(f"{prior_path}: the prior names no hand; select a HOI hand to grasp with")
     report = None
     adapted = prior.retargeted(anatomy)
-    if pairs_path:
+    if pairs is None and pairs_path:
         pairs = read_correspondences(pairs_path)
+    elif pairs is not None and pairs_source is not None and not same_mesh(prior, pairs_source[1]):
+        raise InvalidInputError(
+            f"the pair Empties' other object {pairs_source[0]!r} is not the prior's own object "
+            f"({len(pairs_source[1])} vertices, {len(prior.mesh_vertices)} in {os.path.basename(prior_path)}): "
+            "parent the other Empty of each pair to the object the prior was built from")
+    if pairs is not None:
         yield 1, steps, f"warping the prior onto {what}"
         warp = MeshWarp.fit(prior.mesh_vertices, prior.mesh_faces, vertices, faces, pairs,
                             source_name=f"{prior_path} (the prior's mesh)", target_name=what)
@@ -293,8 +363,8 @@ def grasp_job(prior_path, mesh, what: str, pairs_path=None, anatomy=None, settin
     elif not same_mesh(prior, vertices):
         raise InvalidInputError(
             f"{what} is not the prior's own object ({len(vertices)} vertices here, {len(prior.mesh_vertices)} in "
-            f"{os.path.basename(prior_path)}): give a correspondence file (shared/spec/grasp.md) to warp the "
-            "prior onto it")
+            f"{os.path.basename(prior_path)}): give a correspondence file (shared/spec/grasp.md), or pairs of "
+            f"Empties with a {PROP_PAIR!r} label on it and on the prior's object, to warp the prior onto it")
     surface = ObjectSurface(vertices, faces, what=what)
     yield 2, steps, "synthesizing"
     result = yield from nested(iter_synthesize_grasp(adapted, anatomy, surface, settings), 2, steps)

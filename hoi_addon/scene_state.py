@@ -40,7 +40,7 @@ import numpy as np
 from ..core.animation import source_from_file
 from ..core.files import file_sha256
 from .actions import ACTION_PREFIX
-from .grasping import PROP_GRASP_METRICS, PROP_PRIOR
+from .grasping import PROP_GRASP_METRICS, PROP_PAIR, PROP_PRIOR
 from .pointcloud import PROP_RECORDING, recording_for, resolve_path
 from .rig import PROP_ANATOMY, find_hands, is_hoi_hand
 from .scene_input import (
@@ -518,6 +518,12 @@ def prior_state(context) -> SectionState:
         stem = os.path.splitext(os.path.basename(path))[0]
         folders.append(os.path.dirname(path))
         names += [f"{stem}_density.png", f"{stem}_prior_density.png"]
+    # the correspondence Empties Synthesize Grasp warps with (shared/spec/grasp.md)
+    for obj in sorted(scene.objects, key=lambda o: o.name):
+        if obj.type == 'MESH':
+            count = sum(1 for c in obj.children if c.type == 'EMPTY' and PROP_PAIR in c.keys())
+            if count:
+                state.add(f"{obj.name}: {count} correspondence Empties ({PROP_PAIR})", 'EMPTY_DATA')
     stem = _blend_stem()
     if stem:
         names += [f"{stem}_density.png", f"{stem}_prior_density.png"]

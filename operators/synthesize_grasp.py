@@ -4,8 +4,9 @@ over the hand's segments; ``core.grasp``, what ``hoi grasp`` runs).
 
 The active object is the target mesh (closed, metres, its object frame). The prior is the
 object's ``hoi_prior`` (set by Build Prior) or a chosen file. When the object is the prior's own
-mesh no correspondences are needed; another object needs a correspondence file
-(shared/spec/grasp.md) from the prior's mesh to this one. The hand is the selected HOI hand, or a
+mesh no correspondences are needed; another object needs correspondences from the prior's mesh
+to this one (shared/spec/grasp.md): a correspondence file, or pairs of Empties with the same
+``hoi_pair`` label, one parented to the prior's object and one to this one (the file wins). The hand is the selected HOI hand, or a
 new one of the prior's hand (its first demonstration's anatomy) placed at the object and paired
 with it (``hoi_object``). The grasp is keyed as a NEW Action ``HOI_<object>_grasp_<n>`` with one
 key on the current frame, the hand placed relative to the object's current pose; the previous
@@ -18,7 +19,8 @@ import bpy
 from bpy.props import IntProperty, StringProperty
 
 from ..core.errors import SceneError
-from ..hoi_addon.grasping import grasp_hand, grasp_job, grasp_problem, metrics_text, place_grasp, prior_path_of
+from ..hoi_addon.grasping import (empty_correspondences, grasp_hand, grasp_job, grasp_problem, metrics_text,
+                                  place_grasp, prior_path_of)
 from ..hoi_addon.object_tracking import object_mesh
 from ..hoi_addon.rig import anatomy_of
 from ..hoi_addon.preferences import apply_thread_preference
@@ -41,8 +43,8 @@ class HOI_OT_synthesize_grasp(DialogJobMixin, bpy.types.Operator):
         description="The prior (.npz, Build Prior or hoi prior build); empty: the object's 'hoi_prior'")
     correspondences: StringProperty(
         name="Correspondences", subtype='FILE_PATH', default="",
-        description="Point pairs from the prior's object to this one (JSON, hoi.correspondences); empty when "
-                    "the object is the prior's own")
+        description="Point pairs from the prior's object to this one (JSON, hoi.correspondences); empty: the "
+                    "pair Empties ('hoi_pair' labels) on both objects, or none when the object is the prior's own")
     seed: IntProperty(name="Seed", default=0, min=0, description="Seed of the local sampling (same seed, same grasp)")
     samples: IntProperty(name="Samples", default=64, min=1, soft_max=256,
                          description="Pose samples per segment and round (more: slower, closer)")
@@ -80,10 +82,16 @@ class HOI_OT_synthesize_grasp(DialogJobMixin, bpy.types.Operator):
         settings = GraspSettings(seed=int(self.seed), samples=int(self.samples), levels=int(self.levels),
                                  keep=min(GraspSettings.keep, int(self.samples)))
         pairs = bpy.path.abspath(self.correspondences) if self.correspondences else None
+        # without a file, the pair Empties on the object and on the prior's (shared/spec/grasp.md)
+        empties = None if pairs else empty_correspondences(context.scene, obj)
         self._obj_name = obj.name
         self._rig_name = rig.name if rig is not None else None
         self._frame = context.scene.frame_current
         apply_thread_preference(context)
+        if empties is not None:
+            corr, source = empties
+            return grasp_job(prior, object_mesh(obj), f"mesh {obj.name!r}", None, anatomy, settings, pairs=corr,
+                             pairs_source=(source.name, object_mesh(source)[0]))
         return grasp_job(prior, object_mesh(obj), f"mesh {obj.name!r}", pairs, anatomy, settings)
 
     def finish(self, context, result):

@@ -138,6 +138,82 @@ def test_another_cup_through_correspondences(fresh_file, prior_file):
     np.testing.assert_allclose(np.array(rig.matrix_world)[:3, 3], (0.1, 0.2, 0.0), atol=1e-6)
 
 
+def _pair_empties(source, target, pairs_file, only=None):
+    """Two Empties per pair of ``pairs_file`` (shared/spec/grasp.md), one parented to each object at
+    the pair's point in that object's mesh frame, both labelled ``hoi_pair``; ``only``: the first n."""
+    pairs = json.loads(Path(pairs_file).read_text())["pairs"][:only]
+    for pair in pairs:
+        for obj, key in ((source, "source"), (target, "target")):
+            empty = bpy.data.objects.new(f"pair {pair['label']} {key}", None)
+            bpy.context.scene.collection.objects.link(empty)
+            empty.parent = obj
+            empty.location = pair[key]            # the parent's frame (scale 1): its mesh frame
+            empty["hoi_pair"] = pair["label"]
+    bpy.context.view_layer.update()
+    return pairs
+
+
+def test_another_cup_through_pair_empties(scene, prior_file):
+    """Correspondences as pairs of Empties (shared/spec/grasp.md, issue 5's Prior & Grasp): the
+    committed big -> medium pairs put on the prior's cup (animated, off the origin on the current
+    frame) and on the medium cup read back as the file's points, and Synthesize Grasp warps with
+    them when no file is given."""
+    from hoi_animator.hoi_addon.grasping import empty_correspondences
+
+    pairs_file = ROOT / "sample_scenes" / "correspondences" / "cup_big_to_cup_medium.json"
+    assert bpy.ops.hoi.import_scan(filepath=str(ROOT / "sample_scenes" / "meshes" / "cup_medium.ply")) == {'FINISHED'}
+    medium = bpy.context.view_layer.objects.active
+    medium.location = (0.1, 0.2, 0.0)
+    medium.rotation_euler = (0.0, 0.0, 0.7)
+    pairs = _pair_empties(scene, medium, pairs_file)
+    assert np.linalg.norm(np.array(scene.matrix_world)[:3, 3]) > 0.1      # the prior's cup is not at the origin
+    corr, source = empty_correspondences(bpy.context.scene, medium)
+    assert source == scene and len(corr) == len(pairs)
+    by_label = {p["label"]: p for p in pairs}
+    np.testing.assert_allclose(corr.source, [by_label[k]["source"] for k in corr.labels], atol=1e-6)
+    np.testing.assert_allclose(corr.target, [by_label[k]["target"] for k in corr.labels], atol=1e-6)
+    assert empty_correspondences(bpy.context.scene, scene) is not None     # and the other way round
+    from hoi_animator.hoi_addon.scene_state import prior_state
+    lines = [text for text, _ in prior_state(bpy.context).lines]
+    assert f"cup_medium: {len(pairs)} correspondence Empties (hoi_pair)" in lines, lines
+    assert f"cup Object: {len(pairs)} correspondence Empties (hoi_pair)" in lines, lines
+    _activate(medium)
+    assert bpy.ops.hoi.synthesize_grasp(prior_path=str(prior_file), **FAST) == {'FINISHED'}
+    rig = bpy.context.view_layer.objects.active
+    assert rig.animation_data.action.name == "HOI_cup_medium_grasp_1"
+    metrics = json.loads(rig.animation_data.action["hoi_grasp_metrics"])
+    assert metrics["max_penetration_mm"] < 10.0 and metrics["contact_mm"]
+
+
+@pytest.mark.parametrize("case,message", [
+    ("no partner", r"Empty 'lone' on 'cup_medium' \(hoi_pair 'lone'\) has no partner: add an Empty with the same "
+                   r"hoi_pair parented to the prior's object"),
+    ("two labels alike", r"Empties .*'twin'.* on 'cup_medium' share the hoi_pair 'rim 0 deg'"),
+    ("too few", r"the pair Empties of 'cup_medium' and 'cup Object': 3 correspondence pair\(s\); the warp needs "
+                r"at least"),
+    ("not the prior's object", r"the pair Empties' other object 'Cube' is not the prior's own object"),
+])
+def test_bad_pair_empties_are_refused_and_change_nothing(scene, prior_file, case, message):
+    pairs_file = ROOT / "sample_scenes" / "correspondences" / "cup_big_to_cup_medium.json"
+    assert bpy.ops.hoi.import_scan(filepath=str(ROOT / "sample_scenes" / "meshes" / "cup_medium.ply")) == {'FINISHED'}
+    medium = bpy.context.view_layer.objects.active
+    source = scene
+    if case == "not the prior's object":
+        bpy.ops.mesh.primitive_cube_add(size=0.2)
+        source = bpy.context.view_layer.objects.active
+    _pair_empties(source, medium, pairs_file, only=3 if case == "too few" else None)
+    if case in ("no partner", "two labels alike"):
+        extra = bpy.data.objects.new("lone" if case == "no partner" else "twin", None)
+        bpy.context.scene.collection.objects.link(extra)
+        extra.parent = medium
+        extra["hoi_pair"] = "lone" if case == "no partner" else "rim 0 deg"
+    _activate(medium)
+    before = scene_fingerprint()
+    with pytest.raises(RuntimeError, match=message):
+        bpy.ops.hoi.synthesize_grasp(prior_path=str(prior_file), **FAST)
+    assert scene_fingerprint() == before
+
+
 def test_undo_removes_the_new_hand(scene):
     from hoi_animator.operators.synthesize_grasp import HOI_OT_synthesize_grasp
 
