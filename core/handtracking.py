@@ -321,8 +321,8 @@ class HandTrackSettings:
         uniform samples few fall in it, and which do changes the frame's estimate by millimetres
         from one sampling seed to the next. bench_trackprior, cross-cup prior, occluded
         middle_dp max at level 1 on sampling seeds 0-4: 2.6 / 3.4 / 3.9 / 3.7 / 4.1 mm with 64,
-        2.9 / 2.5 / 2.9 / 3.0 / 2.6 mm with 128 (without the prior, 128: 11.1 / 12.7 / 12.6 mm on
-        seeds 0-2). Not for every frame: without a prior, 128 cost occlusion level 0 1.00 -> 1.15
+        2.9 / 2.5 / 2.9 / 3.0 / 2.6 mm with 128 (without the prior, 128: 11.1 / 12.7 / 12.6 / 14.9 /
+        14.1 mm, lost). Not for every frame: without a prior, 128 cost occlusion level 0 1.00 -> 1.15
         mm and level 4 2.00 -> 2.41, and lost the phone sample (3.90 -> 10.07 mm); about 1.5 times
         the time a frame (docs/tracking.md, "More samples where the prior acts")
     prior_gate : metres; the prior acts on a frame only while a fingertip of the predicted hand
