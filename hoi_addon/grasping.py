@@ -261,7 +261,7 @@ def same_mesh(prior, vertices) -> bool:
     return own.shape == np.shape(vertices) and bool(np.allclose(own, vertices, atol=SAME_MESH_TOLERANCE))
 
 
-def _pair_empties(obj) -> dict:
+def pair_empties_of(obj) -> dict:
     """{label: [Empties]} of the Empties parented to ``obj`` that carry a ``hoi_pair`` label."""
     out = {}
     for child in obj.children:
@@ -285,7 +285,7 @@ def empty_correspondences(scene, target):
     ambiguous; too few or coplanar pairs are ``Correspondences.validate``'s errors."""
     from ..core.warp import Correspondences
 
-    ours = _pair_empties(target)
+    ours = pair_empties_of(target)
     if not ours:
         return None
     for label, empties in ours.items():
@@ -295,7 +295,7 @@ def empty_correspondences(scene, target):
     theirs = {}             # label -> [(object, Empty)] on the other meshes
     for obj in scene.objects:
         if obj is not target and obj.type == 'MESH':
-            for label, empties in _pair_empties(obj).items():
+            for label, empties in pair_empties_of(obj).items():
                 theirs.setdefault(label, []).extend((obj, e) for e in empties)
     for label, (empty,) in ours.items():
         if label not in theirs:
@@ -316,6 +316,50 @@ def empty_correspondences(scene, target):
                             labels, path=f"the pair Empties of {target.name!r} and {source.name!r}")
     pairs.validate()
     return pairs, source
+
+
+def pair_problem(context) -> str | None:
+    """Why Add Pair cannot run (a poll message), or None: it needs exactly two mesh objects selected."""
+    meshes = [o for o in context.selected_objects if o.type == 'MESH']
+    if len(meshes) != 2 or len(context.selected_objects) != 2:
+        return (f"select two meshes (the prior's object and the one to grasp), not {len(context.selected_objects)} "
+                f"object(s) with {len(meshes)} mesh(es)")
+    return None
+
+
+def add_pair_empties(context, label: str = "") -> tuple:
+    """A correspondence pair (shared/spec/grasp.md) on the two selected meshes: an Empty parented to
+    each, at its mesh's surface point nearest the 3D cursor, both with ``hoi_pair`` = ``label``
+    (empty: the first "pair N" free on both). Returns (label, (Empty, Empty)); SceneError for a
+    label either mesh already has. The artist then moves each Empty to the matching point."""
+    from mathutils import Matrix
+
+    problem = pair_problem(context)
+    if problem is not None:
+        raise SceneError(problem)
+    meshes = sorted(context.selected_objects, key=lambda o: o.name)
+    used = set(pair_empties_of(meshes[0])) | set(pair_empties_of(meshes[1]))
+    if not label:
+        label = next(f"pair {n}" for n in range(1, len(used) + 2) if f"pair {n}" not in used)
+    elif label in used:
+        raise SceneError(f"the label {label!r} is taken on {' or '.join(repr(m.name) for m in meshes)}: choose "
+                         "another (each pair its own hoi_pair)")
+    cursor = context.scene.cursor.location
+    empties = []
+    for obj in meshes:
+        local = obj.matrix_world.inverted() @ cursor
+        found, point, _, _ = obj.closest_point_on_mesh(local)
+        empty = bpy.data.objects.new(f"{label} ({obj.name})", None)
+        empty.empty_display_type = 'SPHERE'
+        empty.empty_display_size = 0.004
+        for collection in obj.users_collection:
+            collection.objects.link(empty)
+        empty.parent = obj
+        empty.matrix_parent_inverse = Matrix.Identity(4)
+        empty.location = point if found else local
+        empty[PROP_PAIR] = label
+        empties.append(empty)
+    return label, tuple(empties)
 
 
 def grasp_job(prior_path, mesh, what: str, pairs_path=None, anatomy=None, settings=None, pairs=None,
@@ -364,7 +408,8 @@ def grasp_job(prior_path, mesh, what: str, pairs_path=None, anatomy=None, settin
         raise InvalidInputError(
             f"{what} is not the prior's own object ({len(vertices)} vertices here, {len(prior.mesh_vertices)} in "
             f"{os.path.basename(prior_path)}): give a correspondence file (shared/spec/grasp.md), or pairs of "
-            f"Empties with a {PROP_PAIR!r} label on it and on the prior's object, to warp the prior onto it")
+            f"Empties with a {PROP_PAIR!r} label on it and on the prior's object (Add Pair, with both selected), to "
+            "warp the prior onto it")
     surface = ObjectSurface(vertices, faces, what=what)
     yield 2, steps, "synthesizing"
     result = yield from nested(iter_synthesize_grasp(adapted, anatomy, surface, settings), 2, steps)

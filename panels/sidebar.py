@@ -16,6 +16,7 @@ TRACK_HAND = "hoi.track_hand"
 TRACK_OBJECT = "hoi.track_object"
 BUILD_PRIOR = "hoi.build_prior"
 SYNTHESIZE_GRASP = "hoi.synthesize_grasp"
+ADD_PAIR = "hoi.add_pair"
 TRAIN_OBJECT = "hoi.train_object"
 SYNTHESIZE_HAND = "hoi.synthesize_hand"
 RETARGET_TO_RIG = "hoi.retarget_to_rig"
@@ -119,6 +120,7 @@ class HOI_PT_prior(_HOIPanel, bpy.types.Panel):
         layout = self.layout
         col = layout.column(align=True)
         built = _operator(col, BUILD_PRIOR, "Build Prior", 'POINTCLOUD_DATA')
+        _operator(col, ADD_PAIR, "Add Pair", 'EMPTY_DATA')
         grasp = _operator(col, SYNTHESIZE_GRASP, "Synthesize Grasp", 'HAND')
         if built is None and grasp is None:
             col.label(text="On the command line: hoi prior build, hoi grasp", icon='CONSOLE')

@@ -127,7 +127,7 @@ def test_another_cup_through_correspondences(fresh_file, prior_file):
     obj = bpy.context.view_layer.objects.active
     obj.location = (0.1, 0.2, 0.0)
     with pytest.raises(RuntimeError, match=r"mesh 'cup_medium' is not the prior's own object .* give a "
-                                           r"correspondence file"):
+                                           r"correspondence file .*\(Add Pair, with both selected\)"):
         bpy.ops.hoi.synthesize_grasp(prior_path=str(prior_file), **FAST)
     assert bpy.ops.hoi.synthesize_grasp(prior_path=str(prior_file), correspondences=str(pairs),
                                         **FAST) == {'FINISHED'}
@@ -212,6 +212,57 @@ def test_bad_pair_empties_are_refused_and_change_nothing(scene, prior_file, case
     with pytest.raises(RuntimeError, match=message):
         bpy.ops.hoi.synthesize_grasp(prior_path=str(prior_file), **FAST)
     assert scene_fingerprint() == before
+
+
+def _surface_distance(obj, world_point):
+    """Distance (m) from a world point to the nearest point of ``obj``'s mesh surface (scale 1)."""
+    from mathutils import Vector
+
+    local = obj.matrix_world.inverted() @ Vector(world_point)
+    found, point, _, _ = obj.closest_point_on_mesh(local)
+    assert found
+    return (point - local).length
+
+
+def test_add_pair_puts_an_empty_on_each_mesh_at_the_cursor(scene):
+    """Add Pair (the artist's way to the pair Empties above): with the prior's cup and a moved,
+    turned medium cup selected and the 3D cursor on a vertex of the medium cup, it adds one Empty
+    to each, parented, on its mesh's surface, the medium's at the cursor; labels go "pair 1",
+    "pair 2"; a taken label is refused and changes nothing; one mesh selected is refused by poll."""
+    from mathutils import Vector
+    from hoi_animator.hoi_addon.grasping import pair_empties_of
+
+    assert bpy.ops.hoi.import_scan(filepath=str(ROOT / "sample_scenes" / "meshes" / "cup_medium.ply")) == {'FINISHED'}
+    medium = bpy.context.view_layer.objects.active
+    medium.location = (0.1, 0.2, 0.0)
+    medium.rotation_euler = (0.0, 0.0, 0.7)
+    bpy.context.view_layer.update()
+    _activate(medium)
+    assert not bpy.ops.hoi.add_pair.poll()                    # one mesh: nothing to pair it with
+    _activate(medium, scene)
+    assert bpy.ops.hoi.add_pair.poll()
+    vertex = medium.matrix_world @ Vector(medium.data.vertices[len(medium.data.vertices) // 2].co)
+    bpy.context.scene.cursor.location = vertex
+    assert bpy.ops.hoi.add_pair() == {'FINISHED'}
+    for obj in (scene, medium):
+        empties = pair_empties_of(obj)
+        assert list(empties) == ["pair 1"], (obj.name, list(empties))
+        (empty,) = empties["pair 1"]
+        assert empty.parent == obj and empty.type == 'EMPTY'
+        assert _surface_distance(obj, empty.matrix_world.translation) < 1e-6
+    (on_medium,) = pair_empties_of(medium)["pair 1"]
+    assert (on_medium.matrix_world.translation - vertex).length < 1e-6
+    (on_prior,) = pair_empties_of(scene)["pair 1"]
+    assert _surface_distance(scene, vertex) == pytest.approx(
+        (on_prior.matrix_world.translation - vertex).length, abs=1e-6)   # the nearest point, not any
+    assert bpy.ops.hoi.add_pair() == {'FINISHED'}
+    assert sorted(pair_empties_of(medium)) == ["pair 1", "pair 2"] == sorted(pair_empties_of(scene))
+    before = scene_fingerprint()
+    with pytest.raises(RuntimeError, match=r"the label 'pair 1' is taken on 'cup Object' or 'cup_medium'"):
+        bpy.ops.hoi.add_pair(label="pair 1")
+    assert scene_fingerprint() == before
+    assert bpy.ops.hoi.add_pair(label="handle top") == {'FINISHED'}
+    assert "handle top" in pair_empties_of(medium) and "handle top" in pair_empties_of(scene)
 
 
 def test_undo_removes_the_new_hand(scene):

@@ -197,6 +197,14 @@ def case_synthesize_grasp(inputs, tmp_path):
     return dict(samples=8, levels=1)
 
 
+def case_add_pair(inputs, tmp_path):
+    cup = imported_cup(inputs, tmp_path)
+    bpy.ops.mesh.primitive_cube_add(size=0.1, location=(0.3, 0.0, 0.0))
+    select(bpy.context.view_layer.objects.active, cup)
+    bpy.context.scene.cursor.location = (0.2, 0.0, 0.0)
+    return {}
+
+
 def case_import_fbx_animation(inputs, tmp_path):
     path = inputs.hand_fbx           # made in its own file, before this case's fresh one
     bpy.ops.wm.read_homefile(use_empty=True)
