@@ -755,6 +755,13 @@ class HandPrior:
             out[a:a + chunk] = logsumexp(logw[None, :] - d2 / (2.0 * sigma ** 2), axis=1)
         return out - 3.0 * np.log(2.0 * np.pi * sigma ** 2)
 
+    def sample_log_densities(self) -> np.ndarray:
+        """(M, 16) log p_prior of every sample under its own segment's density (eq. 5.2): how
+        typical each observed pose is of the prior, what thesis figure 5.12 colours its samples by
+        (red low, green high; ``hoi_addon.prior_view``). A sample's own kernel is part of its sum,
+        as in the figure's "probability with respect to the density defined by the prior itself"."""
+        return np.stack([self.log_density(s, self.samples[:, s]) for s in range(N_SEGMENTS)], axis=1)
+
     def contact_log_density(self, segment, points) -> np.ndarray:
         """log of eq. 5.7's kernel sum over segment ``segment``'s contact points.
 

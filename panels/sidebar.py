@@ -17,6 +17,7 @@ TRACK_OBJECT = "hoi.track_object"
 BUILD_PRIOR = "hoi.build_prior"
 SYNTHESIZE_GRASP = "hoi.synthesize_grasp"
 ADD_PAIR = "hoi.add_pair"
+SHOW_PRIOR = "hoi.show_prior"
 TRAIN_OBJECT = "hoi.train_object"
 SYNTHESIZE_HAND = "hoi.synthesize_hand"
 RETARGET_TO_RIG = "hoi.retarget_to_rig"
@@ -120,6 +121,7 @@ class HOI_PT_prior(_HOIPanel, bpy.types.Panel):
         layout = self.layout
         col = layout.column(align=True)
         built = _operator(col, BUILD_PRIOR, "Build Prior", 'POINTCLOUD_DATA')
+        _operator(col, SHOW_PRIOR, "Show Prior Samples", 'HIDE_OFF')
         _operator(col, ADD_PAIR, "Add Pair", 'EMPTY_DATA')
         grasp = _operator(col, SYNTHESIZE_GRASP, "Synthesize Grasp", 'HAND')
         if built is None and grasp is None:

@@ -197,6 +197,13 @@ def case_synthesize_grasp(inputs, tmp_path):
     return dict(samples=8, levels=1)
 
 
+def case_show_prior(inputs, tmp_path):
+    obj = imported_cup(inputs, tmp_path)
+    obj["hoi_prior"] = str(inputs.prior)
+    select(obj)
+    return {}
+
+
 def case_add_pair(inputs, tmp_path):
     cup = imported_cup(inputs, tmp_path)
     bpy.ops.mesh.primitive_cube_add(size=0.1, location=(0.3, 0.0, 0.0))

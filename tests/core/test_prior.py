@@ -177,6 +177,23 @@ def test_log_density_is_the_gaussian_kernel_of_eq_5_2():
     assert np.isfinite(prior.log_density("index_ip", far)).all()
 
 
+def test_sample_densities_rank_a_cluster_above_an_outlier():
+    """Figure 5.12's colouring: each sample's density under its own segment's prior; five poses
+    within 2 mm of each other score above one 40 mm away, and the values are eq. 5.2's sum
+    (computed here from the positions alone: the rotations are all the identity)."""
+    cluster = [[0.0, 0.0, 0.0], [0.002, 0.0, 0.0], [0.0, 0.002, 0.0], [0.0, 0.0, 0.002], [0.001, 0.001, 0.0]]
+    positions = np.array(cluster + [[0.04, 0.0, 0.0]])
+    prior = build_prior([synthetic_sequence("one", positions)], min_sigma=0.01, max_sigma=0.01)
+    got = prior.sample_log_densities()
+    assert got.shape == (6, N_SEGMENTS)
+    sigma = 0.01
+    d2 = ((positions[:, None] - positions[None]) ** 2).sum(-1)
+    expected = np.log(np.exp(-d2 / (2 * sigma ** 2)).mean(axis=1)) - 3.0 * np.log(2 * np.pi * sigma ** 2)
+    for s in (0, 7, 15):
+        np.testing.assert_allclose(got[:, s], expected, rtol=1e-9, atol=1e-9)
+    assert np.argmin(got[:, 4]) == 5 and got[:5, 4].min() > got[5, 4] + 1.5   # about log 5: own kernel only
+
+
 def test_a_widened_prior_raises_only_the_narrower_kernels():
     a = synthetic_sequence("a", [[0.0, 0.0, 0.0], [0.003, 0.0, 0.0]])
     prior = build_prior([a], sigma_factor=2.0, min_sigma=1e-4)          # 6 mm kernels
