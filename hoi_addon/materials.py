@@ -1,4 +1,4 @@
-"""Materials the add-on shares across objects of a file (skin, depth points)."""
+"""Materials the add-on shares across objects of a file (skin, depth points, prior samples)."""
 
 import bpy
 
@@ -25,3 +25,15 @@ def principled_material(name: str, color, roughness: float):
         bsdf.inputs["Base Color"].default_value = color
         bsdf.inputs["Roughness"].default_value = roughness
     return material, bsdf
+
+
+def attribute_color_material(name: str, attribute: str, roughness: float):
+    """The file's material ``name`` (made once) whose base colour is the geometry's colour attribute
+    ``attribute`` (point clouds: the depth points, the prior's samples); an existing one is kept."""
+    material, bsdf = principled_material(name, (0.8, 0.8, 0.8, 1.0), roughness)
+    if bsdf is not None:
+        node = material.node_tree.nodes.new("ShaderNodeAttribute")
+        node.attribute_name = attribute
+        node.location = (bsdf.location.x - 300, bsdf.location.y)
+        material.node_tree.links.new(node.outputs["Color"], bsdf.inputs["Base Color"])
+    return material

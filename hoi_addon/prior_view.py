@@ -29,6 +29,7 @@ import numpy as np
 from mathutils import Matrix
 
 from .grasping import same_mesh, stored_path
+from .materials import attribute_color_material
 from .object_tracking import mesh_object_problem, object_mesh, rigid_part
 from .pointcloud import COLOR_ATTRIBUTE, set_points
 
@@ -59,18 +60,6 @@ def density_colors(values: np.ndarray) -> np.ndarray:
     """(N,) in 0..1 -> (N, 3) sRGB: red (0) through yellow (0.5) to green (1), as figure 5.12."""
     t = np.clip(np.asarray(values, float), 0.0, 1.0)[:, None]
     return np.where(t < 0.5, LOW + (MID - LOW) * (2 * t), MID + (HIGH - MID) * (2 * t - 1))
-
-
-def _material():
-    from .materials import principled_material
-
-    material, bsdf = principled_material(MATERIAL, (0.8, 0.8, 0.8, 1.0), 0.6)
-    if bsdf is not None:  # a new material: the points' colour
-        attribute = material.node_tree.nodes.new("ShaderNodeAttribute")
-        attribute.attribute_name = COLOR_ATTRIBUTE
-        attribute.location = (bsdf.location.x - 300, bsdf.location.y)
-        material.node_tree.links.new(attribute.outputs["Color"], bsdf.inputs["Base Color"])
-    return material
 
 
 def _geometry_nodes(material):
@@ -122,7 +111,7 @@ def show_prior_samples(obj, prior_path: str) -> dict:
     replaced = cloud is not None
     if cloud is None:
         mesh = bpy.data.meshes.new(f"{obj.name} Prior Samples")
-        mesh.materials.append(_material())
+        mesh.materials.append(attribute_color_material(MATERIAL, COLOR_ATTRIBUTE, 0.6))
         cloud = bpy.data.objects.new(mesh.name, mesh)
         for collection in obj.users_collection:
             collection.objects.link(cloud)

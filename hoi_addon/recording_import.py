@@ -61,7 +61,7 @@ from mathutils import Matrix
 from ..core.errors import FileFormatError, HoiError, InvalidInputError, RecordingError
 from ..core.handmodel import N_SEGMENTS
 from .actions import continuous_quaternions, matrix_to_quaternion, uses_layered_actions
-from .materials import principled_material
+from .materials import attribute_color_material
 # custom properties of the point cloud object: path, scene frame of frame 0, pixel stride
 from .pointcloud import COLOR_ATTRIBUTE as POINT_COLOR_ATTRIBUTE
 from .pointcloud import PROP_FRAME_START, PROP_POINT_STRIDE, PROP_RECORDING, suspended, update_point_cloud
@@ -574,16 +574,6 @@ def _mesh_from_arrays(name, vertices, faces, colors=None):
     return mesh
 
 
-def _point_material():
-    material, bsdf = principled_material(POINT_MATERIAL, (0.8, 0.8, 0.8, 1.0), 0.9)
-    if bsdf is not None:  # a new material: its colour comes from the points' attribute
-        attribute = material.node_tree.nodes.new("ShaderNodeAttribute")
-        attribute.attribute_name = POINT_COLOR_ATTRIBUTE
-        attribute.location = (bsdf.location.x - 300, bsdf.location.y)
-        material.node_tree.links.new(attribute.outputs["Color"], bsdf.inputs["Base Color"])
-    return material
-
-
 def _point_geometry_nodes(material):
     """A node group turning the loose vertices into render points with the depth material.
 
@@ -715,7 +705,7 @@ def _build(context, plan, import_hand, import_object, point_stride, name):
         render.fps, render.fps_base = fps
 
     # the point cloud (streamed; the handler fills it per frame) ------------------------------
-    material = _point_material()
+    material = attribute_color_material(POINT_MATERIAL, POINT_COLOR_ATTRIBUTE, 0.9)
     points_mesh = bpy.data.meshes.new(base + " Depth")
     points_mesh.materials.append(material)
     points = bpy.data.objects.new(base + " Depth", points_mesh)
