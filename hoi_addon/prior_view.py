@@ -8,7 +8,10 @@ prior (eq. 5.2, ``HandPrior.sample_log_densities``): the figure's "probability w
 the density defined by the prior itself", red for low and green for high. The densities span
 many orders of magnitude, so the colour runs linearly in log density from the segment's least
 to its most typical sample (each segment by itself: a fingertip's density is not comparable to
-the palm's), over at least one nat (``MIN_SPAN``).
+the palm's), over at least 0.01 nat (``MIN_SPAN``). With the thesis's kernel widths (ten times
+the largest nearest-neighbour gap) a prior's samples differ little in density: the tracked cup
+of ``make demo`` spans 0.12 nat (a factor 1.13) at most, so the colours show where a segment's
+samples are more typical, not by how much; ``show_prior_samples`` returns the span.
 
 The cloud is a mesh of loose vertices (``hoi_addon.pointcloud.set_points``) with the point
 attributes ``hoi_color`` (sRGB), ``hoi_density`` (the 0..1 value the colour comes from) and
@@ -39,7 +42,7 @@ SEGMENT_ATTRIBUTE = "hoi_segment"
 SAMPLE_RADIUS = 0.0015          # metres: a point a little under a fingertip's radius
 MATERIAL = "HOI Prior Samples"
 GEOMETRY_NODES = "HOI Prior Samples"
-MIN_SPAN = 1.0                  # nats: a factor e in density, the least range the colours span
+MIN_SPAN = 0.01                 # nats: density differences under 1 % are shown as none
 
 LOW = np.array([0.85, 0.05, 0.05])     # red: the least typical sample of its segment
 MID = np.array([0.95, 0.85, 0.10])     # yellow
@@ -49,8 +52,8 @@ HIGH = np.array([0.05, 0.75, 0.15])    # green: the most typical
 def relative_log_density(log_density: np.ndarray) -> np.ndarray:
     """(M, 16) log densities -> (M, 16) in 0..1, per segment (column) from its least (0) to its most
     typical sample (1), linear in log density. The span is at least MIN_SPAN nats: a segment whose
-    samples are all about equally likely (a palm held still on the object) stays green instead
-    of rounding differences being stretched from red to green."""
+    samples are all equally likely (a palm held still on the object) stays green instead of
+    rounding differences being stretched from red to green."""
     top = log_density.max(axis=0, keepdims=True)
     span = np.maximum(top - log_density.min(axis=0, keepdims=True), MIN_SPAN)
     return np.clip(1.0 + (log_density - top) / span, 0.0, 1.0)
@@ -98,14 +101,16 @@ def show_prior_samples(obj, prior_path: str) -> dict:
 
     Returns {"cloud": the object, "points": number, "segments": 16, "samples": M, "own_mesh":
     whether ``obj``'s mesh is the prior's (else the samples sit where they would on the prior's
-    object, which the caller says), "replaced": whether an earlier cloud was refilled}.
+    object, which the caller says), "replaced": whether an earlier cloud was refilled, "prior":
+    the file's name, "span": the largest segment's log density range over its samples, nats}.
     Raises HoiError for a file that is not a prior.
     """
     from ..core.prior import HandPrior
 
     prior = HandPrior.load(prior_path)
     positions = np.asarray(prior.samples)[:, :, :3, 3]                  # (M, 16, 3) object frame, m
-    values = relative_log_density(prior.sample_log_densities())          # (M, 16)
+    log_density = prior.sample_log_densities()                           # (M, 16)
+    values = relative_log_density(log_density)
     count, segments = values.shape
     cloud = _cloud_of(obj)
     replaced = cloud is not None
@@ -129,4 +134,5 @@ def show_prior_samples(obj, prior_path: str) -> dict:
     cloud[PROP_PRIOR_SAMPLES] = stored_path(prior_path)
     own = same_mesh(prior, object_mesh(obj)[0])
     return {"cloud": cloud, "points": count * segments, "segments": segments, "samples": count,
-            "own_mesh": own, "replaced": replaced, "prior": os.path.basename(prior_path)}
+            "own_mesh": own, "replaced": replaced, "prior": os.path.basename(prior_path),
+            "span": float(np.ptp(log_density, axis=0).max())}

@@ -10,6 +10,7 @@ Undoable; a missing or unreadable prior is refused and changes nothing.
 """
 
 import bpy
+import numpy as np
 from bpy.props import StringProperty
 
 from ..core.errors import HoiError
@@ -41,8 +42,9 @@ class HOI_OT_show_prior(bpy.types.Operator):
             self.report({'ERROR'}, str(exc))
             return {'CANCELLED'}
         self.report({'INFO'}, f"{shown['prior']}: {shown['samples']} poses x {shown['segments']} segments as "
-                              f"{shown['cloud'].name!r}, red low to green high density (Material Preview shows "
-                              "the colours)")
+                              f"{shown['cloud'].name!r}, red low to green high density, each segment over its own "
+                              f"range (at most a factor {np.exp(shown['span']):.3g}; Material Preview shows the "
+                              "colours)")
         if not shown["own_mesh"]:
             self.report({'WARNING'}, f"{obj.name!r} is not the prior's own object: its samples are shown where "
                                      "they lie on the prior's object (Synthesize Grasp warps them onto this one)")

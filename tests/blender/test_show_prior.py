@@ -74,11 +74,11 @@ def test_every_sample_around_its_object_coloured_by_density(scene, noisy_prior):
     spread = 0
     for s in range(16):                       # eq. 5.2 at each segment's own samples, from the core
         log_p = prior.log_density(s, prior.samples[:, s])
-        span = max(log_p.max() - log_p.min(), 1.0)                # at least one nat (MIN_SPAN)
+        span = max(log_p.max() - log_p.min(), 0.01)               # at least 0.01 nat (MIN_SPAN)
         np.testing.assert_allclose(density[:, s], 1.0 + (log_p - log_p.max()) / span, atol=1e-5)
         top, bottom = color[np.argmax(log_p), s, :3], color[np.argmin(log_p), s, :3]
         assert top[1] > 0.6 and top[0] < 0.2                      # green: the most typical pose
-        if log_p.max() - log_p.min() > 1.0:
+        if log_p.max() - log_p.min() > 0.01:
             spread += 1
             assert bottom[0] > 0.6 and bottom[1] < 0.2            # red: the least
     assert spread == 16, "every segment's frame 12 mm aside should be the least likely by over a nat"
@@ -89,7 +89,7 @@ def test_every_sample_around_its_object_coloured_by_density(scene, noisy_prior):
     np.testing.assert_allclose(_world_points(cloud)[:16], samples[0] @ world[:3, :3].T + world[:3, 3], atol=1e-6)
     assert bpy.ops.hoi.show_prior() == {'FINISHED'}               # again, hoi_prior's: the same cloud, refilled
     assert _clouds(scene) == [cloud] and len(cloud.data.vertices) == samples.size // 3
-    # the ground-truth prior: its samples all about equally likely, so all green (none stretched to red)
+    # the ground-truth prior: its samples all equally likely (the held hand still on the cup), so all green
     density = _point_values(cloud, "hoi_density")
     color = _point_values(cloud, "hoi_color", 4)
     assert density.min() > 0.9 and (color[:, 1] > 0.6).all() and (color[:, 0] < 0.3).all()
