@@ -99,10 +99,10 @@ def _cloud_of(obj):
 def show_prior_samples(obj, prior_path: str) -> dict:
     """Show the prior at ``prior_path`` (absolute) around ``obj`` as its density-coloured samples.
 
-    Returns {"cloud": the object, "points": number, "segments": 16, "samples": M, "own_mesh":
-    whether ``obj``'s mesh is the prior's (else the samples sit where they would on the prior's
-    object, which the caller says), "replaced": whether an earlier cloud was refilled, "prior":
-    the file's name, "span": the largest segment's log density range over its samples, nats}.
+    Returns {"cloud": the object, "segments": 16, "samples": M, "own_mesh": whether ``obj``'s mesh
+    is the prior's (else the samples sit where they would on the prior's object, which the
+    caller says), "prior": the file's name, "span": the largest segment's log density range over
+    its samples, nats}.
     Raises HoiError for a file that is not a prior.
     """
     from ..core.prior import HandPrior
@@ -113,7 +113,6 @@ def show_prior_samples(obj, prior_path: str) -> dict:
     values = relative_log_density(log_density)
     count, segments = values.shape
     cloud = _cloud_of(obj)
-    replaced = cloud is not None
     if cloud is None:
         mesh = bpy.data.meshes.new(f"{obj.name} Prior Samples")
         mesh.materials.append(attribute_color_material(MATERIAL, COLOR_ATTRIBUTE, 0.6))
@@ -133,6 +132,6 @@ def show_prior_samples(obj, prior_path: str) -> dict:
         attribute.data.foreach_set("value", data.astype(np.float32 if kind == 'FLOAT' else np.int32))
     cloud[PROP_PRIOR_SAMPLES] = stored_path(prior_path)
     own = same_mesh(prior, object_mesh(obj)[0])
-    return {"cloud": cloud, "points": count * segments, "segments": segments, "samples": count,
-            "own_mesh": own, "replaced": replaced, "prior": os.path.basename(prior_path),
+    return {"cloud": cloud, "segments": segments, "samples": count, "own_mesh": own,
+            "prior": os.path.basename(prior_path),
             "span": float(np.ptp(log_density, axis=0).max())}
