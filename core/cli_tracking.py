@@ -52,6 +52,8 @@ def cmd_track(args) -> int:
         options["samples"] = options["prior_samples"] = args.samples
     if args.passes is not None:
         options["passes"] = args.passes
+    if args.smooth is not None:
+        options["smooth_frames"] = args.smooth
     if args.levels is not None:
         options["levels"] = args.levels
     if args.sigma_obs is not None:
@@ -181,6 +183,9 @@ def add_commands(sub) -> None:
     p.add_argument("--passes", type=int, choices=(1, 2), default=None,
                    help="2: a second pass back over the frames, each predicted from the middle of its "
                         "neighbours (less lag and jitter on fast motion, about 1.5 times the time); default 1")
+    p.add_argument("--smooth", type=float, default=None, metavar="FRAMES",
+                   help="smooth the tracked motion over time, a Gaussian of this many frames' standard "
+                        "deviation (default 1; 0: the poses as estimated)")
     p.add_argument("--sigma-obs", type=float, default=None, metavar="MM",
                    help="accuracy of the range data in mm (the likelihood's sigma_obs)")
     p.add_argument("--broadness", default=None, metavar="FACTOR|fit",

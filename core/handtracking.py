@@ -398,6 +398,20 @@ class HandTrackSettings:
         1.88 / 1.74, cup / phone / camera 7.36 / 3.57 / 5.65; the last 7: 2.21 / 2.14 / 2.21, 1.76 /
         1.89 / 1.75, 7.49 / 3.59 / 5.68; the last 4: 2.29 / 2.22 / 2.27, 1.77 / 1.92 / 1.76, 7.61 /
         3.63 / 5.72
+    smooth_frames : the standard deviation, in frames, of a Gaussian smoothing of the output over
+        time (ours; 0: none). Each segment's pose becomes the weighted mean of its poses on the
+        frames around it (``core.transforms.smooth_poses``: origins averaged, rotations by their
+        quaternions), once every frame is tracked; the tracking itself, and so its prediction
+        from the last two frames, runs on the poses as estimated. Offline tracking can look on;
+        what a frame's sampling leaves (the best of a finite set of samples, on a likelihood
+        that moves little for a millimetre) differs from frame to frame, the motion does not.
+        One frame (33 ms at 30 fps) takes out that jitter and keeps a fist's closing, which
+        takes 33 frames. Measured on the tracks of the default settings, mean / median frame
+        error, mm (docs/tracking.md, "The output smoothed over time"): fist 640x480 2.34 / 2.02
+        -> 2.20 / 1.92, 320x240 2.45 / 1.93 -> 2.29 / 1.87, occlusion levels 0-4 at 320x240
+        1.00 / 1.03 / 1.77 / 1.49 / 2.00 -> 0.95 / 0.97 / 1.71 / 1.44 / 1.93, cup / phone /
+        camera 7.44 / 3.90 / 4.90 -> 7.40 / 3.85 / 4.87; 1.5 frames gained a little more on
+        the means and lost some medians
     blas_threads : OpenBLAS threads while ``track_recording`` runs (``core.threads``; None: as the
         caller has them). The tracker's matrix products are small (16 x 64 samples), and on this
         2-core machine OpenBLAS's second thread mostly spins: 40 fist frames at 320x240, whole
@@ -445,6 +459,7 @@ class HandTrackSettings:
     knuckle_release: bool = True
     passes: int = 1
     backward_levels: int = 7
+    smooth_frames: float = 1.0
     blas_threads: int | None = 1
     seed: int = 0
 
@@ -478,6 +493,10 @@ class HandTrackSettings:
                 and np.isfinite(self.broadness_scale) and self.broadness_scale > 0):
             raise InvalidInputError(f"tracker setting broadness_scale must be a positive number or None (the "
                                     f"default ratio, or fit_broadness), not {self.broadness_scale!r}")
+        if (isinstance(self.smooth_frames, bool) or not isinstance(self.smooth_frames, (int, float, np.integer, np.floating))
+                or not np.isfinite(self.smooth_frames) or self.smooth_frames < 0):
+            raise InvalidInputError(f"tracker setting smooth_frames must be a number of frames >= 0 (0: no "
+                                    f"smoothing of the output), not {self.smooth_frames!r}")
         if not (isinstance(self.coverage_weight, (int, float, np.floating)) and np.isfinite(self.coverage_weight)
                 and self.coverage_weight >= 0):
             raise InvalidInputError(f"tracker setting coverage_weight must be a number >= 0, not {self.coverage_weight!r}")
@@ -1600,6 +1619,7 @@ def _track_recording(path, settings: HandTrackSettings, init_keypoints, start, s
         if second:
             yield from _second_pass(recording, tracker, result, settings, start, end, total,
                                     None if resume is None else resume.current, object_pose_of)
+    smooth_track(result, settings.smooth_frames)
     if len(result):
         # a finger that lost its data behind its neighbour settles in the neighbour's: say where
         from .handmetrics import overlap_warnings
@@ -1607,6 +1627,17 @@ def _track_recording(path, settings: HandTrackSettings, init_keypoints, start, s
         result.warnings.extend(overlap_warnings(anatomy, result.segment_array(), result.frames))
     if out_path is not None:
         yield from write_track(path, out_path, result, start=start)
+    return result
+
+
+def smooth_track(result: HandTrackResult, sigma_frames: float) -> HandTrackResult:
+    """Smooth ``result``'s segment poses over its frames in place (``HandTrackSettings.smooth_frames``;
+    ``core.transforms.smooth_poses``) and return it. The frames must be consecutive, as one
+    tracking job's are; a job stopped early (Esc in Blender) is smoothed over what it did."""
+    from .transforms import smooth_poses
+
+    if sigma_frames > 0 and len(result) > 1:
+        result.segments = list(smooth_poses(result.segment_array(), float(sigma_frames)))
     return result
 
 

@@ -131,3 +131,46 @@ def rigid_fit(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None
     rotation, _ = Rotation.align_vectors(target - ct, source - cs, weights=w)
     r = rotation.as_matrix()
     return make_transform(r, ct - r @ cs)
+
+
+def smooth_poses(poses: np.ndarray, sigma_frames: float) -> np.ndarray:
+    """(F, ..., 4, 4) rigid poses over F consecutive frames, smoothed in time: every pose becomes
+    the Gaussian-weighted mean (standard deviation ``sigma_frames`` frames, cut at 3 of them) of
+    the poses around it, translations averaged, rotations as the normalised weighted sum of their
+    quaternions (signs turned to the frame's own: the chordal mean, which for the few degrees
+    between neighbouring frames is the rotation halfway along them). At the ends the window is
+    cut and its weights renormalised, so the first and last poses do not count twice. A
+    ``sigma_frames`` of 0 returns a copy."""
+    from scipy.spatial.transform import Rotation
+
+    from .errors import InvalidInputError
+
+    poses = np.asarray(poses, dtype=float)
+    if poses.ndim < 3 or poses.shape[-2:] != (4, 4):
+        raise InvalidInputError(f"poses must be (F, ..., 4, 4), not {poses.shape}")
+    if not (np.isfinite(sigma_frames) and sigma_frames >= 0):
+        raise InvalidInputError(f"sigma_frames must be a finite number >= 0, not {sigma_frames!r}")
+    frames = len(poses)
+    if sigma_frames == 0 or frames < 2:
+        return poses.copy()
+    shape = poses.shape[1:-2]
+    flat = poses.reshape(frames, -1, 4, 4)
+    quats = Rotation.from_matrix(flat[..., :3, :3].reshape(-1, 3, 3)).as_quat().reshape(frames, -1, 4)
+    origins = flat[..., :3, 3]
+    radius = int(np.ceil(3 * sigma_frames))
+    index = np.arange(frames)
+    q_sum, t_sum, w_sum = np.zeros_like(quats), np.zeros_like(origins), np.zeros(frames)
+    for offset in range(-radius, radius + 1):
+        other = index + offset
+        inside = (other >= 0) & (other < frames)
+        w = np.where(inside, np.exp(-0.5 * (offset / sigma_frames) ** 2), 0.0)
+        other = np.clip(other, 0, frames - 1)
+        q = quats[other]
+        sign = np.where(np.sum(q * quats, axis=-1, keepdims=True) < 0, -1.0, 1.0)
+        q_sum += w[:, None, None] * sign * q
+        t_sum += w[:, None, None] * origins[other]
+        w_sum += w
+    out = flat.copy()
+    out[..., :3, :3] = Rotation.from_quat(q_sum.reshape(-1, 4)).as_matrix().reshape(frames, -1, 3, 3)
+    out[..., :3, 3] = t_sum / w_sum[:, None, None]
+    return out.reshape((frames,) + shape + (4, 4))

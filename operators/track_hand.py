@@ -12,7 +12,8 @@ and Esc to cancel, keeping the frames tracked before Esc; in ``blender
 --background``, from scripts (``bpy.ops.hoi.track_hand(...)``) and on a redo
 from Adjust Last Operation it runs synchronously and prints progress.
 
-The tracked segment poses become a HandPose for the rig's OWN anatomy
+The tracked segment poses, smoothed over time (Smoothing, in frames:
+``HandTrackSettings.smooth_frames``; frames kept after Esc as well), become a HandPose for the rig's OWN anatomy
 (``core.kinematics.inverse_kinematics`` with the rig's anatomy): the palm
 pose and the joint angles, so every bone takes its tracked segment's
 orientation; root offsets are not keyed (the fingers stay on the rig's own
@@ -34,7 +35,7 @@ import os
 
 import bpy
 import numpy as np
-from bpy.props import BoolProperty, EnumProperty, IntProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 
 from ..core.errors import InvalidInputError, SceneError
 from ..hoi_addon.actions import ACTION_PREFIX, free_action_name, write_pose_action
@@ -86,6 +87,10 @@ class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
                                             "each predicted from the middle of its neighbours: less lag "
                                             "and jitter on fast motion, about 1.5 times the time (Esc "
                                             "during it keeps the whole first pass)")
+    smoothing: FloatProperty(name="Smoothing", default=1.0, min=0.0, soft_max=3.0, precision=1,
+                             description="Smooth the tracked motion over time: a Gaussian of this many "
+                                         "frames (1: takes out the frame-to-frame jitter, keeps a "
+                                         "closing fist; 0: the poses as estimated)")
     stride: IntProperty(name="Pixel Stride", default=1, min=1, max=8,
                         description="Compare every n-th depth pixel in x and y (2 is about four times "
                                     "faster)")
@@ -116,6 +121,7 @@ class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
         col.prop(self, "end_frame", text="End")
         layout.prop(self, "start_from")
         layout.prop(self, "backward_pass")
+        layout.prop(self, "smoothing")
         layout.prop(self, "stride")
 
     # -- the job ---------------------------------------------------------------------------
@@ -141,7 +147,7 @@ class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
         samples = int(self.samples)
         settings = handtracking.HandTrackSettings(
             samples=samples, levels=int(self.levels), stride=int(self.stride),
-            passes=2 if self.backward_pass else 1,
+            passes=2 if self.backward_pass else 1, smooth_frames=float(self.smoothing),
             keep=min(handtracking.HandTrackSettings.keep, samples))
         self._rig_name = rig.name
         self._path = resolve_path(rig[PROP_RECORDING])
@@ -157,6 +163,10 @@ class HOI_OT_track_hand(DialogJobMixin, bpy.types.Operator):
         if self._sink is None or len(self._sink) == 0:
             self.report({'INFO'}, "No frame was tracked before cancelling; the hand is unchanged")
             return {'CANCELLED'}
+        from ..core.handtracking import smooth_track
+
+        # the job smooths what it tracked when it ends; stopped, it leaves that to us
+        smooth_track(self._sink, float(self.smoothing))
         return self._apply(context, self._sink, cancelled=True)
 
     def cleanup(self, context):

@@ -173,6 +173,16 @@ def test_a_second_pass_backward_is_asked_for_and_counted(rig, spy, capsys):
     assert "HOI track: [4/4] 100% frame 3" in capsys.readouterr().out
 
 
+def test_smoothing_is_passed_to_the_tracker(rig, spy):
+    """Smoothing (frames) goes to HandTrackSettings.smooth_frames: 1 by default, 0 keys the
+    estimates as the tracker made them."""
+    assert bpy.ops.hoi.track_hand(**FAST) == {'FINISHED'}
+    assert bpy.ops.hoi.track_hand(**FAST, smoothing=0.0) == {'FINISHED'}
+    # Blender holds the property at its minimum: no negative smoothing reaches the tracker
+    assert bpy.ops.hoi.track_hand(**FAST, smoothing=-1.0) == {'FINISHED'}
+    assert [call.args[1].smooth_frames for call in spy] == [1.0, 0.0, 0.0]
+
+
 def test_invoke_in_the_background_runs_synchronously(rig, capsys):
     from hoi_animator.hoi_addon.actions import action_frames
 
@@ -466,7 +476,7 @@ def _modal_track(**settings):
         def __init__(self):
             self.samples, self.levels, self.stride = FAST["samples"], FAST["levels"], 1
             self.start_frame, self.end_frame, self.start_from = 0, -1, 'KEYPOINTS'
-            self.backward_pass = False
+            self.backward_pass, self.smoothing = False, 1.0
             self.__dict__.update(settings)
             self.reports = []
 
@@ -536,7 +546,11 @@ def test_modal_escape_during_the_second_pass_keeps_the_whole_first_pass(rig, spy
     assert op.step(context, budget=0.0) == {'RUNNING_MODAL'}     # a frame of the second pass
     assert op.modal(context, types.SimpleNamespace(type='ESC', value='PRESS')) == {'FINISHED'}
     assert action_frames(rig).tolist() == [1.0, 2.0, 3.0, 4.0]
-    np.testing.assert_allclose(read_pose_action(rig).palm, first_pass[:, 0], atol=1e-5)
+    # what was tracked is smoothed over time as a finished job's output is (Smoothing 1 frame)
+    from hoi_animator.core.transforms import smooth_poses
+    kept = smooth_poses(first_pass, op.smoothing)
+    assert not np.allclose(kept[:, 0], first_pass[:, 0], atol=1e-5)
+    np.testing.assert_allclose(read_pose_action(rig).palm, kept[:, 0], atol=1e-5)
     assert op.reports[-1][1].startswith(f"Kept the {FRAMES} frames tracked before cancelling")
 
 

@@ -27,7 +27,8 @@ from core.synth import synth_capture
 
 ROOT = Path(__file__).resolve().parents[2]
 LAUNCHER = ROOT / ".venv" / "bin" / "hoi"
-FAST = HandTrackSettings(samples=32, levels=6, passes=1)
+#: the tracker's own estimates (no smoothing of the output over time): what these tests are about
+FAST = HandTrackSettings(samples=32, levels=6, passes=1, smooth_frames=0)
 
 
 def hoi(*args):
@@ -115,12 +116,13 @@ def test_hoi_track_and_eval_commands(fist, tmp_path):
 
 def test_hoi_track_passes(fist, tmp_path):
     """``hoi track --passes 2`` tracks the frames a second time, backward; the track holds the
-    same frames, and its poses differ from one pass's except on the last frame."""
+    same frames, and its poses differ from one pass's except on the last frame (the estimates,
+    not smoothed over time)."""
     tracks = {}
     for passes in (1, 2):
         tracks[passes] = tmp_path / f"passes{passes}.mcap"
         done = hoi("track", fist, "-o", tracks[passes], "--frames", "0:3", "--samples", "16", "--levels", "2",
-                   "--passes", passes, "-q")
+                   "--passes", passes, "--smooth", "0", "-q")
         assert done.returncode == 0, done.stderr
         assert "3 frames tracked" in done.stdout
     with open_recording(tracks[1]) as one, open_recording(tracks[2]) as two:
@@ -185,8 +187,9 @@ def test_frames_without_skin_keep_the_prediction(fist, tmp_path):
             fields["color"] = np.broadcast_to(np.array([40, 60, 200], np.uint8), fields["color"].shape).copy()
     path = rewrite(fist, tmp_path / "blue.mcap", blue)
     # no velocity: the prediction of a frame is the last estimate, so "keeps its prediction"
-    # means the segments stay where frame 1 left them
-    result = run(track_recording(path, HandTrackSettings(samples=32, levels=6, velocity=0.0, passes=1), stop=5))
+    # means the segments stay where frame 1 left them (the tracker's own poses: not smoothed)
+    result = run(track_recording(path, HandTrackSettings(samples=32, levels=6, velocity=0.0, passes=1,
+                                                         smooth_frames=0), stop=5))
     poses = result.segment_array()
     assert np.all(np.isfinite(poses)) and np.all(np.isfinite(np.array(result.occluded)))
     drift = np.linalg.norm(poses[2:, :, :3, 3] - poses[1, :, :3, 3], axis=-1)
@@ -216,6 +219,45 @@ def test_nan_and_infinite_depth(fist, tmp_path):
     assert np.all(np.isfinite(poses)) and np.all(np.isfinite(occluded))
 
 
+def test_the_output_is_the_tracked_poses_smoothed_over_time(fist, tmp_path):
+    """``smooth_frames``: the job tracks on its own estimates and smooths only what it returns
+    and writes; 0 returns the estimates themselves. The same seed gives the same estimates."""
+    from core.handtracking import smooth_track
+    from core.transforms import smooth_poses
+
+    fast = dict(samples=16, levels=3, passes=1)
+    raw = run(track_recording(fist, HandTrackSettings(smooth_frames=0, **fast), stop=6))
+    out = tmp_path / "smoothed.mcap"
+    smoothed = run(track_recording(fist, HandTrackSettings(smooth_frames=1.5, **fast), stop=6, out_path=out))
+    assert np.allclose(smoothed.segment_array(), smooth_poses(raw.segment_array(), 1.5), atol=1e-12)
+    assert not np.allclose(smoothed.segment_array(), raw.segment_array(), atol=1e-4)
+    with open_recording(out) as rec:
+        written = np.array([frame.hand_segments for frame in rec.iter_frames()])
+    assert np.allclose(written, smoothed.segment_array(), atol=1e-6)
+    # a stopped job's frames (Blender's Esc) are smoothed by the caller, over what was done
+    again = smooth_track(run(track_recording(fist, HandTrackSettings(smooth_frames=0, **fast), stop=6)), 1.5)
+    assert np.allclose(again.segment_array(), smoothed.segment_array(), atol=1e-12)
+    assert len(smooth_track(HandTrackResult(), 1.0)) == 0
+
+
+def test_hoi_track_smooth(fist, tmp_path):
+    """``hoi track --smooth 0`` writes the estimates as they are; a bad value is refused by name."""
+    tracks = {}
+    for smooth in ("0", "2"):
+        tracks[smooth] = tmp_path / f"smooth{smooth}.mcap"
+        done = hoi("track", fist, "-o", tracks[smooth], "--frames", "0:4", "--samples", "16", "--levels", "2",
+                   "--smooth", smooth, "-q")
+        assert done.returncode == 0, done.stderr
+    poses = {}
+    for smooth, path in tracks.items():
+        with open_recording(path) as rec:
+            poses[smooth] = np.array([frame.hand_segments for frame in rec.iter_frames()])
+    from core.transforms import smooth_poses
+    assert np.allclose(poses["2"], smooth_poses(poses["0"], 2.0), atol=1e-6)
+    done = hoi("track", fist, "-o", tmp_path / "never.mcap", "--smooth", "-1")
+    assert done.returncode == 2 and "smooth_frames" in done.stderr and not (tmp_path / "never.mcap").exists()
+
+
 def test_the_sink_keeps_frames_of_a_stopped_job(fist):
     sink = HandTrackResult()
     job = track_recording(fist, HandTrackSettings(samples=8, levels=1, passes=1), sink=sink)
@@ -233,6 +275,8 @@ def test_the_sink_keeps_frames_of_a_stopped_job(fist):
     ({"knuckle_release": 1}, "knuckle_release"),
     ({"contact_terms": 1}, "contact_terms"), ({"backward_levels": 0}, "backward_levels"),
     ({"blas_threads": 0}, "blas_threads"), ({"blas_threads": True}, "blas_threads"),
+    ({"smooth_frames": -1.0}, "smooth_frames"), ({"smooth_frames": float("nan")}, "smooth_frames"),
+    ({"smooth_frames": True}, "smooth_frames"),
 ])
 def test_settings_are_checked(options, message):
     with pytest.raises(InvalidInputError, match=message):
@@ -298,7 +342,7 @@ def test_a_second_pass_goes_back_over_the_frames(fist):
     same frames near the truth, the last frame is the first pass's, progress counts both passes,
     and a job stopped during the second pass keeps the whole first pass."""
     one = run(track_recording(fist, FAST, stop=6))
-    two_passes = HandTrackSettings(samples=FAST.samples, levels=FAST.levels, passes=2)
+    two_passes = HandTrackSettings(samples=FAST.samples, levels=FAST.levels, passes=2, smooth_frames=0)
     steps = []
     job = track_recording(fist, two_passes, stop=6)
     try:
@@ -920,7 +964,7 @@ def test_a_held_phalanx_keeps_the_predicted_joint_exactly(hidden_fingers, monkey
             predictions.append(original(self, observation, beyond))
             return predictions[-1]
         monkeypatch.setattr(HandTracker, "predict", predict)
-        result = run(track_recording(hidden_fingers, HandTrackSettings(hold=hold, passes=1), stop=4))
+        result = run(track_recording(hidden_fingers, HandTrackSettings(hold=hold, passes=1, smooth_frames=0), stop=4))
         monkeypatch.undo()
         gap = np.array([np.abs(relative(est) - relative(pred)).max()
                         for est, pred in zip(result.segment_array(), predictions)])
@@ -1109,8 +1153,8 @@ def test_track_recording_resumes_from_given_poses_instead_of_keypoints(fist, tmp
                             keypoint_endpoints(np.array(true))).mean(axis=1)
     assert errors.max() < 0.0015, errors        # measured 0.31 and 0.63 mm
     # with a second pass, frame 5 is predicted from the given frame 4 and the first pass's frame 6
-    two = run(track_recording(bare, HandTrackSettings(samples=FAST.samples, levels=FAST.levels, passes=2), start=5,
-                              stop=7, resume=TrackResume(anatomy, before, last)))
+    two_passes = HandTrackSettings(samples=FAST.samples, levels=FAST.levels, passes=2, smooth_frames=0)
+    two = run(track_recording(bare, two_passes, start=5, stop=7, resume=TrackResume(anatomy, before, last)))
     assert two.frames == [5, 6]
     np.testing.assert_array_equal(two.segments[1], result.segments[1])
     errors = segment_errors(segment_endpoints(two.segment_array(), anatomy.segment_lengths),
