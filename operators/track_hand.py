@@ -13,7 +13,8 @@ and Esc to cancel, keeping the frames tracked before Esc; in ``blender
 from Adjust Last Operation it runs synchronously and prints progress.
 
 The tracked segment poses, smoothed over time (Smoothing, in frames:
-``HandTrackSettings.smooth_frames``; frames kept after Esc as well), become a HandPose for the rig's OWN anatomy
+``HandTrackSettings.smooth_frames``; the frames kept after Esc as well),
+become a HandPose for the rig's OWN anatomy
 (``core.kinematics.inverse_kinematics`` with the rig's anatomy): the palm
 pose and the joint angles, so every bone takes its tracked segment's
 orientation; root offsets are not keyed (the fingers stay on the rig's own
