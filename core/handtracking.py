@@ -402,8 +402,8 @@ class HandTrackSettings:
         time (ours; 0: none). Each segment's pose becomes the weighted mean of its poses on the
         frames around it (``core.transforms.smooth_poses``: origins averaged, rotations by their
         quaternions), once every frame is tracked; the tracking itself, and so its prediction
-        from the last two frames, runs on the poses as estimated. Offline tracking can look on;
-        what a frame's sampling leaves (the best of a finite set of samples, on a likelihood
+        from the last two frames, runs on the poses as estimated. Offline tracking can look at
+        the frames after a frame as well; what a frame's sampling leaves (the best of a finite set of samples, on a likelihood
         that moves little for a millimetre) differs from frame to frame, the motion does not.
         One frame (33 ms at 30 fps) takes out that jitter and keeps a fist's closing, which
         takes 33 frames. Measured on the tracks of the default settings, mean / median frame

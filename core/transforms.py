@@ -137,8 +137,9 @@ def smooth_poses(poses: np.ndarray, sigma_frames: float) -> np.ndarray:
     """(F, ..., 4, 4) rigid poses over F consecutive frames, smoothed in time: every pose becomes
     the Gaussian-weighted mean (standard deviation ``sigma_frames`` frames, cut at 3 of them) of
     the poses around it, translations averaged, rotations as the normalised weighted sum of their
-    quaternions (signs turned to the frame's own: the chordal mean, which for the few degrees
-    between neighbouring frames is the rotation halfway along them). At the ends the window is
+    quaternions (signs turned to the frame's own: the mean under the quaternions' chordal
+    distance, which for the few degrees between neighbouring frames differs from the geodesic
+    mean by far less than a degree). At the ends the window is
     cut and its weights renormalised, so the first and last poses do not count twice. A
     ``sigma_frames`` of 0 returns a copy."""
     from scipy.spatial.transform import Rotation
